@@ -1,0 +1,224 @@
+//! The f32 closed-loop kernel: twin of `shaders/evaluate.wgsl`, written in shader style on purpose
+//! (same loop shape, same operation order), with a group of [`LANES`] individuals in place of one
+//! invocation. Keep the two in step; the parity tests compare them.
+//!
+//! The inner loop uses only + - * /, min/max, select and a ring buffer of past inputs, so the
+//! shader can mirror it exactly. No fused multiply-add on either side.
+#![allow(clippy::needless_range_loop)] // index loops mirror the WGSL
+
+use crate::lanes::{LANES, V};
+use crate::layout::{self, NON_FINITE_COST, ScenarioParams};
+
+/// Ring length for delay `d`: the step reads u[k-d] and u[k-d-1].
+pub fn ring_len(delay: u32) -> usize {
+    (delay as usize + 2).next_power_of_two()
+}
+
+/// Scratch a thread reuses across groups.
+#[derive(Default)]
+pub struct Scratch {
+    ring: Vec<V>,
+}
+
+/// Evaluates `kp.len()` individuals on one scenario; `out[i]` is individual i's cost.
+/// Costs that are not finite (NaN gains, overflow) are `+inf`.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+pub fn evaluate(
+    sc: &ScenarioParams,
+    refs: &[f32],
+    kp: &[f32],
+    kd: &[f32],
+    ki: &[f32],
+    out: &mut [f32],
+    scratch: &mut Scratch,
+) {
+    let n = kp.len();
+    assert!(kd.len() == n && ki.len() == n && out.len() == n);
+    let rl = ring_len(sc.delay);
+    scratch.ring.resize(rl, V::zero());
+    let mut start = 0;
+    while start < n {
+        let len = LANES.min(n - start);
+        let mut g = [V::zero(); 3];
+        for l in 0..len {
+            g[0].0[l] = kp[start + l];
+            g[1].0[l] = kd[start + l];
+            g[2].0[l] = ki[start + l];
+        }
+        let cost = dispatch(sc, refs, g[0], g[1], g[2], &mut scratch.ring);
+        out[start..start + len].copy_from_slice(&cost.0[..len]);
+        start += len;
+    }
+}
+
+#[inline(always)]
+fn dispatch(sc: &ScenarioParams, refs: &[f32], kp: V, kd: V, ki: V, ring: &mut [V]) -> V {
+    macro_rules! by_cost {
+        ($n:literal, $aw:expr) => {
+            match sc.cost_kind {
+                layout::COST_PAPER => group::<$n, { layout::COST_PAPER }, $aw>(sc, refs, kp, kd, ki, ring),
+                layout::COST_PAPER_NEG_ERROR => {
+                    group::<$n, { layout::COST_PAPER_NEG_ERROR }, $aw>(sc, refs, kp, kd, ki, ring)
+                }
+                layout::COST_IAE => group::<$n, { layout::COST_IAE }, $aw>(sc, refs, kp, kd, ki, ring),
+                layout::COST_ISE => group::<$n, { layout::COST_ISE }, $aw>(sc, refs, kp, kd, ki, ring),
+                layout::COST_ITAE => group::<$n, { layout::COST_ITAE }, $aw>(sc, refs, kp, kd, ki, ring),
+                _ => group::<$n, { layout::COST_TRACKING }, $aw>(sc, refs, kp, kd, ki, ring),
+            }
+        };
+    }
+    macro_rules! by_aw {
+        ($n:literal) => {
+            match sc.anti_windup {
+                layout::AW_NONE => by_cost!($n, { layout::AW_NONE }),
+                layout::AW_CLAMPING => by_cost!($n, { layout::AW_CLAMPING }),
+                _ => by_cost!($n, { layout::AW_BACK_CALCULATION }),
+            }
+        };
+    }
+    match sc.order {
+        1 => by_aw!(1),
+        2 => by_aw!(2),
+        3 => by_aw!(3),
+        _ => by_aw!(4),
+    }
+}
+
+/// One group over the whole horizon. Mirrors `evaluate_one` in the shader.
+#[inline(always)]
+fn group<const N: usize, const COST: u32, const AW: u32>(
+    sc: &ScenarioParams,
+    refs: &[f32],
+    kp: V,
+    kd: V,
+    ki: V,
+    ring: &mut [V],
+) -> V {
+    let horizon = sc.horizon as usize;
+    let d = sc.delay as usize;
+    let mask = ring.len() - 1;
+    for slot in ring.iter_mut() {
+        *slot = V::zero();
+    }
+    let ts = sc.ts;
+    let u_min = V::splat(sc.u_min);
+    let u_max = V::splat(sc.u_max);
+    let zero = V::zero();
+    let kdg = kd * V::splat(sc.d_gain);
+    let kits = ki * V::splat(ts);
+    let d_alpha = V::splat(sc.d_alpha);
+    let kb_ts = V::splat(sc.kb_ts);
+    let liu = sc.flags & layout::FLAG_LIU != 0;
+    let paper = COST == layout::COST_PAPER || COST == layout::COST_PAPER_NEG_ERROR;
+
+    let mut x = [zero; N];
+    let mut s_prev = zero;
+    let mut deriv = zero;
+    let mut integ = zero;
+    let mut u_prev = zero;
+    let mut y_prev = zero;
+    let mut acc_abs = zero;
+    let mut acc_u2 = zero;
+    let mut acc_pen = zero;
+    let mut acc_e2 = zero;
+    let mut acc_kabs = zero;
+    let never = V::splat(horizon as f32);
+    let mut tu = never;
+
+    for k in 0..horizon {
+        let r = if sc.ref_len == 0 {
+            sc.ref_amplitude
+        } else {
+            refs[sc.ref_offset as usize + k.min(sc.ref_len as usize - 1)]
+        };
+        let rv = V::splat(r);
+        let mut y = V::splat(sc.c[0]) * x[0];
+        for i in 1..N {
+            y = y + V::splat(sc.c[i]) * x[i];
+        }
+        let e = rv - y;
+        let s = V::splat(sc.beta * r) - y;
+        deriv = d_alpha * deriv + kdg * (s - s_prev);
+        s_prev = s;
+        let integ_new = integ + kits * e;
+        let v = kp * e + deriv + integ_new;
+        let u_c = v.max(u_min).min(u_max);
+        integ = match AW {
+            layout::AW_NONE => integ_new,
+            layout::AW_CLAMPING => {
+                let winding = v.gt(u_max).and(e.gt(zero)).or(v.lt(u_min).and(e.lt(zero)));
+                V::select(integ_new, integ, winding)
+            }
+            _ => integ_new + kb_ts * (u_c - v),
+        };
+        let u = if liu { u_prev } else { u_c };
+        u_prev = u_c;
+
+        let ae = e.abs();
+        if paper {
+            let in_band = ae.lt(V::splat(sc.band * r.abs()));
+            tu = tu.min(V::select(never, V::splat(k as f32), in_band));
+        }
+        if k >= sc.window_start as usize {
+            match COST {
+                layout::COST_PAPER => {
+                    acc_abs = acc_abs + ae;
+                    acc_u2 = acc_u2 + u * u;
+                    acc_pen = acc_pen + (y_prev - y).max(zero);
+                }
+                layout::COST_PAPER_NEG_ERROR => {
+                    acc_abs = acc_abs + ae;
+                    acc_u2 = acc_u2 + u * u;
+                    acc_pen = acc_pen + (-e).max(zero);
+                }
+                layout::COST_IAE => acc_abs = acc_abs + ae,
+                layout::COST_ISE => acc_e2 = acc_e2 + e * e,
+                layout::COST_ITAE => acc_kabs = acc_kabs + V::splat(k as f32) * ae,
+                _ => {
+                    acc_e2 = acc_e2 + e * e;
+                    acc_u2 = acc_u2 + u * u;
+                }
+            }
+        }
+        y_prev = y;
+
+        ring[k & mask] = u;
+        let u_b = ring[k.wrapping_sub(d) & mask];
+        let u_a = ring[k.wrapping_sub(d + 1) & mask];
+        let mut xn = [zero; N];
+        for i in 0..N {
+            let mut acc = V::splat(sc.phi[i][0]) * x[0];
+            for j in 1..N {
+                acc = acc + V::splat(sc.phi[i][j]) * x[j];
+            }
+            xn[i] = acc + V::splat(sc.gamma_a[i]) * u_a + V::splat(sc.gamma_b[i]) * u_b;
+        }
+        x = xn;
+    }
+
+    let cost = match COST {
+        layout::COST_PAPER | layout::COST_PAPER_NEG_ERROR => {
+            let t_u = V::select(never, tu + sc.tu_offset, tu.lt(never)) * V::splat(ts);
+            V::splat(sc.w[0]) * acc_abs
+                + V::splat(sc.w[1]) * acc_u2
+                + V::splat(sc.w[3]) * acc_pen
+                + V::splat(sc.w[2]) * t_u
+        }
+        layout::COST_IAE => V::splat(ts) * acc_abs,
+        layout::COST_ISE => V::splat(ts) * acc_e2,
+        layout::COST_ITAE => V::splat(ts * ts) * acc_kabs,
+        _ => {
+            let count = V::splat((horizon - sc.window_start as usize) as f32);
+            let rms_e = (acc_e2 / count).sqrt();
+            let rms_u = (acc_u2 / count).sqrt();
+            rms_e + V::splat(sc.torque_weight) * rms_u
+        }
+    };
+    let big = V::splat(f32::MAX);
+    let finite_gains = kp.abs().le(big).and(kd.abs().le(big)).and(ki.abs().le(big));
+    V::select(V::splat(NON_FINITE_COST), cost, cost.le(big).and(finite_gains))
+}

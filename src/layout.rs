@@ -1,0 +1,73 @@
+//! Data shared bit for bit by the f32 CPU kernel and the WGSL shader.
+//!
+//! Keep in sync with `struct Scenario` in shaders/evaluate.wgsl. Only u32/f32 scalars and 4-wide
+//! groups (vec4 on the WGSL side, each at a 16-byte offset); no vec3. A test parses the WGSL with
+//! naga and checks every size and offset against this file.
+
+use bytemuck::{Pod, Zeroable};
+
+pub const FLAG_LIU: u32 = 1;
+
+pub const AW_NONE: u32 = 0;
+pub const AW_CLAMPING: u32 = 1;
+pub const AW_BACK_CALCULATION: u32 = 2;
+
+pub const COST_PAPER: u32 = 0;
+pub const COST_PAPER_NEG_ERROR: u32 = 1;
+pub const COST_IAE: u32 = 2;
+pub const COST_ISE: u32 = 3;
+pub const COST_ITAE: u32 = 4;
+pub const COST_TRACKING: u32 = 5;
+
+/// One scenario as the kernels see it (all f32, discretised on the host in f64).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct ScenarioParams {
+    /// Phi by rows, zero-padded to 4x4. WGSL: array<vec4<f32>, 4>.
+    pub phi: [[f32; 4]; 4],
+    pub gamma_a: [f32; 4],
+    pub gamma_b: [f32; 4],
+    pub c: [f32; 4],
+    /// Paper weights (w1, w2, w3, w4), w1, w2, w4 already multiplied by Ts for the integral reading.
+    pub w: [f32; 4],
+    pub order: u32,
+    /// Whole samples of delay d.
+    pub delay: u32,
+    pub horizon: u32,
+    pub flags: u32,
+    pub anti_windup: u32,
+    pub cost_kind: u32,
+    pub window_start: u32,
+    /// Start of this scenario's samples in the reference buffer.
+    pub ref_offset: u32,
+    /// 0: a step of `ref_amplitude`; else the number of reference samples.
+    pub ref_len: u32,
+    pub ts: f32,
+    pub u_min: f32,
+    pub u_max: f32,
+    pub ref_amplitude: f32,
+    /// Derivative setpoint weight: 1 on error, 0 on measurement.
+    pub beta: f32,
+    /// Derivative filter: D = d_alpha D + kd d_gain (s - s_prev).
+    pub d_alpha: f32,
+    pub d_gain: f32,
+    /// Back-calculation gain times Ts.
+    pub kb_ts: f32,
+    pub band: f32,
+    /// 0, or 1 for a 1-based t_u.
+    pub tu_offset: f32,
+    pub torque_weight: f32,
+    /// Weight of this scenario in a weighted-sum reduction.
+    pub weight: f32,
+    pub _pad: [u32; 3],
+}
+
+impl ScenarioParams {
+    pub fn zeroed_default() -> Self {
+        Zeroable::zeroed()
+    }
+}
+
+/// Cost recorded for an individual whose run is not finite (NaN gains, overflow): +inf on
+/// every path.
+pub const NON_FINITE_COST: f32 = f32::INFINITY;

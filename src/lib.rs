@@ -1,0 +1,19 @@
+//! ibl-gpu: identify, tune and check the PID controller of a prosthetic knee braked by a
+//! magneto-rheological damper, after the paper in `docs` (the intelligent bionic leg, IBL).
+//!
+//! The f64 reference simulator ([`sim64`]) is the truth; the f32 kernel ([`kernel`]) and the WGSL
+//! shader compute the same numbers for whole populations at once.
+
+pub mod batch;
+pub mod controller;
+pub mod discretise;
+pub mod error;
+pub mod kernel;
+pub mod lanes;
+pub mod layout;
+pub mod model;
+pub mod objective;
+pub mod scenario;
+pub mod sim64;
+
+pub use error::{Error, Result};

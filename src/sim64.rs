@@ -1,0 +1,149 @@
+//! The f64 reference simulator: the physics truth the f32 kernel and the shader are held to.
+//! Written for reading, not speed.
+
+use nalgebra::DVector;
+use serde::Serialize;
+
+use crate::controller::{AntiWindup, Gains, LoopOrder};
+use crate::objective::{self, ObjectiveKind, PaperTerms, Penalty, Sums};
+use crate::scenario::Scenario;
+
+/// The sampled closed-loop signals, one entry per sample k = 0..P-1.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Trace {
+    pub t: Vec<f64>,
+    pub r: Vec<f64>,
+    pub y: Vec<f64>,
+    /// The input applied to the plant at sample k (after the limits).
+    pub u: Vec<f64>,
+    pub e: Vec<f64>,
+}
+
+/// A run with its cost.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    pub trace: Trace,
+    pub sums: Sums,
+    pub cost: f64,
+    /// J's terms, when the objective is the paper's.
+    pub terms: Option<PaperTerms>,
+}
+
+/// Steps the closed loop over the horizon (SPEC section 3).
+pub fn simulate(sc: &Scenario, g: Gains) -> Trace {
+    let p = &sc.plant;
+    let c = &sc.controller;
+    let ts = p.ts;
+    let horizon = sc.horizon;
+    let mut x = DVector::<f64>::zeros(p.order());
+    let mut tr = Trace {
+        t: Vec::with_capacity(horizon),
+        r: Vec::with_capacity(horizon),
+        y: Vec::with_capacity(horizon),
+        u: Vec::with_capacity(horizon),
+        e: Vec::with_capacity(horizon),
+    };
+    // u applied before time 0 is 0.
+    let applied = |u: &Vec<f64>, j: isize| if j < 0 { 0.0 } else { u[j as usize] };
+    let beta = c.beta();
+    let mut s_prev = 0.0; // s[-1] = beta r[-1] - y[-1] = 0
+    let mut deriv = 0.0;
+    let mut integ = 0.0; // the integral term ki * sum(e Ts), in units of u
+    let mut u_computed_prev = 0.0;
+    for k in 0..horizon {
+        let r = sc.setpoint.at(k);
+        let y = p.c.dot(&x);
+        let e = r - y;
+        let s = beta * r - y;
+        // Backward-Euler kd s / (Tf s + 1); with Tf = 0 exactly kd (s[k] - s[k-1]) / Ts.
+        deriv = (c.filter_tf * deriv + g.kd * (s - s_prev)) / (c.filter_tf + ts);
+        s_prev = s;
+        let integ_new = integ + g.ki * e * ts;
+        let v = g.kp * e + deriv + integ_new;
+        let u_c = v.clamp(c.u_min, c.u_max);
+        integ = match c.anti_windup {
+            AntiWindup::None => integ_new,
+            AntiWindup::Clamping => {
+                let winding = (v > c.u_max && e > 0.0) || (v < c.u_min && e < 0.0);
+                if winding { integ } else { integ_new }
+            }
+            AntiWindup::BackCalculation => integ_new + c.back_calc_gain * ts * (u_c - v),
+        };
+        let u = match c.loop_order {
+            LoopOrder::Textbook => u_c,
+            LoopOrder::Liu => u_computed_prev,
+        };
+        u_computed_prev = u_c;
+        tr.t.push(k as f64 * ts);
+        tr.r.push(r);
+        tr.y.push(y);
+        tr.u.push(u);
+        tr.e.push(e);
+        let kk = k as isize;
+        let d = p.d as isize;
+        let u_b = applied(&tr.u, kk - d);
+        let u_a = applied(&tr.u, kk - d - 1);
+        x = &p.phi * &x + &p.gamma_a * u_a + &p.gamma_b * u_b;
+    }
+    tr
+}
+
+/// The running sums of the objective over a trace.
+pub fn sums(sc: &Scenario, tr: &Trace) -> Sums {
+    let o = &sc.objective;
+    let mut s = Sums::default();
+    let band_ref = |k: usize| o.band * tr.r[k].abs();
+    for k in 0..tr.y.len() {
+        let e = tr.e[k];
+        if s.tu_sample.is_none() && e.abs() < band_ref(k) {
+            s.tu_sample = Some(k);
+        }
+        if k < o.window_start {
+            continue;
+        }
+        s.count += 1;
+        s.abs_e += e.abs();
+        s.e2 += e * e;
+        s.k_abs_e += k as f64 * e.abs();
+        s.u2 += tr.u[k] * tr.u[k];
+        s.penalty += match o.penalty {
+            // y[-1] = 0 = y[0] (x[0] = 0, strictly proper plant), so k = 0 adds nothing.
+            Penalty::FallingOutput => {
+                let y_prev = if k == 0 { 0.0 } else { tr.y[k - 1] };
+                if tr.y[k] < y_prev { y_prev - tr.y[k] } else { 0.0 }
+            }
+            Penalty::NegativeError => {
+                if e < 0.0 {
+                    -e
+                } else {
+                    0.0
+                }
+            }
+        };
+    }
+    s
+}
+
+/// Simulates and scores one individual. Non-finite gains or a run that overflows cost +inf.
+pub fn evaluate(sc: &Scenario, g: Gains) -> Evaluation {
+    let trace = simulate(sc, g);
+    let sums = sums(sc, &trace);
+    let ts = sc.ts();
+    let mut cost = objective::finish(&sc.objective, &sums, ts, sc.horizon);
+    if !g.is_finite() {
+        cost = f64::INFINITY;
+    }
+    let terms = (sc.objective.kind == ObjectiveKind::Paper)
+        .then(|| objective::paper_terms(&sc.objective, &sums, ts, sc.horizon));
+    Evaluation {
+        trace,
+        sums,
+        cost,
+        terms,
+    }
+}
+
+/// The cost alone.
+pub fn cost(sc: &Scenario, g: Gains) -> f64 {
+    evaluate(sc, g).cost
+}

@@ -1,0 +1,3 @@
+//! One test binary (ripgrep's layout): each module covers one part of ibl-gpu.
+
+mod suite;

@@ -1,0 +1,4 @@
+pub mod util;
+
+mod closed_loop;
+mod discretisation;

@@ -1,0 +1,31 @@
+//! Shared helpers for the test modules.
+#![allow(dead_code)]
+
+use ibl_gpu::controller::Controller;
+use ibl_gpu::discretise::DelayMode;
+use ibl_gpu::model::Plant;
+use ibl_gpu::objective::Objective;
+use ibl_gpu::scenario::{Scenario, Setpoint};
+
+/// The paper's problem: its plant, Ts = 0.1, P = 100, unit step, J with the paper's weights.
+pub fn paper_scenario() -> Scenario {
+    scenario_with(DelayMode::Exact, Controller::default(), 0.1, 100)
+}
+
+pub fn scenario_with(mode: DelayMode, controller: Controller, ts: f64, horizon: usize) -> Scenario {
+    Scenario::new(
+        &Plant::paper(),
+        ts,
+        mode,
+        horizon,
+        controller,
+        Setpoint::Step { amplitude: 1.0 },
+        Objective::default(),
+    )
+    .unwrap()
+}
+
+/// |a - b| / max(|b|, floor)
+pub fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1e-12)
+}
