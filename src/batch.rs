@@ -85,10 +85,16 @@ impl Problem {
             return Err(Error::invalid("problem", "needs at least one scenario"));
         }
         if weights.len() != scenarios.len() {
-            return Err(Error::invalid("scenario weights", "need one weight per scenario"));
+            return Err(Error::invalid(
+                "scenario weights",
+                "need one weight per scenario",
+            ));
         }
         if weights.iter().any(|w| !w.is_finite() || *w < 0.0) {
-            return Err(Error::invalid("scenario weights", "must be finite and >= 0"));
+            return Err(Error::invalid(
+                "scenario weights",
+                "must be finite and >= 0",
+            ));
         }
         Ok(Problem {
             scenarios,
@@ -134,7 +140,11 @@ pub fn reduce(r: Reduction, weights: &[f64], costs: impl Iterator<Item = f64>) -
             Reduction::WeightedSum => acc + w * c,
         };
     }
-    let v = if r == Reduction::Mean { acc / n as f64 } else { acc };
+    let v = if r == Reduction::Mean {
+        acc / n as f64
+    } else {
+        acc
+    };
     if v.is_nan() { f64::INFINITY } else { v }
 }
 
@@ -191,7 +201,10 @@ impl BatchEvaluator for CpuEvaluator {
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
         let n = pop.len();
         if out.len() != n {
-            return Err(Error::invalid("output", "length differs from the population"));
+            return Err(Error::invalid(
+                "output",
+                "length differs from the population",
+            ));
         }
         if n <= CHUNK {
             let mut scratch = Scratch::default();
@@ -203,7 +216,13 @@ impl BatchEvaluator for CpuEvaluator {
             .enumerate()
             .for_each_init(Scratch::default, |scratch, (c, o)| {
                 let r = c * CHUNK..c * CHUNK + o.len();
-                this.chunk(&pop.kp[r.clone()], &pop.kd[r.clone()], &pop.ki[r], o, scratch);
+                this.chunk(
+                    &pop.kp[r.clone()],
+                    &pop.kd[r.clone()],
+                    &pop.ki[r],
+                    o,
+                    scratch,
+                );
             });
         Ok(())
     }
@@ -211,10 +230,7 @@ impl BatchEvaluator for CpuEvaluator {
 
 /// f64 reference costs for a list of gains (the truth; used to re-score and in tests).
 pub fn costs_f64(problem: &Problem, gains: &[Gains]) -> Vec<f64> {
-    gains
-        .par_iter()
-        .map(|&g| cost_f64(problem, g))
-        .collect()
+    gains.par_iter().map(|&g| cost_f64(problem, g)).collect()
 }
 
 /// The reduced f64 cost of one individual.

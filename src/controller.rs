@@ -30,15 +30,26 @@ impl Gains {
         finite("kp", kp)?;
         non_negative("Td", td)?;
         if ti.is_nan() || ti <= 0.0 {
-            return Err(Error::invalid("Ti", format!("{ti} must be > 0 (inf for no integral)")));
+            return Err(Error::invalid(
+                "Ti",
+                format!("{ti} must be > 0 (inf for no integral)"),
+            ));
         }
         Ok(Gains::new(kp, kp * td, kp / ti))
     }
 
     /// (Ti, Td) of the ideal form; Ti is infinite without integral action.
     pub fn ideal(&self) -> (f64, f64) {
-        let ti = if self.ki == 0.0 { f64::INFINITY } else { self.kp / self.ki };
-        let td = if self.kp == 0.0 { f64::NAN } else { self.kd / self.kp };
+        let ti = if self.ki == 0.0 {
+            f64::INFINITY
+        } else {
+            self.kp / self.ki
+        };
+        let td = if self.kp == 0.0 {
+            f64::NAN
+        } else {
+            self.kd / self.kp
+        };
         (ti, td)
     }
 

@@ -75,7 +75,10 @@ pub fn zoh_pair(a: &DMatrix<f64>, b: &DVector<f64>, t: f64) -> (DMatrix<f64>, DV
     m.view_mut((0, 0), (n, n)).copy_from(&(a * t));
     m.view_mut((0, n), (n, 1)).copy_from(&(b * t));
     let e = m.exp();
-    (e.view((0, 0), (n, n)).into_owned(), e.view((0, n), (n, 1)).column(0).into_owned())
+    (
+        e.view((0, 0), (n, n)).into_owned(),
+        e.view((0, n), (n, 1)).column(0).into_owned(),
+    )
 }
 
 /// Ordinary ZOH c2d of a delay-free plant: (Phi, Gamma).
@@ -92,11 +95,17 @@ pub fn discretise(ss: &StateSpace, ts: f64, mode: DelayMode) -> Result<Discrete>
         _ => ss.delay,
     };
     let (d, tau) = split_delay(delay, ts);
-    let tau = if mode == DelayMode::Truncate { 0.0 } else { tau };
+    let tau = if mode == DelayMode::Truncate {
+        0.0
+    } else {
+        tau
+    };
     if d > MAX_DELAY_SAMPLES {
         return Err(Error::invalid(
             "delay",
-            format!("{delay} s is {d} samples at Ts = {ts}; at most {MAX_DELAY_SAMPLES} are supported"),
+            format!(
+                "{delay} s is {d} samples at Ts = {ts}; at most {MAX_DELAY_SAMPLES} are supported"
+            ),
         ));
     }
     let (phi, _) = zoh_pair(&ss.a, &ss.b, ts);
@@ -107,8 +116,16 @@ pub fn discretise(ss: &StateSpace, ts: f64, mode: DelayMode) -> Result<Discrete>
     } else {
         DVector::zeros(ss.a.nrows())
     };
-    if phi.iter().chain(gamma_a.iter()).chain(gamma_b.iter()).any(|v| !v.is_finite()) {
-        return Err(Error::invalid("plant", format!("its discretisation at Ts = {ts} overflows")));
+    if phi
+        .iter()
+        .chain(gamma_a.iter())
+        .chain(gamma_b.iter())
+        .any(|v| !v.is_finite())
+    {
+        return Err(Error::invalid(
+            "plant",
+            format!("its discretisation at Ts = {ts} overflows"),
+        ));
     }
     Ok(Discrete {
         phi,

@@ -41,7 +41,10 @@ pub fn finite(name: &str, value: f64) -> Result<f64> {
     if value.is_finite() {
         Ok(value)
     } else {
-        Err(Error::invalid(name, format!("{value} is not a finite number")))
+        Err(Error::invalid(
+            name,
+            format!("{value} is not a finite number"),
+        ))
     }
 }
 

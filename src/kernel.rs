@@ -60,13 +60,21 @@ fn dispatch(sc: &ScenarioParams, refs: &[f32], kp: V, kd: V, ki: V, ring: &mut [
     macro_rules! by_cost {
         ($n:literal, $aw:expr) => {
             match sc.cost_kind {
-                layout::COST_PAPER => group::<$n, { layout::COST_PAPER }, $aw>(sc, refs, kp, kd, ki, ring),
+                layout::COST_PAPER => {
+                    group::<$n, { layout::COST_PAPER }, $aw>(sc, refs, kp, kd, ki, ring)
+                }
                 layout::COST_PAPER_NEG_ERROR => {
                     group::<$n, { layout::COST_PAPER_NEG_ERROR }, $aw>(sc, refs, kp, kd, ki, ring)
                 }
-                layout::COST_IAE => group::<$n, { layout::COST_IAE }, $aw>(sc, refs, kp, kd, ki, ring),
-                layout::COST_ISE => group::<$n, { layout::COST_ISE }, $aw>(sc, refs, kp, kd, ki, ring),
-                layout::COST_ITAE => group::<$n, { layout::COST_ITAE }, $aw>(sc, refs, kp, kd, ki, ring),
+                layout::COST_IAE => {
+                    group::<$n, { layout::COST_IAE }, $aw>(sc, refs, kp, kd, ki, ring)
+                }
+                layout::COST_ISE => {
+                    group::<$n, { layout::COST_ISE }, $aw>(sc, refs, kp, kd, ki, ring)
+                }
+                layout::COST_ITAE => {
+                    group::<$n, { layout::COST_ITAE }, $aw>(sc, refs, kp, kd, ki, ring)
+                }
                 _ => group::<$n, { layout::COST_TRACKING }, $aw>(sc, refs, kp, kd, ki, ring),
             }
         };
@@ -220,5 +228,9 @@ fn group<const N: usize, const COST: u32, const AW: u32>(
     };
     let big = V::splat(f32::MAX);
     let finite_gains = kp.abs().le(big).and(kd.abs().le(big)).and(ki.abs().le(big));
-    V::select(V::splat(NON_FINITE_COST), cost, cost.le(big).and(finite_gains))
+    V::select(
+        V::splat(NON_FINITE_COST),
+        cost,
+        cost.le(big).and(finite_gains),
+    )
 }

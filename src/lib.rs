@@ -1,10 +1,11 @@
 //! ibl-gpu: identify, tune and check the PID controller of a prosthetic knee braked by a
-//! magneto-rheological damper, after the paper in `docs` (the intelligent bionic leg, IBL).
+//! magneto-rheological damper, after Xie et al., "The bionic design and system identification of intelligent bionic leg with magneto-rheological damper" (the intelligent bionic leg, IBL).
 //!
 //! The f64 reference simulator ([`sim64`]) is the truth; the f32 kernel ([`kernel`]) and the WGSL
 //! shader compute the same numbers for whole populations at once.
 
 pub mod batch;
+pub mod config;
 pub mod controller;
 pub mod discretise;
 pub mod error;
@@ -13,7 +14,13 @@ pub mod lanes;
 pub mod layout;
 pub mod model;
 pub mod objective;
+pub mod output;
+pub mod plot;
 pub mod scenario;
 pub mod sim64;
+pub mod stepinfo;
 
 pub use error::{Error, Result};
+
+/// Recorded in every JSON report.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -177,8 +177,12 @@ impl Plant {
                 vec![gain(kp)? * finite("Tz", tz)?, kp],
                 vec![pos("Tp1", tp1)?, 1.0],
             ),
-            Plant::P2D { kp, tp1, tp2, .. } => (vec![gain(kp)?], poly2(pos("Tp1", tp1)?, pos("Tp2", tp2)?)),
-            Plant::P2DZ { kp, tp1, tp2, tz, .. } => (
+            Plant::P2D { kp, tp1, tp2, .. } => {
+                (vec![gain(kp)?], poly2(pos("Tp1", tp1)?, pos("Tp2", tp2)?))
+            }
+            Plant::P2DZ {
+                kp, tp1, tp2, tz, ..
+            } => (
                 vec![gain(kp)? * finite("Tz", tz)?, kp],
                 poly2(pos("Tp1", tp1)?, pos("Tp2", tp2)?),
             ),
@@ -187,7 +191,9 @@ impl Plant {
                 let zeta = pos("Zeta", zeta)?;
                 (vec![gain(kp)?], vec![tw * tw, 2.0 * zeta * tw, 1.0])
             }
-            Plant::P3D { kp, tp1, tp2, tp3, .. } => {
+            Plant::P3D {
+                kp, tp1, tp2, tp3, ..
+            } => {
                 let d2 = poly2(pos("Tp1", tp1)?, pos("Tp2", tp2)?);
                 let t3 = pos("Tp3", tp3)?;
                 (
@@ -195,7 +201,9 @@ impl Plant {
                     vec![d2[0] * t3, d2[0] + d2[1] * t3, d2[1] + t3, 1.0],
                 )
             }
-            Plant::Tf { ref num, ref den, .. } => {
+            Plant::Tf {
+                ref num, ref den, ..
+            } => {
                 for (i, &c) in num.iter().chain(den.iter()).enumerate() {
                     finite(&format!("tf coefficient {i}"), c)?;
                 }
@@ -234,7 +242,10 @@ impl TransferFunction {
         let den: Vec<f64> = den.iter().copied().skip_while(|&c| c == 0.0).collect();
         let num: Vec<f64> = num.iter().copied().skip_while(|&c| c == 0.0).collect();
         if den.len() < 2 {
-            return Err(Error::invalid("transfer function", "the denominator must have degree >= 1"));
+            return Err(Error::invalid(
+                "transfer function",
+                "the denominator must have degree >= 1",
+            ));
         }
         if num.is_empty() {
             return Err(Error::invalid("transfer function", "the numerator is zero"));

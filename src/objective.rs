@@ -101,13 +101,19 @@ impl Objective {
         }
         finite("band", self.band)?;
         if !(self.band > 0.0 && self.band < 1.0) {
-            return Err(Error::invalid("band", format!("{} must lie in (0, 1)", self.band)));
+            return Err(Error::invalid(
+                "band",
+                format!("{} must lie in (0, 1)", self.band),
+            ));
         }
         non_negative("torque weight", self.torque_weight)?;
         if self.window_start >= horizon {
             return Err(Error::invalid(
                 "cost window",
-                format!("starts at sample {} but the horizon has {horizon}", self.window_start),
+                format!(
+                    "starts at sample {} but the horizon has {horizon}",
+                    self.window_start
+                ),
             ));
         }
         Ok(())
@@ -178,5 +184,9 @@ pub fn finish(obj: &Objective, s: &Sums, ts: f64, horizon: usize) -> f64 {
             (s.e2 / n).sqrt() + obj.torque_weight * (s.u2 / n).sqrt()
         }
     };
-    if cost.is_finite() { cost } else { f64::INFINITY }
+    if cost.is_finite() {
+        cost
+    } else {
+        f64::INFINITY
+    }
 }

@@ -89,7 +89,10 @@ impl Scenario {
                     return Err(Error::invalid("reference", "has no samples"));
                 }
                 if let Some(i) = s.iter().position(|v| !v.is_finite()) {
-                    return Err(Error::invalid("reference", format!("sample {i} is not finite")));
+                    return Err(Error::invalid(
+                        "reference",
+                        format!("sample {i} is not finite"),
+                    ));
                 }
             }
         }
@@ -168,7 +171,12 @@ impl Scenario {
         sp.kb_ts = (c.back_calc_gain * ts) as f32;
         let w = o.weights;
         let scale = if o.integral { ts } else { 1.0 };
-        sp.w = [(scale * w.w1) as f32, (scale * w.w2) as f32, w.w3 as f32, (scale * w.w4) as f32];
+        sp.w = [
+            (scale * w.w1) as f32,
+            (scale * w.w2) as f32,
+            w.w3 as f32,
+            (scale * w.w4) as f32,
+        ];
         sp.band = o.band as f32;
         sp.tu_offset = if o.tu_one_based { 1.0 } else { 0.0 };
         sp.torque_weight = o.torque_weight as f32;

@@ -110,7 +110,11 @@ pub fn sums(sc: &Scenario, tr: &Trace) -> Sums {
             // y[-1] = 0 = y[0] (x[0] = 0, strictly proper plant), so k = 0 adds nothing.
             Penalty::FallingOutput => {
                 let y_prev = if k == 0 { 0.0 } else { tr.y[k - 1] };
-                if tr.y[k] < y_prev { y_prev - tr.y[k] } else { 0.0 }
+                if tr.y[k] < y_prev {
+                    y_prev - tr.y[k]
+                } else {
+                    0.0
+                }
             }
             Penalty::NegativeError => {
                 if e < 0.0 {

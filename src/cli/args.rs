@@ -1,0 +1,122 @@
+//! Flags shared by every command that simulates, with the paper's values as defaults. The same
+//! names work in every subcommand; `--config FILE` supplies them from TOML, flags override it.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+
+use ibl_gpu::config::{Settings, load_plant};
+use ibl_gpu::controller::{AntiWindup, DerivativeOn, LoopOrder};
+use ibl_gpu::discretise::DelayMode;
+use ibl_gpu::objective::{ObjectiveKind, Penalty};
+
+#[derive(Debug, Clone, Default, Args)]
+pub struct SimArgs {
+    /// Problem file (TOML; .json also read): [plant], [simulation], [controller], [objective], ...
+    #[arg(long, value_name = "FILE", help_heading = "Problem")]
+    pub config: Option<PathBuf>,
+    /// Plant file (JSON or TOML): a model such as {"type": "P2D", "Kp": .., "Tp1": .., "Tp2": .., "Td": ..}
+    /// or `identify --out` output. Default: the paper's model 21.635 e^{-0.15 s}/(7.733 s^2 + 7.23 s + 1).
+    #[arg(long, value_name = "FILE", help_heading = "Problem")]
+    pub plant: Option<PathBuf>,
+    /// Sample time in s [default: 0.1]
+    #[arg(long, help_heading = "Problem")]
+    pub ts: Option<f64>,
+    /// Samples per run [default: 100]
+    #[arg(long, help_heading = "Problem")]
+    pub horizon: Option<usize>,
+    /// How the delay is sampled [default: exact]
+    #[arg(long, value_enum, help_heading = "Problem")]
+    pub delay_mode: Option<DelayMode>,
+    /// Loop order [default: textbook]
+    #[arg(long = "loop", value_enum, help_heading = "Problem")]
+    pub loop_order: Option<LoopOrder>,
+    /// Lower torque limit [default: -10]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Problem")]
+    pub u_min: Option<f64>,
+    /// Upper torque limit [default: 10]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Problem")]
+    pub u_max: Option<f64>,
+    /// Reference step amplitude [default: 1]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Problem")]
+    pub step: Option<f64>,
+    /// What the derivative acts on [default: error]
+    #[arg(long, value_enum, help_heading = "Controller")]
+    pub derivative: Option<DerivativeOn>,
+    /// Derivative filter time constant Tf in s, kd s/(Tf s + 1); 0 = none [default: 0]
+    #[arg(long, help_heading = "Controller")]
+    pub filter_tf: Option<f64>,
+    /// Integrator anti-windup [default: none]
+    #[arg(long, value_enum, help_heading = "Controller")]
+    pub anti_windup: Option<AntiWindup>,
+    /// Back-calculation gain Kb in 1/s [default: 1]
+    #[arg(long, help_heading = "Controller")]
+    pub back_calc_gain: Option<f64>,
+    /// Cost [default: paper]
+    #[arg(long, value_enum, help_heading = "Objective")]
+    pub objective: Option<ObjectiveKind>,
+    /// Weight of sum |e| [default: 0.999]
+    #[arg(long, help_heading = "Objective")]
+    pub w1: Option<f64>,
+    /// Weight of sum u^2 [default: 0.001]
+    #[arg(long, help_heading = "Objective")]
+    pub w2: Option<f64>,
+    /// Weight of the rise time t_u [default: 2]
+    #[arg(long, help_heading = "Objective")]
+    pub w3: Option<f64>,
+    /// Weight of the overshoot penalty [default: 100]
+    #[arg(long, help_heading = "Objective")]
+    pub w4: Option<f64>,
+    /// What the w4 penalty sees [default: falling-output]
+    #[arg(long, value_enum, help_heading = "Objective")]
+    pub penalty: Option<Penalty>,
+    /// Multiply J's sums by Ts (eq. 7 read as an integral)
+    #[arg(long, help_heading = "Objective")]
+    pub integral: bool,
+    /// Count t_u from k = 1 (MATLAB indexing)
+    #[arg(long, help_heading = "Objective")]
+    pub tu_one_based: bool,
+}
+
+impl SimArgs {
+    /// Defaults, then the config file, then the flags.
+    pub fn settings(&self) -> Result<Settings> {
+        let mut s = match &self.config {
+            Some(p) => Settings::load(p)?,
+            None => Settings::default(),
+        };
+        if let Some(p) = &self.plant {
+            s.plant = load_plant(p)?;
+        }
+        let sim = &mut s.simulation;
+        set(&mut sim.ts, self.ts);
+        set(&mut sim.horizon, self.horizon);
+        set(&mut sim.delay_mode, self.delay_mode);
+        set(&mut sim.step, self.step);
+        let c = &mut s.controller;
+        set(&mut c.loop_order, self.loop_order);
+        set(&mut c.u_min, self.u_min);
+        set(&mut c.u_max, self.u_max);
+        set(&mut c.derivative_on, self.derivative);
+        set(&mut c.filter_tf, self.filter_tf);
+        set(&mut c.anti_windup, self.anti_windup);
+        set(&mut c.back_calc_gain, self.back_calc_gain);
+        let o = &mut s.objective;
+        set(&mut o.kind, self.objective);
+        set(&mut o.weights.w1, self.w1);
+        set(&mut o.weights.w2, self.w2);
+        set(&mut o.weights.w3, self.w3);
+        set(&mut o.weights.w4, self.w4);
+        set(&mut o.penalty, self.penalty);
+        o.integral |= self.integral;
+        o.tu_one_based |= self.tu_one_based;
+        Ok(s)
+    }
+}
+
+fn set<T>(slot: &mut T, flag: Option<T>) {
+    if let Some(v) = flag {
+        *slot = v;
+    }
+}
