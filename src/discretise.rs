@@ -42,6 +42,8 @@ pub struct Discrete {
     pub gamma_a: DVector<f64>,
     pub gamma_b: DVector<f64>,
     pub c: DVector<f64>,
+    /// The continuous A, so that the output rate C A x is known at the samples.
+    pub a_continuous: DMatrix<f64>,
     /// Whole samples of delay.
     pub d: usize,
     /// Fractional delay in seconds, 0 <= tau < ts.
@@ -132,6 +134,7 @@ pub fn discretise(ss: &StateSpace, ts: f64, mode: DelayMode) -> Result<Discrete>
         gamma_a,
         gamma_b,
         c: ss.c.clone(),
+        a_continuous: ss.a.clone(),
         d,
         tau,
         ts,

@@ -8,6 +8,9 @@ use bytemuck::{Pod, Zeroable};
 
 pub const FLAG_LIU: u32 = 1;
 
+pub const ACTUATOR_IDEAL: u32 = 0;
+pub const ACTUATOR_MR_DAMPER: u32 = 1;
+
 pub const AW_NONE: u32 = 0;
 pub const AW_CLAMPING: u32 = 1;
 pub const AW_BACK_CALCULATION: u32 = 2;
@@ -19,7 +22,7 @@ pub const COST_ISE: u32 = 3;
 pub const COST_ITAE: u32 = 4;
 pub const COST_TRACKING: u32 = 5;
 
-/// One scenario as the kernels see it (all f32, discretised on the host in f64).
+/// One scenario as the kernels see it (all f32, discretised on the host in f64). 256 bytes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
 pub struct ScenarioParams {
@@ -30,6 +33,8 @@ pub struct ScenarioParams {
     pub c: [f32; 4],
     /// Paper weights (w1, w2, w3, w4), w1, w2, w4 already multiplied by Ts for the integral reading.
     pub w: [f32; 4],
+    /// Row vector giving the output's time derivative from the state (C A), for the damper.
+    pub cv: [f32; 4],
     pub order: u32,
     /// Whole samples of delay d.
     pub delay: u32,
@@ -42,6 +47,12 @@ pub struct ScenarioParams {
     pub ref_offset: u32,
     /// 0: a step of `ref_amplitude`; else the number of reference samples.
     pub ref_len: u32,
+    /// Start of the feedforward torque samples in the reference buffer.
+    pub ff_offset: u32,
+    /// 0: no feedforward; else the number of feedforward samples (held past the end).
+    pub ff_len: u32,
+    /// ACTUATOR_IDEAL or ACTUATOR_MR_DAMPER.
+    pub actuator: u32,
     pub ts: f32,
     pub u_min: f32,
     pub u_max: f32,
@@ -59,7 +70,11 @@ pub struct ScenarioParams {
     pub torque_weight: f32,
     /// Weight of this scenario in a weighted-sum reduction.
     pub weight: f32,
-    pub _pad: [u32; 3],
+    /// MR damper: largest braking torque.
+    pub damper_max: f32,
+    /// MR damper: off-state viscous coefficient (torque per unit output rate).
+    pub damper_off: f32,
+    pub _pad: [u32; 2],
 }
 
 impl ScenarioParams {

@@ -44,6 +44,9 @@ pub struct Scenario {
     pub controller: Controller,
     pub setpoint: Setpoint,
     pub objective: Objective,
+    /// Torque added to the PID output at each sample (two-degree-of-freedom control), held at its
+    /// last value past its end. Empty: none.
+    pub feedforward: Vec<f64>,
 }
 
 impl Scenario {
@@ -102,19 +105,41 @@ impl Scenario {
             controller,
             setpoint,
             objective,
+            feedforward: Vec::new(),
         })
+    }
+
+    /// Adds a feedforward torque sequence.
+    pub fn with_feedforward(mut self, ff: Vec<f64>) -> Result<Self> {
+        if let Some(i) = ff.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid("feedforward", format!("sample {i} is not finite")));
+        }
+        self.feedforward = ff;
+        Ok(self)
+    }
+
+    /// Feedforward torque at sample k.
+    pub fn feedforward_at(&self, k: usize) -> f64 {
+        if self.feedforward.is_empty() {
+            0.0
+        } else {
+            self.feedforward[k.min(self.feedforward.len() - 1)]
+        }
     }
 
     pub fn ts(&self) -> f64 {
         self.plant.ts
     }
 
-    /// Reference samples the kernels read (empty for a step).
+    /// Samples the kernels read from the shared buffer: the reference (empty for a step), then
+    /// the feedforward. `params` gives their offsets.
     pub fn reference_samples_f32(&self) -> Vec<f32> {
-        match &self.setpoint {
+        let mut out: Vec<f32> = match &self.setpoint {
             Setpoint::Step { .. } => Vec::new(),
             Setpoint::Samples(s) => s.iter().map(|&v| v as f32).collect(),
-        }
+        };
+        out.extend(self.feedforward.iter().map(|&v| v as f32));
+        out
     }
 
     /// The f32 description the CPU kernel and the shader read. `ref_offset` is where this
@@ -161,6 +186,13 @@ impl Scenario {
             Setpoint::Step { .. } => 0,
             Setpoint::Samples(s) => s.len() as u32,
         };
+        sp.ff_offset = ref_offset + sp.ref_len;
+        sp.ff_len = self.feedforward.len() as u32;
+        sp.actuator = layout::ACTUATOR_IDEAL;
+        let cv = p.c.transpose() * &p.a_continuous;
+        for i in 0..n {
+            sp.cv[i] = cv[i] as f32;
+        }
         sp.ts = ts as f32;
         sp.u_min = c.u_min as f32;
         sp.u_max = c.u_max as f32;

@@ -59,7 +59,7 @@ pub fn simulate(sc: &Scenario, g: Gains) -> Trace {
         deriv = (c.filter_tf * deriv + g.kd * (s - s_prev)) / (c.filter_tf + ts);
         s_prev = s;
         let integ_new = integ + g.ki * e * ts;
-        let v = g.kp * e + deriv + integ_new;
+        let v = g.kp * e + deriv + integ_new + sc.feedforward_at(k);
         let u_c = v.clamp(c.u_min, c.u_max);
         integ = match c.anti_windup {
             AntiWindup::None => integ_new,
