@@ -57,48 +57,33 @@ pub fn evaluate(
 
 #[inline(always)]
 fn dispatch(sc: &ScenarioParams, refs: &[f32], kp: V, kd: V, ki: V, ring: &mut [V]) -> V {
+    // Order and cost are compile-time so the common case carries no dead arithmetic; the loop
+    // order and anti-windup mode are loop-invariant branches.
     macro_rules! by_cost {
-        ($n:literal, $aw:expr) => {
-            match sc.cost_kind {
-                layout::COST_PAPER => {
-                    group::<$n, { layout::COST_PAPER }, $aw>(sc, refs, kp, kd, ki, ring)
-                }
-                layout::COST_PAPER_NEG_ERROR => {
-                    group::<$n, { layout::COST_PAPER_NEG_ERROR }, $aw>(sc, refs, kp, kd, ki, ring)
-                }
-                layout::COST_IAE => {
-                    group::<$n, { layout::COST_IAE }, $aw>(sc, refs, kp, kd, ki, ring)
-                }
-                layout::COST_ISE => {
-                    group::<$n, { layout::COST_ISE }, $aw>(sc, refs, kp, kd, ki, ring)
-                }
-                layout::COST_ITAE => {
-                    group::<$n, { layout::COST_ITAE }, $aw>(sc, refs, kp, kd, ki, ring)
-                }
-                _ => group::<$n, { layout::COST_TRACKING }, $aw>(sc, refs, kp, kd, ki, ring),
-            }
-        };
-    }
-    macro_rules! by_aw {
         ($n:literal) => {
-            match sc.anti_windup {
-                layout::AW_NONE => by_cost!($n, { layout::AW_NONE }),
-                layout::AW_CLAMPING => by_cost!($n, { layout::AW_CLAMPING }),
-                _ => by_cost!($n, { layout::AW_BACK_CALCULATION }),
+            match sc.cost_kind {
+                layout::COST_PAPER => group::<$n, { layout::COST_PAPER }>(sc, refs, kp, kd, ki, ring),
+                layout::COST_PAPER_NEG_ERROR => {
+                    group::<$n, { layout::COST_PAPER_NEG_ERROR }>(sc, refs, kp, kd, ki, ring)
+                }
+                layout::COST_IAE => group::<$n, { layout::COST_IAE }>(sc, refs, kp, kd, ki, ring),
+                layout::COST_ISE => group::<$n, { layout::COST_ISE }>(sc, refs, kp, kd, ki, ring),
+                layout::COST_ITAE => group::<$n, { layout::COST_ITAE }>(sc, refs, kp, kd, ki, ring),
+                _ => group::<$n, { layout::COST_TRACKING }>(sc, refs, kp, kd, ki, ring),
             }
         };
     }
     match sc.order {
-        1 => by_aw!(1),
-        2 => by_aw!(2),
-        3 => by_aw!(3),
-        _ => by_aw!(4),
+        1 => by_cost!(1),
+        2 => by_cost!(2),
+        3 => by_cost!(3),
+        _ => by_cost!(4),
     }
 }
 
 /// One group over the whole horizon. Mirrors `evaluate_one` in the shader.
 #[inline(always)]
-fn group<const N: usize, const COST: u32, const AW: u32>(
+fn group<const N: usize, const COST: u32>(
     sc: &ScenarioParams,
     refs: &[f32],
     kp: V,
@@ -160,7 +145,7 @@ fn group<const N: usize, const COST: u32, const AW: u32>(
         };
         let v = kp * e + deriv + integ_new + V::splat(u_ff);
         let u_c = v.max(u_min).min(u_max);
-        integ = match AW {
+        integ = match sc.anti_windup {
             layout::AW_NONE => integ_new,
             layout::AW_CLAMPING => {
                 let winding = v.gt(u_max).and(e.gt(zero)).or(v.lt(u_min).and(e.lt(zero)));
@@ -384,7 +369,12 @@ fn metrics_group<const N: usize>(
         deriv = d_alpha * deriv + kdg * (s - s_prev);
         s_prev = s;
         let integ_new = integ + kits * e;
-        let v = kp * e + deriv + integ_new;
+        let u_ff = if sc.ff_len == 0 {
+            0.0
+        } else {
+            refs[sc.ff_offset as usize + k.min(sc.ff_len as usize - 1)]
+        };
+        let v = kp * e + deriv + integ_new + V::splat(u_ff);
         let u_c = v.max(u_min).min(u_max);
         integ = match sc.anti_windup {
             layout::AW_NONE => integ_new,

@@ -7,8 +7,12 @@
 pub mod batch;
 pub mod config;
 pub mod controller;
+pub mod device;
 pub mod discretise;
 pub mod error;
+pub mod gait;
+pub mod gpu;
+pub mod identify;
 pub mod kernel;
 pub mod lanes;
 pub mod layout;
@@ -19,6 +23,7 @@ pub mod plot;
 pub mod scenario;
 pub mod sim64;
 pub mod stepinfo;
+pub mod track;
 
 pub use error::{Error, Result};
 

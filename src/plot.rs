@@ -193,3 +193,179 @@ where
     root.present().map_err(plot_err)?;
     Ok(())
 }
+
+/// A scalar field on a regular grid for [`heatmap`].
+#[derive(Debug, Clone, Default)]
+pub struct Heatmap {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    /// Cell centres along x and y, ascending.
+    pub xs: Vec<f64>,
+    pub ys: Vec<f64>,
+    /// `values[iy * xs.len() + ix]`; non-finite cells are drawn grey.
+    pub values: Vec<f64>,
+    /// A point to mark (e.g. the minimum).
+    pub marker: Option<(f64, f64)>,
+    /// Colour by log10 of the value (costs spanning decades).
+    pub log: bool,
+    /// Values at or above this quantile of the finite ones share the top colour, so a few huge
+    /// costs (unstable loops) do not flatten the rest; 1 = the maximum.
+    pub clip_quantile: f64,
+}
+
+/// Viridis, sampled at 9 points (matplotlib's table).
+const VIRIDIS: [(u8, u8, u8); 9] = [
+    (68, 1, 84),
+    (71, 44, 122),
+    (59, 81, 139),
+    (44, 113, 142),
+    (33, 144, 141),
+    (39, 173, 129),
+    (92, 200, 99),
+    (170, 220, 50),
+    (253, 231, 37),
+];
+
+fn viridis(t: f64) -> RGBColor {
+    let t = if t.is_nan() { 0.0 } else { t.clamp(0.0, 1.0) };
+    let x = t * (VIRIDIS.len() - 1) as f64;
+    let i = (x.floor() as usize).min(VIRIDIS.len() - 2);
+    let f = x - i as f64;
+    let (a, b) = (VIRIDIS[i], VIRIDIS[i + 1]);
+    let mix = |p: u8, q: u8| (p as f64 + (q as f64 - p as f64) * f).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
+
+/// Cell edges around ascending centres.
+fn edges(c: &[f64]) -> Vec<f64> {
+    let n = c.len();
+    if n == 1 {
+        return vec![c[0] - 0.5, c[0] + 0.5];
+    }
+    let mut e = Vec::with_capacity(n + 1);
+    e.push(c[0] - 0.5 * (c[1] - c[0]));
+    for i in 0..n - 1 {
+        e.push(0.5 * (c[i] + c[i + 1]));
+    }
+    e.push(c[n - 1] + 0.5 * (c[n - 1] - c[n - 2]));
+    e
+}
+
+/// Draws `h` as a colour map with a colour bar into `path` (.svg or .png), atomically.
+pub fn heatmap(path: &Path, h: &Heatmap) -> Result<()> {
+    let (nx, ny) = (h.xs.len(), h.ys.len());
+    if nx == 0 || ny == 0 || h.values.len() != nx * ny {
+        return Err(Error::invalid(
+            "heatmap",
+            "needs values for every (x, y) cell",
+        ));
+    }
+    register_font();
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    let size = (900, 720);
+    with_temp_path(path, |tmp| match ext.as_str() {
+        "svg" => render_heatmap(SVGBackend::new(tmp, size).into_drawing_area(), h),
+        "png" => render_heatmap(BitMapBackend::new(tmp, size).into_drawing_area(), h),
+        _ => Err(Error::invalid(
+            "plot file",
+            format!("{}: the name must end in .svg or .png", path.display()),
+        )),
+    })
+}
+
+fn render_heatmap<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    h: &Heatmap,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let tr = |v: f64| if h.log { v.max(f64::MIN_POSITIVE).log10() } else { v };
+    let mut finite: Vec<f64> = h
+        .values
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .map(tr)
+        .collect();
+    finite.sort_by(f64::total_cmp);
+    let (lo, hi) = match (finite.first(), finite.last()) {
+        (Some(&lo), Some(_)) => {
+            let q = h.clip_quantile.clamp(0.0, 1.0);
+            let k = ((finite.len() - 1) as f64 * q).round() as usize;
+            let hi = finite[k];
+            (lo, if hi > lo { hi } else { lo + 1.0 })
+        }
+        _ => (0.0, 1.0),
+    };
+    let level = |v: f64| (tr(v) - lo) / (hi - lo);
+
+    root.fill(&WHITE).map_err(plot_err)?;
+    let (main, bar) = root.split_horizontally(780);
+    let (ex, ey) = (edges(&h.xs), edges(&h.ys));
+    let mut chart = ChartBuilder::on(&main)
+        .caption(&h.title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(64)
+        .build_cartesian_2d(ex[0]..ex[h.xs.len()], ey[0]..ey[h.ys.len()])
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc(&h.x_label)
+        .y_desc(&h.y_label)
+        .draw()
+        .map_err(plot_err)?;
+    let nx = h.xs.len();
+    chart
+        .draw_series((0..h.ys.len()).flat_map(|iy| {
+            let (ex, ey) = (&ex, &ey);
+            (0..nx).map(move |ix| {
+                let v = h.values[iy * nx + ix];
+                let c = if v.is_finite() {
+                    viridis(level(v))
+                } else {
+                    RGBColor(160, 160, 160)
+                };
+                Rectangle::new([(ex[ix], ey[iy]), (ex[ix + 1], ey[iy + 1])], c.filled())
+            })
+        }))
+        .map_err(plot_err)?;
+    if let Some((mx, my)) = h.marker {
+        chart
+            .draw_series(std::iter::once(Cross::new((mx, my), 8, RED.stroke_width(3))))
+            .map_err(plot_err)?;
+    }
+
+    let label = if h.log { "log10 value" } else { "value" };
+    let mut cb = ChartBuilder::on(&bar)
+        .margin_top(44)
+        .margin_bottom(52)
+        .margin_right(8)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..1.0, lo..hi)
+        .map_err(plot_err)?;
+    cb.configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .y_desc(label)
+        .draw()
+        .map_err(plot_err)?;
+    let steps = 128;
+    cb.draw_series((0..steps).map(|i| {
+        let a = lo + (hi - lo) * i as f64 / steps as f64;
+        let b = lo + (hi - lo) * (i + 1) as f64 / steps as f64;
+        Rectangle::new(
+            [(0.0, a), (1.0, b)],
+            viridis((i as f64 + 0.5) / steps as f64).filled(),
+        )
+    }))
+    .map_err(plot_err)?;
+    root.present().map_err(plot_err)?;
+    Ok(())
+}

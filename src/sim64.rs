@@ -1,10 +1,11 @@
 //! The f64 reference simulator: the physics truth the f32 kernel and the shader are held to.
 //! Written for reading, not speed.
 
-use nalgebra::DVector;
+use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 use crate::controller::{AntiWindup, Gains, LoopOrder};
+use crate::discretise::Discrete;
 use crate::objective::{self, ObjectiveKind, PaperTerms, Penalty, Sums};
 use crate::scenario::Scenario;
 
@@ -27,6 +28,31 @@ pub struct Evaluation {
     pub cost: f64,
     /// J's terms, when the objective is the paper's.
     pub terms: Option<PaperTerms>,
+}
+
+/// Open-loop response y[k] = C x[k] of a sampled plant to the input samples `u` (ZOH), starting
+/// at rest with `u_before` applied before sample 0 for ever.
+pub fn open_loop(p: &Discrete, u: &[f64], u_before: f64) -> Vec<f64> {
+    let n = p.order();
+    // At rest under a constant input: x = (I - Phi)^-1 (Gamma_a + Gamma_b) u_before.
+    let mut x = if u_before == 0.0 {
+        DVector::zeros(n)
+    } else {
+        let g = (&p.gamma_a + &p.gamma_b) * u_before;
+        (DMatrix::identity(n, n) - &p.phi)
+            .lu()
+            .solve(&g)
+            .unwrap_or_else(|| DVector::zeros(n))
+    };
+    let at = |j: isize| if j < 0 { u_before } else { u[j as usize] };
+    let mut y = Vec::with_capacity(u.len());
+    for k in 0..u.len() {
+        y.push(p.c.dot(&x));
+        let kk = k as isize;
+        let d = p.d as isize;
+        x = &p.phi * &x + &p.gamma_a * at(kk - d - 1) + &p.gamma_b * at(kk - d);
+    }
+    y
 }
 
 /// Steps the closed loop over the horizon (SPEC section 3).

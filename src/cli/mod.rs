@@ -3,7 +3,9 @@
 use clap::{Parser, Subcommand};
 
 pub mod args;
+mod identify;
 mod simulate;
+mod track;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -20,6 +22,10 @@ pub struct Cli {
 pub enum Command {
     /// Simulate the closed loop with given PID gains: J, its terms, step metrics, CSV, plot.
     Simulate(simulate::SimulateArgs),
+    /// Identify process models and ARX from a step-response record (the paper's section 3).
+    Identify(identify::IdentifyArgs),
+    /// Track the normal knee gait over several strides (the paper's section 5), optionally with feedforward.
+    Track(track::TrackArgs),
 }
 
 pub fn run() -> anyhow::Result<()> {
@@ -30,5 +36,7 @@ pub fn run() -> anyhow::Result<()> {
     };
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
+        Command::Identify(a) => identify::run(a),
+        Command::Track(a) => track::run(a),
     }
 }

@@ -19,19 +19,19 @@ use super::args::SimArgs;
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
     /// Proportional gain [default: the paper's 0.6733]
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub kp: Option<f64>,
     /// Derivative gain (parallel form) [default: the paper's 0.7145]
-    #[arg(long, conflicts_with = "td")]
+    #[arg(long, conflicts_with = "td", allow_hyphen_values = true)]
     pub kd: Option<f64>,
     /// Integral gain (parallel form) [default: the paper's 0.0952]
-    #[arg(long, conflicts_with = "ti")]
+    #[arg(long, conflicts_with = "ti", allow_hyphen_values = true)]
     pub ki: Option<f64>,
     /// Integral time of the ideal form kp (1 + 1/(Ti s) + Td s); `inf` for none
-    #[arg(long, requires = "kp")]
+    #[arg(long, requires = "kp", allow_hyphen_values = true)]
     pub ti: Option<f64>,
     /// Derivative time of the ideal form
-    #[arg(long, requires = "kp")]
+    #[arg(long, requires = "kp", allow_hyphen_values = true)]
     pub td: Option<f64>,
     #[command(flatten)]
     pub sim: SimArgs,

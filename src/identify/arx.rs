@@ -90,7 +90,14 @@ impl Arx {
 }
 
 /// Estimates the ARX model of `orders` from rows `first..` (at least the orders' first row).
-fn estimate(u: &[f64], y: &[f64], orders: ArxOrders, constant: bool, first: usize, ts: f64) -> Result<(Arx, f64)> {
+fn estimate(
+    u: &[f64],
+    y: &[f64],
+    orders: ArxOrders,
+    constant: bool,
+    first: usize,
+    ts: f64,
+) -> Result<(Arx, f64)> {
     let ArxOrders { na, nb, nk } = orders;
     if nb == 0 {
         return Err(Error::invalid("ARX orders", "nb must be >= 1"));
@@ -100,7 +107,11 @@ fn estimate(u: &[f64], y: &[f64], orders: ArxOrders, constant: bool, first: usiz
     if y.len() < first + p {
         return Err(Error::invalid(
             "ARX orders",
-            format!("[{na} {nb} {nk}] needs at least {} samples, the record has {}", first + p, y.len()),
+            format!(
+                "[{na} {nb} {nk}] needs at least {} samples, the record has {}",
+                first + p,
+                y.len()
+            ),
         ));
     }
     let rows = y.len() - first;
@@ -158,7 +169,12 @@ impl FromStr for ArxSearch {
     type Err = Error;
     /// "NA,NB,NK", each a number or a range "LO:HI", e.g. "2,2,1" or "1:4,1:4,0:10".
     fn from_str(s: &str) -> Result<Self> {
-        let bad = |why: String| Error::invalid("--arx", format!("'{s}': {why}; expected NA,NB,NK with each a number or LO:HI"));
+        let bad = |why: String| {
+            Error::invalid(
+                "--arx",
+                format!("'{s}': {why}; expected NA,NB,NK with each a number or LO:HI"),
+            )
+        };
         let parts: Vec<&str> = s.split(',').map(str::trim).collect();
         if parts.len() != 3 {
             return Err(bad(format!("{} field(s)", parts.len())));
@@ -168,8 +184,12 @@ impl FromStr for ArxSearch {
                 Some((a, b)) => (a.trim(), b.trim()),
                 None => (p, p),
             };
-            let lo: usize = lo.parse().map_err(|_| bad(format!("'{p}' is not a count")))?;
-            let hi: usize = hi.parse().map_err(|_| bad(format!("'{p}' is not a count")))?;
+            let lo: usize = lo
+                .parse()
+                .map_err(|_| bad(format!("'{p}' is not a count")))?;
+            let hi: usize = hi
+                .parse()
+                .map_err(|_| bad(format!("'{p}' is not a count")))?;
             if lo > hi {
                 return Err(bad(format!("{lo}:{hi} is empty")));
             }
@@ -184,7 +204,9 @@ impl FromStr for ArxSearch {
             return Err(bad("nb must be >= 1".into()));
         }
         if *search.na.end() > 20 || *search.nb.end() > 20 || *search.nk.end() > 1000 {
-            return Err(bad("orders above 20 (na, nb) or 1000 (nk) are not supported".into()));
+            return Err(bad(
+                "orders above 20 (na, nb) or 1000 (nk) are not supported".into(),
+            ));
         }
         Ok(search)
     }
@@ -201,7 +223,13 @@ pub struct ArxCandidate {
 
 /// Tries every order in `search` on the same rows and returns the model with the lowest AIC
 /// (N ln V + 2 np) and every candidate tried.
-pub fn search(u: &[f64], y: &[f64], search: &ArxSearch, constant: bool, ts: f64) -> Result<(Arx, Vec<ArxCandidate>)> {
+pub fn search(
+    u: &[f64],
+    y: &[f64],
+    search: &ArxSearch,
+    constant: bool,
+    ts: f64,
+) -> Result<(Arx, Vec<ArxCandidate>)> {
     let all: Vec<ArxOrders> = search
         .na
         .clone()

@@ -75,7 +75,12 @@ impl Record {
         if t.len() != u.len() || t.len() != y.len() {
             return Err(Error::invalid(
                 "record",
-                format!("t, u and y have lengths {}, {}, {}", t.len(), u.len(), y.len()),
+                format!(
+                    "t, u and y have lengths {}, {}, {}",
+                    t.len(),
+                    u.len(),
+                    y.len()
+                ),
             ));
         }
         for (name, v) in [("time", &t), ("input", &u), ("output", &y)] {
@@ -109,32 +114,43 @@ fn check_time(t: &[f64], at: impl Fn(usize) -> String) -> Result<f64> {
     if t.len() < MIN_SAMPLES {
         return Err(Error::invalid(
             "record",
-            format!("{} samples; identification needs at least {MIN_SAMPLES}", t.len()),
+            format!(
+                "{} samples; identification needs at least {MIN_SAMPLES}",
+                t.len()
+            ),
         ));
     }
     for i in 1..t.len() {
         if t[i] <= t[i - 1] {
             return Err(Error::invalid(
                 "time",
-                format!("{}: time {} does not increase (previous {})", at(i), t[i], t[i - 1]),
+                format!(
+                    "{}: time {} does not increase (previous {})",
+                    at(i),
+                    t[i],
+                    t[i - 1]
+                ),
             ));
         }
     }
-    let ts = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+    // The median interval is the reference, so that the message names the odd interval.
+    let mut dts: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    dts.sort_by(f64::total_cmp);
+    let median = dts[dts.len() / 2];
     for i in 1..t.len() {
         let dt = t[i] - t[i - 1];
-        if (dt - ts).abs() > UNIFORM_TOLERANCE * ts {
+        if (dt - median).abs() > UNIFORM_TOLERANCE * median {
             return Err(Error::invalid(
                 "time",
                 format!(
-                    "{}: interval {dt} differs from the mean {ts} by more than {} %; nonuniform sampling is not supported (resample the record first)",
+                    "{}: interval {dt} differs from the usual {median} by more than {} %; nonuniform sampling is not supported (resample the record first)",
                     at(i),
                     UNIFORM_TOLERANCE * 100.0
                 ),
             ));
         }
     }
-    Ok(ts)
+    Ok((t[t.len() - 1] - t[0]) / (t.len() - 1) as f64)
 }
 
 /// Reads a CSV file with a header line.
@@ -162,7 +178,9 @@ pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<R
         .map(str::to_string)
         .collect();
     if headers.is_empty() || headers.iter().all(String::is_empty) {
-        return Err(fail("empty file: expected a header line and data rows".into()));
+        return Err(fail(
+            "empty file: expected a header line and data rows".into(),
+        ));
     }
     let find = |wanted: &str| -> Result<usize> {
         headers
@@ -170,7 +188,10 @@ pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<R
             .position(|h| h == wanted)
             .or_else(|| headers.iter().position(|h| h.eq_ignore_ascii_case(wanted)))
             .ok_or_else(|| {
-                fail(format!("no column '{wanted}' (columns: {})", headers.join(", ")))
+                fail(format!(
+                    "no column '{wanted}' (columns: {})",
+                    headers.join(", ")
+                ))
             })
     };
     let by_position = |i: usize, role: &str| -> Result<usize> {
@@ -201,7 +222,9 @@ pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<R
         None => by_position(shift + 1, "output")?,
     };
     if let Some(tc) = time_col {
-        let index_like = INDEX_NAMES.iter().any(|n| headers[tc].eq_ignore_ascii_case(n));
+        let index_like = INDEX_NAMES
+            .iter()
+            .any(|n| headers[tc].eq_ignore_ascii_case(n));
         if index_like && opts.ts.is_none() {
             return Err(fail(format!(
                 "column '{}' holds sample indices: give the sample time with --ts",
@@ -210,7 +233,9 @@ pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<R
         }
     }
     if input_col == output_col || Some(input_col) == time_col || Some(output_col) == time_col {
-        return Err(fail("the time, input and output columns must be different".into()));
+        return Err(fail(
+            "the time, input and output columns must be different".into(),
+        ));
     }
 
     let mut t = Vec::new();
@@ -228,7 +253,10 @@ pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<R
         let cell = |col: usize| -> Result<f64> {
             let text = record.get(col).unwrap_or("");
             let v: f64 = text.parse().map_err(|_| {
-                fail(format!("line {line}, column '{}': '{text}' is not a number", headers[col]))
+                fail(format!(
+                    "line {line}, column '{}': '{text}' is not a number",
+                    headers[col]
+                ))
             })?;
             if !v.is_finite() {
                 return Err(fail(format!(
@@ -275,12 +303,19 @@ pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<R
 
 fn csv_reason(e: &csv::Error) -> String {
     match e.kind() {
-        csv::ErrorKind::UnequalLengths { pos, expected_len, len } => format!(
+        csv::ErrorKind::UnequalLengths {
+            pos,
+            expected_len,
+            len,
+        } => format!(
             "line {}: {len} field(s), expected {expected_len}",
             pos.as_ref().map_or(0, |p| p.line())
         ),
         csv::ErrorKind::Utf8 { pos, .. } => {
-            format!("line {}: not valid UTF-8", pos.as_ref().map_or(0, |p| p.line()))
+            format!(
+                "line {}: not valid UTF-8",
+                pos.as_ref().map_or(0, |p| p.line())
+            )
         }
         _ => e.to_string(),
     }
@@ -290,7 +325,7 @@ fn csv_reason(e: &csv::Error) -> String {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Offset {
-    /// Subtract the levels before the input step: the record then starts at rest at 0.
+    /// Subtract the levels before the input step: the record then starts at rest near 0.
     #[default]
     Initial,
     /// Subtract the means (the paper's "mean value of the data should be zero"); the fit then
@@ -318,6 +353,10 @@ pub struct Preprocess {
     pub detrend: bool,
     pub offset: Offset,
     pub lowpass: Option<Lowpass>,
+    /// With [`Offset::Initial`]: trust the removed rest level instead of estimating a residual
+    /// output level in the fit. The rest level from a few noisy samples before the step biases the
+    /// gain, so by default every fit estimates it.
+    pub fixed_level: bool,
 }
 
 /// A record ready for fitting.
@@ -330,7 +369,7 @@ pub struct Prepared {
     pub ts: f64,
     /// The input level before the first sample: the models start at rest at this level.
     pub u_init: f64,
-    /// Whether the fit estimates a constant output level (offset modes other than `initial`).
+    /// Whether the fit estimates a constant output level (all but `initial` with `fixed_level`).
     pub fit_level: bool,
     /// First sample whose input differs from the initial level (the step).
     pub step_index: usize,
@@ -362,9 +401,14 @@ pub fn prepare(rec: &Record, pp: &Preprocess) -> Result<Prepared> {
     let from = pp.from.unwrap_or(f64::NEG_INFINITY);
     let to = pp.to.unwrap_or(f64::INFINITY);
     if from.is_nan() || to.is_nan() || from > to {
-        return Err(Error::invalid("--from/--to", format!("window [{from}, {to}] is empty")));
+        return Err(Error::invalid(
+            "--from/--to",
+            format!("window [{from}, {to}] is empty"),
+        ));
     }
-    let keep: Vec<usize> = (0..rec.len()).filter(|&i| rec.t[i] >= from && rec.t[i] <= to).collect();
+    let keep: Vec<usize> = (0..rec.len())
+        .filter(|&i| rec.t[i] >= from && rec.t[i] <= to)
+        .collect();
     if keep.len() < MIN_SAMPLES {
         return Err(Error::invalid(
             "--from/--to",
@@ -380,7 +424,11 @@ pub fn prepare(rec: &Record, pp: &Preprocess) -> Result<Prepared> {
     let mut u: Vec<f64> = keep.iter().map(|&i| rec.u[i]).collect();
     let mut y: Vec<f64> = keep.iter().map(|&i| rec.y[i]).collect();
 
-    let (lo, hi) = u.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let (lo, hi) = u
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
     let range = hi - lo;
     if range <= 1e-12 * hi.abs().max(lo.abs()).max(f64::MIN_POSITIVE) {
         return Err(Error::invalid(
@@ -392,7 +440,10 @@ pub fn prepare(rec: &Record, pp: &Preprocess) -> Result<Prepared> {
         ));
     }
     // A tenth of the swing marks the step, so that measurement noise on the input does not.
-    let step_index = u.iter().position(|&v| (v - u[0]).abs() > 0.1 * range).unwrap_or(u.len());
+    let step_index = u
+        .iter()
+        .position(|&v| (v - u[0]).abs() > 0.1 * range)
+        .unwrap_or(u.len());
     let pre = step_index;
 
     if pp.detrend {
@@ -426,7 +477,10 @@ pub fn prepare(rec: &Record, pp: &Preprocess) -> Result<Prepared> {
         if !(lp.cutoff_hz > 0.0 && lp.cutoff_hz < nyquist) {
             return Err(Error::invalid(
                 "--lowpass",
-                format!("cut-off {} Hz must lie in (0, {nyquist}) Hz (the Nyquist frequency)", lp.cutoff_hz),
+                format!(
+                    "cut-off {} Hz must lie in (0, {nyquist}) Hz (the Nyquist frequency)",
+                    lp.cutoff_hz
+                ),
             ));
         }
         let f = Butterworth::new(lp.cutoff_hz, rec.ts, lp.order)?;
@@ -441,7 +495,7 @@ pub fn prepare(rec: &Record, pp: &Preprocess) -> Result<Prepared> {
         y,
         ts: rec.ts,
         u_init,
-        fit_level: pp.offset != Offset::Initial,
+        fit_level: !(pp.fixed_level && pp.offset == Offset::Initial),
         step_index,
         u_offset,
         y_offset,
@@ -479,12 +533,18 @@ impl Butterworth {
         positive("Ts", ts)?;
         let k = (std::f64::consts::PI * cutoff_hz * ts).tan();
         if !(k.is_finite() && k > 0.0) {
-            return Err(Error::invalid("low-pass cut-off", "must be below the Nyquist frequency"));
+            return Err(Error::invalid(
+                "low-pass cut-off",
+                "must be below the Nyquist frequency",
+            ));
         }
         match order {
             1 => {
                 let n = 1.0 / (1.0 + k);
-                Ok(Butterworth { b: vec![k * n, k * n], a: vec![1.0, (k - 1.0) * n] })
+                Ok(Butterworth {
+                    b: vec![k * n, k * n],
+                    a: vec![1.0, (k - 1.0) * n],
+                })
             }
             2 => {
                 let r2 = std::f64::consts::SQRT_2;
@@ -495,7 +555,10 @@ impl Butterworth {
                     a: vec![1.0, 2.0 * (k * k - 1.0) * n, (1.0 - r2 * k + k * k) * n],
                 })
             }
-            _ => Err(Error::invalid("low-pass order", format!("{order}; 1 or 2 are supported"))),
+            _ => Err(Error::invalid(
+                "low-pass order",
+                format!("{order}; 1 or 2 are supported"),
+            )),
         }
     }
 
@@ -505,7 +568,9 @@ impl Butterworth {
         let n = self.a.len() - 1;
         let x0 = x.first().copied().unwrap_or(0.0);
         // DC gain is 1: at steady state y = x = x0, and z_i = sum_{j>=i} (b_j - a_j) x0.
-        let mut z: Vec<f64> = (1..=n).map(|i| (i..=n).map(|j| self.b[j] - self.a[j]).sum::<f64>() * x0).collect();
+        let mut z: Vec<f64> = (1..=n)
+            .map(|i| (i..=n).map(|j| self.b[j] - self.a[j]).sum::<f64>() * x0)
+            .collect();
         let mut out = Vec::with_capacity(x.len());
         for &xi in x {
             let yi = self.b[0] * xi + z[0];
@@ -551,14 +616,16 @@ mod tests {
             // |H(e^{j w Ts})| at the cut-off is 1/sqrt(2) for every Butterworth order.
             let w = 2.0 * std::f64::consts::PI * 2.0 * 0.01;
             let h = |c: &[f64]| {
-                let (re, im) = c
-                    .iter()
-                    .enumerate()
-                    .fold((0.0, 0.0), |(r, i), (k, ck)| (r + ck * (w * k as f64).cos(), i - ck * (w * k as f64).sin()));
+                let (re, im) = c.iter().enumerate().fold((0.0, 0.0), |(r, i), (k, ck)| {
+                    (r + ck * (w * k as f64).cos(), i - ck * (w * k as f64).sin())
+                });
                 (re * re + im * im).sqrt()
             };
             let mag = h(&f.b) / h(&f.a);
-            assert!((mag - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-12, "order {order}: {mag}");
+            assert!(
+                (mag - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-12,
+                "order {order}: {mag}"
+            );
         }
     }
 
@@ -566,7 +633,9 @@ mod tests {
     fn filtfilt_has_no_phase_lag() {
         // A 0.5 Hz sine through a 5 Hz zero-phase filter keeps its zero crossings.
         let ts = 0.01;
-        let x: Vec<f64> = (0..1000).map(|k| (std::f64::consts::PI * k as f64 * ts).sin()).collect();
+        let x: Vec<f64> = (0..1000)
+            .map(|k| (std::f64::consts::PI * k as f64 * ts).sin())
+            .collect();
         let f = Butterworth::new(5.0, ts, 2).unwrap();
         let y = f.filtfilt(&x);
         for k in 200..800 {

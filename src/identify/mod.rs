@@ -18,7 +18,10 @@ use crate::error::{Error, Result};
 use crate::model::Plant;
 
 pub use arx::{Arx, ArxOrders, ArxSearch};
-pub use data::{LoadOptions, Lowpass, Offset, Prepared, Preprocess, Record, TimeUnit, load_csv, prepare, read_csv};
+pub use data::{
+    LoadOptions, Lowpass, Offset, Prepared, Preprocess, Record, TimeUnit, load_csv, prepare,
+    read_csv,
+};
 pub use process::{Search, Structure};
 pub use report::{Criterion, Stats};
 
@@ -38,7 +41,12 @@ impl FromStr for ModelChoice {
         } else {
             s.parse::<Structure>()
                 .map(ModelChoice::Process)
-                .map_err(|_| Error::invalid("--models", format!("'{s}'; expected P1D, P2D, P2DU, P3D, P1DZ, P2DZ or ARX")))
+                .map_err(|_| {
+                    Error::invalid(
+                        "--models",
+                        format!("'{s}'; expected P1D, P2D, P2DU, P3D, P1DZ, P2DZ or ARX"),
+                    )
+                })
         }
     }
 }
@@ -46,7 +54,10 @@ impl FromStr for ModelChoice {
 /// Parses "P1D,P2D,ARX" or "all".
 pub fn parse_models(list: &str) -> Result<Vec<ModelChoice>> {
     if list.trim().eq_ignore_ascii_case("all") {
-        let mut all: Vec<ModelChoice> = Structure::ALL.into_iter().map(ModelChoice::Process).collect();
+        let mut all: Vec<ModelChoice> = Structure::ALL
+            .into_iter()
+            .map(ModelChoice::Process)
+            .collect();
         all.push(ModelChoice::Arx);
         return Ok(all);
     }
@@ -138,7 +149,9 @@ impl Identification {
         if let Some(p) = self.winner().usable_plant() {
             return Some((self.winner(), p));
         }
-        let usable: Vec<usize> = (0..self.models.len()).filter(|&i| self.models[i].usable_plant().is_some()).collect();
+        let usable: Vec<usize> = (0..self.models.len())
+            .filter(|&i| self.models[i].usable_plant().is_some())
+            .collect();
         let stats: Vec<Stats> = usable.iter().map(|&i| self.models[i].stats).collect();
         let best = usable[self.select.best(&stats)?];
         let m = &self.models[best];
@@ -160,7 +173,10 @@ pub fn identify(data: &Prepared, opts: &Options) -> Result<Identification> {
                 models.push(Fitted {
                     name: s.name().to_string(),
                     stats: report::stats(&data.y, &f.yhat, f.n_params),
-                    model: Model::Process { plant: f.plant, level: f.level },
+                    model: Model::Process {
+                        plant: f.plant,
+                        level: f.level,
+                    },
                     yhat: f.yhat,
                     evaluations: f.evaluations,
                 });
@@ -181,10 +197,12 @@ pub fn identify(data: &Prepared, opts: &Options) -> Result<Identification> {
         }
     }
     let stats: Vec<Stats> = models.iter().map(|m| m.stats).collect();
-    let winner = opts
-        .select
-        .best(&stats)
-        .ok_or_else(|| Error::invalid("identification", "no model reproduces the record (every fit is unstable)"))?;
+    let winner = opts.select.best(&stats).ok_or_else(|| {
+        Error::invalid(
+            "identification",
+            "no model reproduces the record (every fit is unstable)",
+        )
+    })?;
     Ok(Identification {
         models,
         winner,

@@ -94,7 +94,10 @@ impl FromStr for Structure {
             .into_iter()
             .find(|m| m.name().eq_ignore_ascii_case(s.trim()))
             .ok_or_else(|| {
-                Error::invalid("model", format!("'{s}'; expected one of P1D, P2D, P2DU, P3D, P1DZ, P2DZ"))
+                Error::invalid(
+                    "model",
+                    format!("'{s}'; expected one of P1D, P2D, P2DU, P3D, P1DZ, P2DZ"),
+                )
             })
     }
 }
@@ -157,12 +160,27 @@ struct Fitter<'a> {
     data: &'a Prepared,
     bounds: Bounds,
     yty: f64,
+    sum_y: f64,
+    /// The input deviation from rest with `pad` zeros in front, so that the delayed input needs
+    /// no branch: u(k - d) = vpad[pad + k - d].
+    vpad: Vec<f64>,
+    pad: usize,
 }
 
-/// Basis responses of the unit-gain model: s0 (DC gain 1) and, for a zero, s1 = d s0 / dt.
-struct Basis {
-    s0: Vec<f64>,
-    s1: Vec<f64>,
+/// One simulation of the unit-gain model: the last lag's output and that lag's input at every
+/// sample (the output's rate is (feed - last) / T_last).
+struct Signals {
+    last: Vec<f64>,
+    feed: Vec<f64>,
+}
+
+impl Signals {
+    fn new(n: usize) -> Self {
+        Signals {
+            last: vec![0.0; n],
+            feed: vec![0.0; n],
+        }
+    }
 }
 
 /// The sampled model, stepped with fixed-size arrays (orders <= MAX_ORDER).
@@ -209,12 +227,61 @@ impl Stepper {
             // The held input at t_k - delay: u[k-d-1] inside a fractional delay, else u[k-d].
             out(k, &x, if self.tau > 0.0 { ua } else { ub });
             let mut nx = [0.0; MAX_ORDER];
-            for i in 0..n {
-                let mut acc = self.ga[i] * ua + self.gb[i] * ub;
-                for j in 0..n {
-                    acc += self.phi[i][j] * x[j];
+            for (i, nxi) in nx.iter_mut().enumerate().take(n) {
+                let row = self.phi[i][..n].iter().zip(&x[..n]);
+                *nxi = row.fold(self.ga[i] * ua + self.gb[i] * ub, |acc, (p, xj)| {
+                    acc + p * xj
+                });
+            }
+            x = nx;
+        }
+    }
+
+    /// The fast path of the searches: fills `last[k]` with the last state and `feed[k]` with the
+    /// last lag's input (the state before it, or the delayed input for order 1). `vpad` is the
+    /// input deviation with `pad` >= last.len() + 1 zeros in front.
+    fn run_into(&self, vpad: &[f64], pad: usize, last: &mut [f64], feed: &mut [f64]) {
+        match self.n {
+            1 => self.run_n::<1>(vpad, pad, last, feed),
+            2 => self.run_n::<2>(vpad, pad, last, feed),
+            3 => self.run_n::<3>(vpad, pad, last, feed),
+            _ => self.run_n::<MAX_ORDER>(vpad, pad, last, feed),
+        }
+    }
+
+    fn run_n<const N: usize>(&self, vpad: &[f64], pad: usize, last: &mut [f64], feed: &mut [f64]) {
+        let len = last.len();
+        debug_assert!(pad > len && vpad.len() == pad + len);
+        let mut phi = [[0.0; N]; N];
+        let mut ga = [0.0; N];
+        let mut gb = [0.0; N];
+        for i in 0..N {
+            phi[i].copy_from_slice(&self.phi[i][..N]);
+            ga[i] = self.ga[i];
+            gb[i] = self.gb[i];
+        }
+        // A delay past the record's end sees only the rest before it.
+        let d = self.d.min(len);
+        let fractional = self.tau > 0.0;
+        let mut x = [0.0; N];
+        for k in 0..len {
+            let base = pad + k - d;
+            let (ua, ub) = (vpad[base - 1], vpad[base]);
+            last[k] = x[N - 1];
+            feed[k] = if N > 1 {
+                x[N.saturating_sub(2)]
+            } else if fractional {
+                ua
+            } else {
+                ub
+            };
+            let mut nx = [0.0; N];
+            for (i, nxi) in nx.iter_mut().enumerate() {
+                let mut acc = ga[i] * ua + gb[i] * ub;
+                for (p, xj) in phi[i].iter().zip(&x) {
+                    acc += p * xj;
                 }
-                nx[i] = acc;
+                *nxi = acc;
             }
             x = nx;
         }
@@ -229,12 +296,12 @@ fn unit_state_space(s: Structure, lags: &[f64], delay: f64) -> StateSpace {
     let mut a = DMatrix::zeros(n, n);
     let mut b = DVector::zeros(n);
     if s == Structure::P2DU {
-        // x1 = y, x2 = Tw y': Tw^2 y'' + 2 zeta Tw y' + y = u.
+        // x1 = Tw y', x2 = y (the output last, like the cascade): Tw^2 y'' + 2 zeta Tw y' + y = u.
         let (tw, zeta) = (lags[0], lags[1]);
-        a[(0, 1)] = 1.0 / tw;
-        a[(1, 0)] = -1.0 / tw;
-        a[(1, 1)] = -2.0 * zeta / tw;
-        b[1] = 1.0 / tw;
+        a[(0, 0)] = -2.0 * zeta / tw;
+        a[(0, 1)] = -1.0 / tw;
+        a[(1, 0)] = 1.0 / tw;
+        b[0] = 1.0 / tw;
     } else {
         for i in 0..n {
             a[(i, i)] = -1.0 / lags[i];
@@ -272,6 +339,11 @@ impl<'a> Fitter<'a> {
                 td_limit,
             },
             yty: data.y.iter().map(|v| v * v).sum(),
+            sum_y: data.y.iter().sum(),
+            vpad: std::iter::repeat_n(0.0, data.len() + 1)
+                .chain(data.u.iter().map(|u| u - data.u_init))
+                .collect(),
+            pad: data.len() + 1,
         })
     }
 
@@ -313,113 +385,107 @@ impl<'a> Fitter<'a> {
         (lags, td)
     }
 
-    fn stepper(&self, theta: &[f64]) -> Option<Stepper> {
-        let (lags, td) = self.decode(theta);
-        Stepper::new(&unit_state_space(self.s, &lags, td), self.data.ts)
-    }
-
     /// Number of linear parameters: gain, Kp Tz for a zero, the level when estimated.
     fn n_linear(&self) -> usize {
         1 + usize::from(self.s.has_zero()) + usize::from(self.data.fit_level)
     }
 
-    /// Unit basis responses for the record's input.
-    fn basis(&self, st: &Stepper, theta: &[f64]) -> Basis {
-        let d = self.data;
-        let v: Vec<f64> = d.u.iter().map(|u| u - d.u_init).collect();
-        let n = self.s.order();
-        let (lags, _) = self.decode(theta);
-        let zero = self.s.has_zero();
-        let mut s0 = vec![0.0; v.len()];
-        let mut s1 = if zero { vec![0.0; v.len()] } else { Vec::new() };
-        let t_last = lags[n - 1];
-        st.run(&v, |k, x, u_del| {
-            s0[k] = x[n - 1] + d.u_init;
-            if zero {
-                // d/dt of the last lag's output: (input to the last lag - its output) / T.
-                let feed = if n == 1 { u_del } else { x[n - 2] };
-                s1[k] = (feed - x[n - 1]) / t_last;
-            }
-        });
-        Basis { s0, s1 }
+    /// Simulates the unit-gain model for `theta` into `sig`; returns the last lag's time constant
+    /// (the zero's basis is the output rate, (feed - last) / T_last).
+    fn simulate(&self, theta: &[f64], sig: &mut Signals) -> Option<f64> {
+        let (lags, td) = self.decode(theta);
+        let st = Stepper::new(&unit_state_space(self.s, &lags, td), self.data.ts)?;
+        st.run_into(&self.vpad, self.pad, &mut sig.last, &mut sig.feed);
+        Some(lags[self.s.order() - 1])
     }
 
-    fn columns<'b>(&self, basis: &'b Basis) -> Vec<Col<'b>> {
-        let mut cols = vec![Col::Signal(&basis.s0)];
-        if self.s.has_zero() {
-            cols.push(Col::Signal(&basis.s1));
+    /// The normal equations G beta = r of the linear parameters, columns
+    /// [s0 = last + u_init, (s1 = rate), (1 for the level)].
+    fn normal_equations(&self, sig: &Signals, t_last: f64) -> (DMatrix<f64>, DVector<f64>) {
+        let y = &self.data.y;
+        let u0 = self.data.u_init;
+        let zero = self.s.has_zero();
+        let (mut s00, mut s0, mut s0y) = (0.0, 0.0, 0.0);
+        let (mut s01, mut s11, mut s1, mut s1y) = (0.0, 0.0, 0.0, 0.0);
+        if zero {
+            for ((l, f), yk) in sig.last.iter().zip(&sig.feed).zip(y) {
+                let c0 = l + u0;
+                let c1 = (f - l) / t_last;
+                s00 += c0 * c0;
+                s0 += c0;
+                s0y += c0 * yk;
+                s01 += c0 * c1;
+                s11 += c1 * c1;
+                s1 += c1;
+                s1y += c1 * yk;
+            }
+        } else {
+            for (l, yk) in sig.last.iter().zip(y) {
+                let c0 = l + u0;
+                s00 += c0 * c0;
+                s0 += c0;
+                s0y += c0 * yk;
+            }
+        }
+        // Rows of (column . column) and (column . y) for the columns in use.
+        let mut rows: Vec<([f64; 3], f64)> = vec![([s00, s01, s0], s0y)];
+        if zero {
+            rows.push(([s01, s11, s1], s1y));
         }
         if self.data.fit_level {
-            cols.push(Col::Ones);
+            rows.push(([s0, s1, y.len() as f64], self.sum_y));
         }
-        cols
+        let used: Vec<usize> = std::iter::once(0)
+            .chain(zero.then_some(1))
+            .chain(self.data.fit_level.then_some(2))
+            .collect();
+        let p = used.len();
+        let g = DMatrix::from_fn(p, p, |i, j| rows[i].0[used[j]]);
+        let r = DVector::from_fn(p, |i, _| rows[i].1);
+        (g, r)
     }
 
     /// Least-squares linear parameters and the model output for `theta`.
     fn project(&self, theta: &[f64]) -> Option<(Vec<f64>, Vec<f64>)> {
-        let st = self.stepper(theta)?;
-        let basis = self.basis(&st, theta);
-        let cols = self.columns(&basis);
-        let n = self.data.len();
-        let p = cols.len();
-        let mut g = DMatrix::zeros(p, p);
-        let mut r = DVector::zeros(p);
-        for i in 0..p {
-            for j in 0..=i {
-                let v: f64 = (0..n).map(|k| cols[i].at(k) * cols[j].at(k)).sum();
-                g[(i, j)] = v;
-                g[(j, i)] = v;
-            }
-            r[i] = (0..n).map(|k| cols[i].at(k) * self.data.y[k]).sum();
-        }
+        let mut sig = Signals::new(self.data.len());
+        let t_last = self.simulate(theta, &mut sig)?;
+        let (g, r) = self.normal_equations(&sig, t_last);
         let beta = solve_small(&g, &r)?;
-        let yhat: Vec<f64> = (0..n).map(|k| (0..p).map(|i| beta[i] * cols[i].at(k)).sum()).collect();
+        let u0 = self.data.u_init;
+        let zero = self.s.has_zero();
+        let level = if self.data.fit_level {
+            beta[beta.len() - 1]
+        } else {
+            0.0
+        };
+        let b1 = if zero { beta[1] } else { 0.0 };
+        let yhat: Vec<f64> = sig
+            .last
+            .iter()
+            .zip(&sig.feed)
+            .map(|(l, f)| beta[0] * (l + u0) + b1 * (f - l) / t_last + level)
+            .collect();
         if yhat.iter().any(|v| !v.is_finite()) {
             return None;
         }
         Some((beta.iter().copied().collect(), yhat))
     }
 
-    /// Sum of squared errors of `theta` without storing the responses: the Gram matrix and S^T y
-    /// are accumulated while stepping, and SSE = y^T y - beta^T S^T y at the projection.
-    fn batch_cost(&self, theta: &[f64], v: &[f64]) -> f64 {
-        let Some(st) = self.stepper(theta) else {
+    /// Sum of squared errors of `theta` at its projection, SSE = y^T y - beta^T r, without
+    /// forming the model output.
+    fn batch_cost(&self, theta: &[f64], sig: &mut Signals) -> f64 {
+        let Some(t_last) = self.simulate(theta, sig) else {
             return f64::INFINITY;
         };
-        let d = self.data;
-        let n = self.s.order();
-        let zero = self.s.has_zero();
-        let (lags, _) = self.decode(theta);
-        let t_last = lags[n - 1];
-        let p = self.n_linear();
-        let mut g = [[0.0f64; 3]; 3];
-        let mut r = [0.0f64; 3];
-        st.run(v, |k, x, u_del| {
-            let mut c = [0.0f64; 3];
-            c[0] = x[n - 1] + d.u_init;
-            let mut m = 1;
-            if zero {
-                let feed = if n == 1 { u_del } else { x[n - 2] };
-                c[1] = (feed - x[n - 1]) / t_last;
-                m = 2;
-            }
-            if d.fit_level {
-                c[m] = 1.0;
-            }
-            let yk = d.y[k];
-            for i in 0..p {
-                r[i] += c[i] * yk;
-                for j in 0..=i {
-                    g[i][j] += c[i] * c[j];
-                }
-            }
-        });
-        let gm = DMatrix::from_fn(p, p, |i, j| if j <= i { g[i][j] } else { g[j][i] });
-        let rv = DVector::from_fn(p, |i, _| r[i]);
-        match solve_small(&gm, &rv) {
+        let (g, r) = self.normal_equations(sig, t_last);
+        match solve_small(&g, &r) {
             Some(beta) => {
-                let sse = self.yty - beta.dot(&rv);
-                if sse.is_finite() { sse.max(0.0) } else { f64::INFINITY }
+                let sse = self.yty - beta.dot(&r);
+                if sse.is_finite() {
+                    sse.max(0.0)
+                } else {
+                    f64::INFINITY
+                }
             }
             None => f64::INFINITY,
         }
@@ -429,36 +495,56 @@ impl<'a> Fitter<'a> {
     fn plant(&self, theta: &[f64], beta: &[f64]) -> (Plant, Option<f64>) {
         let (mut lags, td) = self.decode(theta);
         let kp = beta[0];
-        let tz = if self.s.has_zero() { beta[1] / beta[0] } else { 0.0 };
+        let tz = if self.s.has_zero() {
+            beta[1] / beta[0]
+        } else {
+            0.0
+        };
         let level = self.data.fit_level.then(|| beta[beta.len() - 1]);
         if self.s != Structure::P2DU {
             // A cascade of lags is symmetric in them; report the slowest first.
             lags.sort_by(|a, b| b.total_cmp(a));
         }
         let plant = match self.s {
-            Structure::P1D => Plant::P1D { kp, tp1: lags[0], td },
-            Structure::P1DZ => Plant::P1DZ { kp, tp1: lags[0], tz, td },
-            Structure::P2D => Plant::P2D { kp, tp1: lags[0], tp2: lags[1], td },
-            Structure::P2DZ => Plant::P2DZ { kp, tp1: lags[0], tp2: lags[1], tz, td },
-            Structure::P2DU => Plant::P2DU { kp, tw: lags[0], zeta: lags[1], td },
-            Structure::P3D => Plant::P3D { kp, tp1: lags[0], tp2: lags[1], tp3: lags[2], td },
+            Structure::P1D => Plant::P1D {
+                kp,
+                tp1: lags[0],
+                td,
+            },
+            Structure::P1DZ => Plant::P1DZ {
+                kp,
+                tp1: lags[0],
+                tz,
+                td,
+            },
+            Structure::P2D => Plant::P2D {
+                kp,
+                tp1: lags[0],
+                tp2: lags[1],
+                td,
+            },
+            Structure::P2DZ => Plant::P2DZ {
+                kp,
+                tp1: lags[0],
+                tp2: lags[1],
+                tz,
+                td,
+            },
+            Structure::P2DU => Plant::P2DU {
+                kp,
+                tw: lags[0],
+                zeta: lags[1],
+                td,
+            },
+            Structure::P3D => Plant::P3D {
+                kp,
+                tp1: lags[0],
+                tp2: lags[1],
+                tp3: lags[2],
+                td,
+            },
         };
         (plant, level)
-    }
-}
-
-enum Col<'a> {
-    Signal(&'a [f64]),
-    Ones,
-}
-
-impl Col<'_> {
-    #[inline]
-    fn at(&self, k: usize) -> f64 {
-        match self {
-            Col::Signal(s) => s[k],
-            Col::Ones => 1.0,
-        }
     }
 }
 
@@ -493,7 +579,9 @@ fn halton(mut i: usize, b: usize) -> f64 {
 fn estimate_max_delay(d: &Prepared) -> f64 {
     let pre = d.step_index.max(1);
     let rest = d.y[..pre].iter().sum::<f64>() / pre as f64;
-    let peak = d.y[d.step_index..].iter().fold(0.0f64, |m, v| m.max((v - rest).abs()));
+    let peak = d.y[d.step_index..]
+        .iter()
+        .fold(0.0f64, |m, v| m.max((v - rest).abs()));
     let k20 = (d.step_index..d.len())
         .find(|&k| (d.y[k] - rest).abs() >= 0.2 * peak)
         .unwrap_or(d.len());
@@ -562,14 +650,26 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Refine<'_, '_> {
 /// Fits structure `s` to `data`.
 pub fn fit(s: Structure, data: &Prepared, search: &Search) -> Result<ProcessFit> {
     if search.candidates == 0 || search.starts == 0 {
-        return Err(Error::invalid("search", "candidates and starts must be >= 1"));
+        return Err(Error::invalid(
+            "search",
+            "candidates and starts must be >= 1",
+        ));
     }
     let fitter = Fitter::new(s, data, search)?;
-    let v: Vec<f64> = data.u.iter().map(|u| u - data.u_init).collect();
-    let thetas: Vec<Vec<f64>> = (0..search.candidates).map(|i| fitter.candidate(i)).collect();
-    let costs: Vec<f64> = thetas.par_iter().map(|th| fitter.batch_cost(th, &v)).collect();
+    let thetas: Vec<Vec<f64>> = (0..search.candidates)
+        .map(|i| fitter.candidate(i))
+        .collect();
+    let costs: Vec<f64> = thetas
+        .par_iter()
+        .map_init(
+            || Signals::new(data.len()),
+            |sig, th| fitter.batch_cost(th, sig),
+        )
+        .collect();
 
-    let mut order: Vec<usize> = (0..thetas.len()).filter(|&i| costs[i].is_finite()).collect();
+    let mut order: Vec<usize> = (0..thetas.len())
+        .filter(|&i| costs[i].is_finite())
+        .collect();
     order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]));
     let starts = distinct_starts(&fitter, &thetas, &order, search.starts);
     if starts.is_empty() {
@@ -583,7 +683,7 @@ pub fn fit(s: Structure, data: &Prepared, search: &Search) -> Result<ProcessFit>
         .with_ftol(1e-12)
         .with_xtol(1e-10)
         .with_gtol(1e-12)
-        .with_patience(60);
+        .with_patience(25);
     let refined: Vec<(Vec<f64>, f64, usize)> = starts
         .par_iter()
         .map(|&i| {
@@ -596,7 +696,10 @@ pub fn fit(s: Structure, data: &Prepared, search: &Search) -> Result<ProcessFit>
             };
             problem.set_params(&theta);
             let (done, _report) = lm.minimize(problem);
-            let sse = done.resid.as_ref().map_or(f64::INFINITY, |r| r.norm_squared());
+            let sse = done
+                .resid
+                .as_ref()
+                .map_or(f64::INFINITY, |r| r.norm_squared());
             // LM never returns worse than its start; keep the start when it could not move.
             if sse.is_finite() && sse <= costs[i] * (1.0 + 1e-9) + 1e-300 {
                 (done.theta.as_slice().to_vec(), sse, done.evaluations)
@@ -644,7 +747,9 @@ fn distinct_starts(f: &Fitter, thetas: &[Vec<f64>], order: &[usize], want: usize
     let mut chosen: Vec<usize> = Vec::new();
     for &i in order {
         let far = chosen.iter().all(|&c| {
-            let d2: f64 = (0..=nl).map(|j| ((thetas[i][j] - thetas[c][j]) / scale[j]).powi(2)).sum();
+            let d2: f64 = (0..=nl)
+                .map(|j| ((thetas[i][j] - thetas[c][j]) / scale[j]).powi(2))
+                .sum();
             d2.sqrt() > 0.1
         });
         if far {
@@ -667,22 +772,65 @@ pub fn simulate(plant: &Plant, ts: f64, u: &[f64], u_init: f64) -> Result<Vec<f6
     let unit = |s: Structure, lags: &[f64], td: f64| unit_state_space(s, lags, td);
     // P1DZ has a direct feedthrough, which the transfer-function path refuses: y = Kp (s0 + Tz s0').
     let (ss, kp, tz, s) = match *plant {
-        Plant::P1D { kp, tp1, td } => (unit(Structure::P1D, &[tp1], td), kp, 0.0, Some(Structure::P1D)),
-        Plant::P1DZ { kp, tp1, tz, td } => (unit(Structure::P1DZ, &[tp1], td), kp, tz, Some(Structure::P1DZ)),
-        Plant::P2D { kp, tp1, tp2, td } => (unit(Structure::P2D, &[tp1, tp2], td), kp, 0.0, Some(Structure::P2D)),
-        Plant::P2DZ { kp, tp1, tp2, tz, td } => {
-            (unit(Structure::P2DZ, &[tp1, tp2], td), kp, tz, Some(Structure::P2DZ))
-        }
-        Plant::P2DU { kp, tw, zeta, td } => (unit(Structure::P2DU, &[tw, zeta], td), kp, 0.0, Some(Structure::P2DU)),
-        Plant::P3D { kp, tp1, tp2, tp3, td } => {
-            (unit(Structure::P3D, &[tp1, tp2, tp3], td), kp, 0.0, Some(Structure::P3D))
-        }
+        Plant::P1D { kp, tp1, td } => (
+            unit(Structure::P1D, &[tp1], td),
+            kp,
+            0.0,
+            Some(Structure::P1D),
+        ),
+        Plant::P1DZ { kp, tp1, tz, td } => (
+            unit(Structure::P1DZ, &[tp1], td),
+            kp,
+            tz,
+            Some(Structure::P1DZ),
+        ),
+        Plant::P2D { kp, tp1, tp2, td } => (
+            unit(Structure::P2D, &[tp1, tp2], td),
+            kp,
+            0.0,
+            Some(Structure::P2D),
+        ),
+        Plant::P2DZ {
+            kp,
+            tp1,
+            tp2,
+            tz,
+            td,
+        } => (
+            unit(Structure::P2DZ, &[tp1, tp2], td),
+            kp,
+            tz,
+            Some(Structure::P2DZ),
+        ),
+        Plant::P2DU { kp, tw, zeta, td } => (
+            unit(Structure::P2DU, &[tw, zeta], td),
+            kp,
+            0.0,
+            Some(Structure::P2DU),
+        ),
+        Plant::P3D {
+            kp,
+            tp1,
+            tp2,
+            tp3,
+            td,
+        } => (
+            unit(Structure::P3D, &[tp1, tp2, tp3], td),
+            kp,
+            0.0,
+            Some(Structure::P3D),
+        ),
         Plant::Tf { .. } => (plant.state_space()?, 1.0, 0.0, None),
     };
     // Validate the parameters the way every other path does (the P1DZ zero aside).
     match plant {
         Plant::P1DZ { kp, tp1, tz, td } => {
-            Plant::P1D { kp: *kp, tp1: *tp1, td: *td }.transfer_function()?;
+            Plant::P1D {
+                kp: *kp,
+                tp1: *tp1,
+                td: *td,
+            }
+            .transfer_function()?;
             crate::error::finite("Tz", *tz)?;
         }
         p => {
@@ -694,12 +842,16 @@ pub fn simulate(plant: &Plant, ts: f64, u: &[f64], u_init: f64) -> Result<Vec<f6
         None => {
             let g = plant.transfer_function()?.dc_gain();
             if u_init != 0.0 && !g.is_finite() {
-                return Err(Error::invalid("plant", "an integrating plant has no rest at a nonzero input"));
+                return Err(Error::invalid(
+                    "plant",
+                    "an integrating plant has no rest at a nonzero input",
+                ));
             }
             if u_init == 0.0 { 0.0 } else { g }
         }
     };
-    let st = Stepper::new(&ss, ts).ok_or_else(|| Error::invalid("plant", format!("cannot be discretised at Ts = {ts}")))?;
+    let st = Stepper::new(&ss, ts)
+        .ok_or_else(|| Error::invalid("plant", format!("cannot be discretised at Ts = {ts}")))?;
     let n = st.n;
     let zero_lag = match *plant {
         Plant::P1DZ { tp1, .. } => tp1,
@@ -739,7 +891,11 @@ mod tests {
         let y = simulate(&Plant::P1D { kp: k, tp1: t1, td }, ts, &u, 0.0).unwrap();
         for (i, yi) in y.iter().enumerate() {
             let t = i as f64 * ts - td;
-            let want = if t > 0.0 { k * (1.0 - (-t / t1).exp()) } else { 0.0 };
+            let want = if t > 0.0 {
+                k * (1.0 - (-t / t1).exp())
+            } else {
+                0.0
+            };
             assert!((yi - want).abs() < 1e-12, "sample {i}: {yi} vs {want}");
         }
     }

@@ -45,7 +45,12 @@ pub struct Stats {
 pub fn fit_percent(y: &[f64], yhat: &[f64]) -> f64 {
     let n = y.len() as f64;
     let mean = y.iter().sum::<f64>() / n;
-    let err = y.iter().zip(yhat).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+    let err = y
+        .iter()
+        .zip(yhat)
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f64>()
+        .sqrt();
     let spread = y.iter().map(|a| (a - mean).powi(2)).sum::<f64>().sqrt();
     if !err.is_finite() {
         return f64::NEG_INFINITY;
@@ -57,9 +62,17 @@ pub fn stats(y: &[f64], yhat: &[f64], n_params: usize) -> Stats {
     let n = y.len();
     let nf = n as f64;
     let sse: f64 = y.iter().zip(yhat).map(|(a, b)| (a - b).powi(2)).sum();
-    let mse = if sse.is_finite() { sse / nf } else { f64::INFINITY };
+    let mse = if sse.is_finite() {
+        sse / nf
+    } else {
+        f64::INFINITY
+    };
     let r = n_params as f64 / nf;
-    let fpe = if r < 1.0 { mse * (1.0 + r) / (1.0 - r) } else { f64::INFINITY };
+    let fpe = if r < 1.0 {
+        mse * (1.0 + r) / (1.0 - r)
+    } else {
+        f64::INFINITY
+    };
     let aic = nf * mse.max(f64::MIN_POSITIVE).ln()
         + 2.0 * n_params as f64
         + nf * ((2.0 * std::f64::consts::PI).ln() + 1.0);
@@ -101,16 +114,13 @@ pub fn parameters(m: &Fitted, data: &Prepared) -> String {
     match &m.model {
         Model::Process { plant, level } => {
             let mut s = String::new();
-            let v = serde_json::to_value(plant).unwrap_or(Value::Null);
-            if let Value::Object(map) = v {
-                for (k, val) in map.iter().filter(|(k, _)| *k != "type") {
-                    let unit = match k.as_str() {
-                        "Kp" => format!(" {gain_unit}"),
-                        "Zeta" => String::new(),
-                        _ => " s".into(),
-                    };
-                    let _ = write!(s, "{k}={}{unit}  ", fmt_num(val.as_f64().unwrap_or(f64::NAN)));
-                }
+            for (k, val) in plant_parameters(plant) {
+                let unit = match k {
+                    "Kp" => format!(" {gain_unit}"),
+                    "Zeta" => String::new(),
+                    _ => " s".into(),
+                };
+                let _ = write!(s, "{k}={}{unit}  ", fmt_num(val));
             }
             if let Some(l) = level {
                 let _ = write!(s, "level={}", fmt_num(*l));
@@ -119,12 +129,60 @@ pub fn parameters(m: &Fitted, data: &Prepared) -> String {
         }
         Model::Arx(a) => {
             let list = |v: &[f64]| v.iter().map(|x| fmt_num(*x)).collect::<Vec<_>>().join(" ");
-            let mut s = format!("A=[1 {}]  B=[{}]  nk={}", list(&a.a), list(&a.b), a.orders.nk);
+            let mut s = format!(
+                "A=[1 {}]  B=[{}]  nk={}",
+                list(&a.a),
+                list(&a.b),
+                a.orders.nk
+            );
             if a.c != 0.0 {
                 let _ = write!(s, "  c={}", fmt_num(a.c));
             }
             s
         }
+    }
+}
+
+/// A process model's parameters in MATLAB's order (gain, lags, zero, delay).
+pub fn plant_parameters(p: &Plant) -> Vec<(&'static str, f64)> {
+    match *p {
+        Plant::P1D { kp, tp1, td } => vec![("Kp", kp), ("Tp1", tp1), ("Td", td)],
+        Plant::P1DZ { kp, tp1, tz, td } => vec![("Kp", kp), ("Tp1", tp1), ("Tz", tz), ("Td", td)],
+        Plant::P2D { kp, tp1, tp2, td } => vec![("Kp", kp), ("Tp1", tp1), ("Tp2", tp2), ("Td", td)],
+        Plant::P2DZ {
+            kp,
+            tp1,
+            tp2,
+            tz,
+            td,
+        } => {
+            vec![
+                ("Kp", kp),
+                ("Tp1", tp1),
+                ("Tp2", tp2),
+                ("Tz", tz),
+                ("Td", td),
+            ]
+        }
+        Plant::P2DU { kp, tw, zeta, td } => {
+            vec![("Kp", kp), ("Tw", tw), ("Zeta", zeta), ("Td", td)]
+        }
+        Plant::P3D {
+            kp,
+            tp1,
+            tp2,
+            tp3,
+            td,
+        } => {
+            vec![
+                ("Kp", kp),
+                ("Tp1", tp1),
+                ("Tp2", tp2),
+                ("Tp3", tp3),
+                ("Td", td),
+            ]
+        }
+        Plant::Tf { delay, .. } => vec![("Td", delay)],
     }
 }
 
@@ -164,14 +222,26 @@ pub fn table(id: &Identification, data: &Prepared) -> String {
             parameters(m, data)
         );
     }
-    let _ = writeln!(out, "* winner by {} (fit, MSE, FPE and AIC from the simulated output)", id.select.name());
+    let _ = writeln!(
+        out,
+        "* winner by {} (fit, MSE, FPE and AIC from the simulated output)",
+        id.select.name()
+    );
     out
 }
 
 fn model_json(m: &Fitted, winner: bool) -> Value {
     let (plant, arx, level) = match &m.model {
-        Model::Process { plant, level } => (serde_json::to_value(plant).unwrap_or(Value::Null), Value::Null, *level),
-        Model::Arx(a) => (Value::Null, serde_json::to_value(a).unwrap_or(Value::Null), None),
+        Model::Process { plant, level } => (
+            serde_json::to_value(plant).unwrap_or(Value::Null),
+            Value::Null,
+            *level,
+        ),
+        Model::Arx(a) => (
+            Value::Null,
+            serde_json::to_value(a).unwrap_or(Value::Null),
+            None,
+        ),
     };
     json!({
         "name": m.name,
@@ -236,7 +306,12 @@ pub fn model_file(m: &Fitted, plant: &Plant, id: &Identification, data: &Prepare
 
 /// Data against every model's output, then the residuals y - yhat.
 pub fn plot(path: &Path, id: &Identification, data: &Prepared) -> Result<()> {
-    let mut fits = vec![Series::new(format!("data {}", data.output_name), &data.t, &data.y, 7)];
+    let mut fits = vec![Series::new(
+        format!("data {}", data.output_name),
+        &data.t,
+        &data.y,
+        7,
+    )];
     let mut resid = Vec::new();
     for (i, m) in id.models.iter().enumerate() {
         let mark = if i == id.winner { " *" } else { "" };

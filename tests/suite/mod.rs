@@ -2,3 +2,9 @@ pub mod util;
 
 mod closed_loop;
 mod discretisation;
+mod shader_layout;
+mod stepinfo;
+mod kernel_parity;
+mod cli_simulate;
+mod gpu_parity;
+mod identify;

@@ -1,0 +1,422 @@
+// Closed-loop batch evaluation: one invocation per (individual, scenario).
+//
+// Twin of src/kernel.rs (`group` for the cost, `metrics_group` for the metrics; both mirror
+// `evaluate_one` here): the same loop
+// shape and the same operation order, written out so the two can be read side by side. Keep them
+// in step; tests/suite/gpu_parity.rs compares them. Only + - * /, min/max, select and a delay line
+// in the loop, and no fma on either side.
+//
+// WGSL leaves min/max/clamp of NaN undefined; the CPU kernel uses Rust's f32::max/min, which return
+// the other operand. `rmax`/`rmin` spell that rule out so both paths agree even when a loop
+// overflows, and the final non-finite rule uses bit tests, which no driver can fold away.
+
+// Keep in sync with `layout::ScenarioParams` (src/layout.rs). The [f32; 4] groups are vec4 at
+// 16-byte offsets; tests/suite/shader_layout.rs checks every offset with naga. `order` and
+// `delay` arrive as the ORDER/DELAY overrides too; `cv`, `actuator` and `damper_*` are not read
+// here because the CPU kernel does not read them (yet): the ideal actuator.
+struct Scenario {
+    phi: array<vec4<f32>, 4>,
+    gamma_a: vec4<f32>,
+    gamma_b: vec4<f32>,
+    c: vec4<f32>,
+    w: vec4<f32>,
+    cv: vec4<f32>,
+    order: u32,
+    delay: u32,
+    horizon: u32,
+    flags: u32,
+    anti_windup: u32,
+    cost_kind: u32,
+    window_start: u32,
+    ref_offset: u32,
+    ref_len: u32,
+    ff_offset: u32,
+    ff_len: u32,
+    actuator: u32,
+    ts: f32,
+    u_min: f32,
+    u_max: f32,
+    ref_amplitude: f32,
+    beta: f32,
+    d_alpha: f32,
+    d_gain: f32,
+    kb_ts: f32,
+    band: f32,
+    tu_offset: f32,
+    torque_weight: f32,
+    weight: f32,
+    damper_max: f32,
+    damper_off: f32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+// Keep in sync with `kernel::StepMetrics` (src/kernel.rs).
+struct Metrics {
+    cost: f32,
+    iae: f32,
+    ise: f32,
+    itae: f32,
+    j_error: f32,
+    j_effort: f32,
+    j_penalty: f32,
+    j_rise: f32,
+    overshoot: f32,
+    peak: f32,
+    tu_sample: u32,
+    rise_start: u32,
+    rise_end: u32,
+    settling_sample: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+// Keep in sync with `gpu::evaluator::DispatchParams` (src/gpu/evaluator.rs).
+struct Params {
+    // Individuals in this chunk.
+    count: u32,
+    // Capacity of the per-individual buffers: kd starts at gains[stride], per-scenario costs at
+    // costs[s * stride].
+    stride: u32,
+    n_scenarios: u32,
+    reduction: u32,
+}
+
+// Keep in sync with src/layout.rs.
+const FLAG_LIU: u32 = 1u;
+const AW_NONE: u32 = 0u;
+const AW_CLAMPING: u32 = 1u;
+const COST_PAPER: u32 = 0u;
+const COST_PAPER_NEG_ERROR: u32 = 1u;
+const COST_IAE: u32 = 2u;
+const COST_ISE: u32 = 3u;
+const COST_ITAE: u32 = 4u;
+// Keep in sync with `batch::Reduction` as mapped in src/gpu/evaluator.rs.
+const RED_MEAN: u32 = 0u;
+const RED_MAX: u32 = 1u;
+// Keep in sync with `kernel::NEVER`.
+const NEVER: u32 = 0xffffffffu;
+// Private delay line length: delays of up to SHORT_RING - 1 samples stay in registers.
+// Keep in sync with `gpu::evaluator::SHORT_RING`.
+const SHORT_RING: u32 = 16u;
+
+// Specialisation, set by the host per group of scenarios of one shape (from the same
+// ScenarioParams the CPU kernel reads: `order`, `delay`), so that the plant loops unroll and the
+// short delay line has constant indices.
+override ORDER: u32 = 4u;
+override DELAY: u32 = 0u;
+// Delays of SHORT_RING samples or more live in `ring` (a storage buffer), RING_MASK + 1 slots per
+// invocation, slot-major so that neighbouring invocations touch neighbouring words.
+override LONG_RING: bool = false;
+override RING_MASK: u32 = 0u;
+// First entry of this group in `groups`; workgroup_id.y picks the scenario within the group.
+override GROUP_BASE: u32 = 0u;
+override METRICS: bool = false;
+
+@group(0) @binding(0) var<storage, read> scenarios: array<Scenario>;
+// Reference and feedforward samples of every scenario (`ref_offset`, `ff_offset`).
+@group(0) @binding(1) var<storage, read> refs: array<f32>;
+// Structure of arrays: kp at [0, stride), kd at [stride, 2 stride), ki at [2 stride, 3 stride).
+@group(0) @binding(2) var<storage, read> gains: array<f32>;
+@group(0) @binding(3) var<storage, read_write> costs: array<f32>;
+@group(0) @binding(4) var<storage, read_write> ring: array<f32>;
+@group(0) @binding(5) var<uniform> params: Params;
+@group(0) @binding(6) var<storage, read> groups: array<u32>;
+@group(0) @binding(7) var<storage, read_write> reduced: array<f32>;
+@group(0) @binding(8) var<storage, read_write> metrics: array<Metrics>;
+
+fn is_nan(v: f32) -> bool {
+    return (bitcast<u32>(v) & 0x7fffffffu) > 0x7f800000u;
+}
+
+fn is_finite(v: f32) -> bool {
+    return (bitcast<u32>(v) & 0x7fffffffu) < 0x7f800000u;
+}
+
+// The CPU's `v <= f32::MAX`: false for NaN and +inf.
+fn le_max(v: f32) -> bool {
+    return !is_nan(v) && bitcast<u32>(v) != 0x7f800000u;
+}
+
+fn inf() -> f32 {
+    return bitcast<f32>(0x7f800000u);
+}
+
+// Rust's f32::max: a NaN operand yields the other one.
+fn rmax(a: f32, b: f32) -> f32 {
+    return select(select(max(a, b), a, is_nan(b)), b, is_nan(a));
+}
+
+fn rmin(a: f32, b: f32) -> f32 {
+    return select(select(min(a, b), a, is_nan(b)), b, is_nan(a));
+}
+
+// p . x over the first ORDER entries, summed left to right as the CPU's `for j in 1..N`.
+fn dot_order(p: vec4<f32>, x: vec4<f32>) -> f32 {
+    var acc = p.x * x.x;
+    if (ORDER > 1u) {
+        acc = acc + p.y * x.y;
+    }
+    if (ORDER > 2u) {
+        acc = acc + p.z * x.z;
+    }
+    if (ORDER > 3u) {
+        acc = acc + p.w * x.w;
+    }
+    return acc;
+}
+
+struct Outcome {
+    cost: f32,
+    m: Metrics,
+}
+
+// One individual on one scenario over the whole horizon. Mirrors `group` (and, with METRICS,
+// `metrics_group`) in src/kernel.rs.
+fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome {
+    let sc = scenarios[s];
+    let horizon = sc.horizon;
+    let ts = sc.ts;
+    let u_min = sc.u_min;
+    let u_max = sc.u_max;
+    let kdg = kd * sc.d_gain;
+    let kits = ki * ts;
+    let d_alpha = sc.d_alpha;
+    let kb_ts = sc.kb_ts;
+    let liu = (sc.flags & FLAG_LIU) != 0u;
+    let cost_kind = sc.cost_kind;
+    let aw = sc.anti_windup;
+    let paper = cost_kind == COST_PAPER || cost_kind == COST_PAPER_NEG_ERROR;
+    let window_start = sc.window_start;
+    let stride = params.stride;
+    let ring_base = slot * (RING_MASK + 1u);
+
+    // Step metrics relative to the reference's final value (python-control's step_info rules).
+    let yf = sc.ref_amplitude;
+    let sgn = select(-1.0, 1.0, yf >= 0.0);
+    let lo = 0.1 * yf;
+    let hi = 0.9 * yf;
+    let settle_band = 0.02 * abs(yf);
+
+    var x = vec4<f32>(0.0);
+    var hist: array<f32, SHORT_RING>;
+    var u_b_prev = 0.0;
+    var s_prev = 0.0;
+    var deriv = 0.0;
+    var integ = 0.0;
+    var u_prev = 0.0;
+    var y_prev = 0.0;
+    var acc_abs = 0.0;
+    var acc_u2 = 0.0;
+    var acc_pen = 0.0;
+    var acc_e2 = 0.0;
+    var acc_kabs = 0.0;
+    let never = f32(horizon);
+    var tu = never;
+    var rise_start = NEVER;
+    var rise_end = NEVER;
+    var last_out = 0u;
+    var peak = 0.0;
+    var y_os = -inf();
+
+    for (var k = 0u; k < horizon; k++) {
+        var r = sc.ref_amplitude;
+        if (sc.ref_len != 0u) {
+            r = refs[sc.ref_offset + min(k, sc.ref_len - 1u)];
+        }
+        let y = dot_order(sc.c, x);
+        let e = r - y;
+        let sv = sc.beta * r - y;
+        deriv = d_alpha * deriv + kdg * (sv - s_prev);
+        s_prev = sv;
+        let integ_new = integ + kits * e;
+        var u_ff = 0.0;
+        if (sc.ff_len != 0u) {
+            u_ff = refs[sc.ff_offset + min(k, sc.ff_len - 1u)];
+        }
+        let v = kp * e + deriv + integ_new + u_ff;
+        let u_c = rmin(rmax(v, u_min), u_max);
+        if (aw == AW_NONE) {
+            integ = integ_new;
+        } else if (aw == AW_CLAMPING) {
+            let winding = (v > u_max && e > 0.0) || (v < u_min && e < 0.0);
+            integ = select(integ_new, integ, winding);
+        } else {
+            integ = integ_new + kb_ts * (u_c - v);
+        }
+        let u = select(u_c, u_prev, liu);
+        u_prev = u_c;
+
+        let ae = abs(e);
+        if (paper || METRICS) {
+            let in_band = ae < sc.band * abs(r);
+            tu = min(tu, select(never, f32(k), in_band));
+        }
+        if (k >= window_start) {
+            if (METRICS) {
+                acc_abs = acc_abs + ae;
+                acc_u2 = acc_u2 + u * u;
+                if (cost_kind == COST_PAPER_NEG_ERROR) {
+                    acc_pen = acc_pen + rmax(-e, 0.0);
+                } else {
+                    acc_pen = acc_pen + rmax(y_prev - y, 0.0);
+                }
+                acc_e2 = acc_e2 + e * e;
+                acc_kabs = acc_kabs + f32(k) * ae;
+            } else if (cost_kind == COST_PAPER) {
+                acc_abs = acc_abs + ae;
+                acc_u2 = acc_u2 + u * u;
+                acc_pen = acc_pen + rmax(y_prev - y, 0.0);
+            } else if (cost_kind == COST_PAPER_NEG_ERROR) {
+                acc_abs = acc_abs + ae;
+                acc_u2 = acc_u2 + u * u;
+                acc_pen = acc_pen + rmax(-e, 0.0);
+            } else if (cost_kind == COST_IAE) {
+                acc_abs = acc_abs + ae;
+            } else if (cost_kind == COST_ISE) {
+                acc_e2 = acc_e2 + e * e;
+            } else if (cost_kind == COST_ITAE) {
+                acc_kabs = acc_kabs + f32(k) * ae;
+            } else {
+                acc_e2 = acc_e2 + e * e;
+                acc_u2 = acc_u2 + u * u;
+            }
+        }
+        if (METRICS) {
+            rise_start = min(rise_start, select(NEVER, k, sgn * (y - lo) >= 0.0));
+            rise_end = min(rise_end, select(NEVER, k, sgn * (y - hi) >= 0.0));
+            last_out = select(last_out, k + 1u, !(abs(y - yf) < settle_band));
+            peak = rmax(peak, abs(y));
+            y_os = rmax(y_os, sgn * y);
+        }
+        y_prev = y;
+
+        // The delay line: u_b = u[k-d], u_a = u[k-d-1] = the previous step's u_b; inputs before
+        // time 0 are 0.
+        var u_b = u;
+        if (LONG_RING) {
+            ring[(ring_base + (k & RING_MASK)) * stride + i] = u;
+            let old = ring[(ring_base + ((k - DELAY) & RING_MASK)) * stride + i];
+            u_b = select(0.0, old, k >= DELAY);
+        } else {
+            if (DELAY >= 15u) { hist[15] = hist[14]; }
+            if (DELAY >= 14u) { hist[14] = hist[13]; }
+            if (DELAY >= 13u) { hist[13] = hist[12]; }
+            if (DELAY >= 12u) { hist[12] = hist[11]; }
+            if (DELAY >= 11u) { hist[11] = hist[10]; }
+            if (DELAY >= 10u) { hist[10] = hist[9]; }
+            if (DELAY >= 9u) { hist[9] = hist[8]; }
+            if (DELAY >= 8u) { hist[8] = hist[7]; }
+            if (DELAY >= 7u) { hist[7] = hist[6]; }
+            if (DELAY >= 6u) { hist[6] = hist[5]; }
+            if (DELAY >= 5u) { hist[5] = hist[4]; }
+            if (DELAY >= 4u) { hist[4] = hist[3]; }
+            if (DELAY >= 3u) { hist[3] = hist[2]; }
+            if (DELAY >= 2u) { hist[2] = hist[1]; }
+            if (DELAY >= 1u) { hist[1] = hist[0]; }
+            hist[0] = u;
+            u_b = hist[min(DELAY, SHORT_RING - 1u)];
+        }
+        let u_a = u_b_prev;
+        u_b_prev = u_b;
+
+        var xn = vec4<f32>(0.0);
+        xn.x = dot_order(sc.phi[0], x) + sc.gamma_a.x * u_a + sc.gamma_b.x * u_b;
+        if (ORDER > 1u) {
+            xn.y = dot_order(sc.phi[1], x) + sc.gamma_a.y * u_a + sc.gamma_b.y * u_b;
+        }
+        if (ORDER > 2u) {
+            xn.z = dot_order(sc.phi[2], x) + sc.gamma_a.z * u_a + sc.gamma_b.z * u_b;
+        }
+        if (ORDER > 3u) {
+            xn.w = dot_order(sc.phi[3], x) + sc.gamma_a.w * u_a + sc.gamma_b.w * u_b;
+        }
+        x = xn;
+    }
+
+    let t_u = select(never, tu + sc.tu_offset, tu < never) * ts;
+    let j_error = sc.w.x * acc_abs;
+    let j_effort = sc.w.y * acc_u2;
+    let j_penalty = sc.w.w * acc_pen;
+    let j_rise = sc.w.z * t_u;
+    var cost: f32;
+    if (paper) {
+        cost = j_error + j_effort + j_penalty + j_rise;
+    } else if (cost_kind == COST_IAE) {
+        cost = ts * acc_abs;
+    } else if (cost_kind == COST_ISE) {
+        cost = ts * acc_e2;
+    } else if (cost_kind == COST_ITAE) {
+        cost = (ts * ts) * acc_kabs;
+    } else {
+        let count = f32(horizon - window_start);
+        let rms_e = sqrt(acc_e2 / count);
+        let rms_u = sqrt(acc_u2 / count);
+        cost = rms_e + sc.torque_weight * rms_u;
+    }
+    let finite_gains = is_finite(kp) && is_finite(kd) && is_finite(ki);
+    let bad = inf();
+    cost = select(bad, cost, le_max(cost) && finite_gains);
+
+    var m: Metrics;
+    if (METRICS) {
+        let dy = abs(y_os) - abs(yf);
+        let overshoot = select(0.0, abs(100.0 * dy / yf), dy > 0.0);
+        m.cost = cost;
+        m.iae = select(bad, ts * acc_abs, le_max(ts * acc_abs) && finite_gains);
+        m.ise = select(bad, ts * acc_e2, le_max(ts * acc_e2) && finite_gains);
+        m.itae = select(bad, (ts * ts) * acc_kabs, le_max((ts * ts) * acc_kabs) && finite_gains);
+        m.j_error = select(bad, j_error, le_max(j_error) && finite_gains);
+        m.j_effort = select(bad, j_effort, le_max(j_effort) && finite_gains);
+        m.j_penalty = select(bad, j_penalty, le_max(j_penalty) && finite_gains);
+        m.j_rise = select(bad, j_rise, le_max(j_rise) && finite_gains);
+        m.overshoot = select(bad, overshoot, le_max(overshoot) && finite_gains);
+        m.peak = select(bad, peak, le_max(peak) && finite_gains);
+        m.tu_sample = select(NEVER, u32(tu), tu < never && finite_gains);
+        m.rise_start = select(NEVER, rise_start, finite_gains);
+        m.rise_end = select(NEVER, rise_end, finite_gains);
+        m.settling_sample = select(NEVER, last_out, last_out < horizon && finite_gains);
+    }
+    return Outcome(cost, m);
+}
+
+@compute @workgroup_size(64)
+fn evaluate(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= params.count) {
+        return;
+    }
+    let s = groups[GROUP_BASE + gid.y];
+    let stride = params.stride;
+    let o = evaluate_one(s, gid.y, i, gains[i], gains[stride + i], gains[2u * stride + i]);
+    if (METRICS) {
+        metrics[s * stride + i] = o.m;
+    } else {
+        costs[s * stride + i] = o.cost;
+    }
+}
+
+// Per-individual reduction over the scenarios, as `batch::reduce` (inf stays inf, NaN -> +inf).
+@compute @workgroup_size(64)
+fn reduce(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= params.count) {
+        return;
+    }
+    let n = params.n_scenarios;
+    var acc = select(0.0, -inf(), params.reduction == RED_MAX);
+    for (var s = 0u; s < n; s++) {
+        let c = costs[s * params.stride + i];
+        if (params.reduction == RED_MEAN) {
+            acc = acc + c;
+        } else if (params.reduction == RED_MAX) {
+            acc = rmax(acc, c);
+        } else {
+            acc = acc + scenarios[s].weight * c;
+        }
+    }
+    if (params.reduction == RED_MEAN) {
+        acc = acc / f32(n);
+    }
+    reduced[i] = select(acc, inf(), is_nan(acc));
+}

@@ -1,0 +1,178 @@
+//! `ibl-gpu bench`: whole GA runs of the paper's problem at several population sizes, on the
+//! CPU kernel and (when one opens) the GPU: wall time, evaluations per second, the GA's own
+//! share of the time, and the best J reached (f64).
+
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Args;
+use serde::Serialize;
+use serde_json::json;
+
+use ibl_gpu::batch::BatchEvaluator;
+use ibl_gpu::config::Settings;
+use ibl_gpu::device::{DeviceArgs, DeviceChoice, DeviceInfo, make_evaluator};
+use ibl_gpu::ga::{Bounds, GaConfig, GaKind};
+use ibl_gpu::tune;
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Population sizes (30 runs the paper's GA, the others the modern GA)
+    #[arg(long, value_delimiter = ',', default_values_t = [30usize, 256, 4096, 65536])]
+    pub sizes: Vec<usize>,
+    /// Generations per run
+    #[arg(long, default_value_t = 100)]
+    pub generations: usize,
+    /// Runs per size and device; the fastest is reported (and the median)
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
+    /// Seed of every run
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// cpu: CPU rows only; auto: also a hardware GPU if there is one; gpu: also any adapter
+    /// (lavapipe included)
+    #[command(flatten)]
+    pub device: DeviceArgs,
+    /// Print one JSON object instead of the table
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct Row {
+    device: String,
+    evaluator: String,
+    ga: GaKind,
+    pop: usize,
+    generations: usize,
+    /// Fastest whole run (GA + evaluation + f64 re-scoring), seconds.
+    wall_s: f64,
+    wall_median_s: f64,
+    evaluations: u64,
+    evaluations_per_s: f64,
+    /// Of the fastest run: time outside the evaluator (the GA's operators and bookkeeping).
+    ga_s: f64,
+    evaluate_s: f64,
+    best_j: f64,
+}
+
+fn config(pop: usize, generations: usize, seed: u64) -> GaConfig {
+    let base = if pop == 30 {
+        GaConfig::paper()
+    } else {
+        GaConfig::default()
+    };
+    GaConfig {
+        pop,
+        generations,
+        seed,
+        ..base
+    }
+}
+
+fn bench_device(
+    a: &BenchArgs,
+    kind: &str,
+    ev: &mut dyn BatchEvaluator,
+    problem: &ibl_gpu::batch::Problem,
+    rows: &mut Vec<Row>,
+) -> Result<()> {
+    let bounds = Bounds::PAPER;
+    for &pop in &a.sizes {
+        let cfg = config(pop, a.generations, a.seed);
+        cfg.validate()?;
+        // One untimed run: first-touch allocations, GPU buffer growth, thread pool start.
+        tune::tune(problem, ev, &cfg, &bounds, &mut ())?;
+        let mut walls = Vec::new();
+        let mut fastest: Option<(f64, tune::TuneReport)> = None;
+        for _ in 0..a.repeat.max(1) {
+            let t = Instant::now();
+            let (r, _) = tune::tune(problem, ev, &cfg, &bounds, &mut ())?;
+            let w = t.elapsed().as_secs_f64();
+            walls.push(w);
+            if fastest.as_ref().is_none_or(|f| w < f.0) {
+                fastest = Some((w, r));
+            }
+        }
+        walls.sort_by(f64::total_cmp);
+        let (wall, r) = fastest.expect("at least one run");
+        rows.push(Row {
+            device: kind.into(),
+            evaluator: r.evaluator.clone(),
+            ga: cfg.kind,
+            pop,
+            generations: r.generations,
+            wall_s: wall,
+            wall_median_s: walls[walls.len() / 2],
+            evaluations: r.evaluations,
+            evaluations_per_s: r.evaluations as f64 / wall,
+            ga_s: r.elapsed_s - r.evaluate_s,
+            evaluate_s: r.evaluate_s,
+            best_j: r.best.j,
+        });
+    }
+    Ok(())
+}
+
+pub fn run(a: BenchArgs) -> Result<()> {
+    if a.sizes.is_empty() {
+        anyhow::bail!("invalid sizes: give at least one population size");
+    }
+    let settings = Settings::default();
+    let problem = tune::build_problem(&settings)?;
+    let mut rows = Vec::new();
+    let mut devices: Vec<DeviceInfo> = Vec::new();
+    {
+        let (mut ev, info) = make_evaluator(&problem, DeviceChoice::Cpu, None)?;
+        bench_device(&a, "cpu", ev.as_mut(), &problem, &mut rows)?;
+        devices.push(info);
+    }
+    if a.device.device != DeviceChoice::Cpu {
+        let (mut ev, info) = a.device.make_evaluator(&problem)?;
+        if info.kind == "gpu" {
+            bench_device(&a, "gpu", ev.as_mut(), &problem, &mut rows)?;
+            devices.push(info);
+        }
+    }
+    if a.json {
+        let report = json!({
+            "version": ibl_gpu::VERSION,
+            "command": "bench",
+            "problem": "paper (exact delay, textbook loop, Ts 0.1 s, P 100)",
+            "threads": rayon::current_num_threads(),
+            "devices": devices,
+            "rows": rows,
+        });
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!(
+        "ibl-gpu {} bench: GA runs on the paper's problem, {} generations, fastest of {} (rayon threads: {})",
+        ibl_gpu::VERSION,
+        a.generations,
+        a.repeat.max(1),
+        rayon::current_num_threads()
+    );
+    println!(
+        "{:<5} {:<7} {:>7} {:>11} {:>11} {:>12} {:>10} {:>7} {:>10}",
+        "dev", "ga", "pop", "wall ms", "median ms", "evals/s", "GA ms", "GA %", "best J"
+    );
+    for r in &rows {
+        println!(
+            "{:<5} {:<7} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>10.3} {:>7.1} {:>10.4}",
+            r.device,
+            r.ga.name(),
+            r.pop,
+            1e3 * r.wall_s,
+            1e3 * r.wall_median_s,
+            r.evaluations_per_s,
+            1e3 * r.ga_s,
+            100.0 * r.ga_s / r.wall_s,
+            r.best_j
+        );
+    }
+    for d in &devices {
+        println!("{}", d.line());
+    }
+    Ok(())
+}

@@ -1,0 +1,424 @@
+//! `ibl-gpu track`: the knee following the normal gait over several strides (the paper's
+//! section 5), with the PID alone or with feedforward, measured over the last stride.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use clap::Args;
+use serde_json::json;
+
+use ibl_gpu::controller::Gains;
+use ibl_gpu::error::non_negative;
+use ibl_gpu::gait::{self, Axis, Seam};
+use ibl_gpu::objective::ObjectiveKind;
+use ibl_gpu::output::write_csv;
+use ibl_gpu::plot::{Panel, Series, draw};
+use ibl_gpu::sim64::Trace;
+use ibl_gpu::track::{GaitSetup, TrackMetrics, TrackSection, Tracking};
+
+use super::args::SimArgs;
+
+#[derive(Debug, Args)]
+pub struct TrackArgs {
+    /// Proportional gain [default: the paper's 0.6733]
+    #[arg(long)]
+    pub kp: Option<f64>,
+    /// Derivative gain (parallel form) [default: the paper's 0.7145]
+    #[arg(long)]
+    pub kd: Option<f64>,
+    /// Integral gain (parallel form) [default: the paper's 0.0952]
+    #[arg(long)]
+    pub ki: Option<f64>,
+    /// Reference CSV: (percent of the gait cycle or time in s, knee angle in deg), header optional
+    /// [default: the embedded mean curve of Fukuchi et al. 2018, CC BY 4.0]
+    #[arg(long, value_name = "FILE.csv", help_heading = "Gait")]
+    pub reference: Option<PathBuf>,
+    /// What the reference's first column holds [default: auto]
+    #[arg(long, value_enum, help_heading = "Gait")]
+    pub reference_axis: Option<Axis>,
+    /// How the closing row (100 %: the next cycle's 0 %) joins the first [default: drop]
+    #[arg(long, value_enum, help_heading = "Gait")]
+    pub seam: Option<Seam>,
+    /// Stride (gait cycle) time in s [default: 1.03, or a time axis's own span]
+    #[arg(long, help_heading = "Gait")]
+    pub stride_time: Option<f64>,
+    /// Strides simulated from rest; the last one is measured [default: 5]
+    #[arg(long, help_heading = "Gait")]
+    pub strides: Option<usize>,
+    /// Strides over which the setpoint eases in from rest (C3 ramp after the delay); 0: none [default: 1]
+    #[arg(long, value_name = "STRIDES", help_heading = "Gait")]
+    pub lead_in: Option<f64>,
+    /// Feed the reference forward through the inverse of the delay-free model, previewed by the
+    /// delay (on/off); also prints the PID alone for comparison
+    #[arg(long, value_name = "on|off", num_args = 0..=1, default_missing_value = "on",
+          value_parser = clap::builder::BoolishValueParser::new(), help_heading = "Gait")]
+    pub feedforward: Option<bool>,
+    /// Plant file of the model fed forward [default: the simulated plant, a perfect model]
+    #[arg(long, value_name = "FILE", help_heading = "Gait")]
+    pub ff_plant: Option<PathBuf>,
+    /// Tracking cost RMS(e) + W RMS(u): deg per N m [default: 0.01]
+    #[arg(long, value_name = "W", help_heading = "Gait")]
+    pub torque_weight: Option<f64>,
+    #[command(flatten)]
+    pub sim: SimArgs,
+    /// Print one JSON object instead of the summary
+    #[arg(long)]
+    pub json: bool,
+    /// Write t, reference, angle, error, torque, feedforward per sample to this CSV file
+    #[arg(long, value_name = "FILE.csv")]
+    pub out: Option<PathBuf>,
+    /// Draw reference vs knee angle (Fig. 14), tracking error (Fig. 15) and torque (.svg or .png)
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
+}
+
+impl TrackArgs {
+    fn gains(&self) -> Result<Gains> {
+        let p = Gains::PAPER;
+        let g = Gains::new(
+            self.kp.unwrap_or(p.kp),
+            self.kd.unwrap_or(p.kd),
+            self.ki.unwrap_or(p.ki),
+        );
+        non_negative("kp", g.kp)?;
+        non_negative("kd", g.kd)?;
+        non_negative("ki", g.ki)?;
+        Ok(g)
+    }
+
+    /// `[track]` from the settings file, then the flags.
+    fn section(&self, base: TrackSection) -> TrackSection {
+        let mut s = base;
+        if self.reference.is_some() {
+            s.reference = self.reference.clone();
+        }
+        if let Some(a) = self.reference_axis {
+            s.axis = a;
+        }
+        if let Some(v) = self.seam {
+            s.seam = v;
+        }
+        if self.stride_time.is_some() {
+            s.stride_time = self.stride_time;
+        }
+        if let Some(n) = self.strides {
+            s.strides = n;
+        }
+        if let Some(l) = self.lead_in {
+            s.lead_in = l;
+        }
+        if let Some(f) = self.feedforward {
+            s.feedforward = f;
+        }
+        if self.ff_plant.is_some() {
+            s.feedforward_plant = self.ff_plant.clone();
+            s.feedforward |= self.feedforward.is_none();
+        }
+        if let Some(w) = self.torque_weight {
+            s.torque_weight = w;
+        }
+        s
+    }
+}
+
+pub fn run(a: TrackArgs) -> Result<()> {
+    if a.sim.horizon.is_some() {
+        bail!("--horizon does not apply to track: the run is --strides x --stride-time long");
+    }
+    if a.sim.step.is_some() {
+        bail!("--step does not apply to track: the setpoint is the gait reference");
+    }
+    if let Some(k) = a.sim.objective
+        && k != ObjectiveKind::Tracking
+    {
+        bail!("--objective {k:?} does not apply to track: its cost is the tracking cost");
+    }
+    if let Some(p) = &a.plot
+        && p.extension().is_none()
+    {
+        bail!("--plot {}: the name must end in .svg or .png", p.display());
+    }
+    let g = a.gains()?;
+    let settings = a.sim.settings()?;
+    let section = a.section(TrackSection::from_settings(&settings)?);
+    let setup = GaitSetup::new(&settings, section, a.sim.ts)?;
+    let tr = &setup.tracking;
+    let (ev, m) = tr.run(g);
+    let pid_only = setup.feedforward_plant.as_ref().map(|_| {
+        let t = setup.without_feedforward();
+        let (ev0, m0) = t.run(g);
+        (t, ev0, m0)
+    });
+
+    let mut warnings = setup.warnings();
+    let c = &tr.scenario.controller;
+    if m.saturated_samples > 0 {
+        warnings.push(format!(
+            "the torque sat at its limits [{}, {}] N m in {} of {} samples ({} of {} in the last stride): \
+             the limits, not the controller, bound the tracking (widen them with --u-min/--u-max)",
+            c.u_min,
+            c.u_max,
+            m.saturated_samples,
+            tr.horizon(),
+            m.saturated_last_stride,
+            m.samples_last_stride
+        ));
+    }
+    if let Some(pk) = m.feedforward_peak
+        && (pk > c.u_max || -pk < c.u_min)
+    {
+        warnings.push(format!(
+            "the feedforward alone asks for up to {pk:.1} N m, beyond the limits [{}, {}] N m",
+            c.u_min, c.u_max
+        ));
+    }
+
+    let ff_col: Vec<f64> = (0..tr.horizon())
+        .map(|k| tr.scenario.feedforward_at(k))
+        .collect();
+    let t = &ev.trace;
+    if let Some(path) = &a.out {
+        write_csv(
+            path,
+            &["t", "reference", "angle", "error", "torque", "feedforward"],
+            &[&t.t, &t.r, &t.y, &t.e, &t.u, &ff_col],
+        )?;
+    }
+    if let Some(path) = &a.plot {
+        draw(path, &panels(tr, g, t, &m, pid_only.as_ref().map(|p| &p.1.trace)))?;
+    }
+
+    let r = &setup.reference;
+    let embedded = r.source == "embedded";
+    let p = &tr.scenario.plant;
+    if a.json {
+        let report = json!({
+            "version": ibl_gpu::VERSION,
+            "command": "track",
+            "gains": g,
+            "reference": {
+                "source": r.source,
+                "citation": embedded.then_some(gait::CITATION),
+                "axis": r.axis,
+                "axis_reason": r.axis_reason,
+                "seam": r.seam,
+                "seam_mismatch_deg": r.seam_mismatch,
+                "knots": r.spline().knots().0.len(),
+                "interpolation": "periodic cubic spline (C2 at the seam)",
+                "stride_time": tr.period,
+                "data_stride_time": r.data_stride_time,
+            },
+            "strides": tr.strides,
+            "lead_in_strides": tr.lead_in,
+            "lead_in_window_s": tr.lead_in_window,
+            "ts": tr.ts(),
+            "samples_per_stride": tr.samples_per_stride(),
+            "horizon": tr.horizon(),
+            "window_start": tr.window_start(),
+            "discretisation": { "ts": p.ts, "d": p.d, "tau": p.tau, "order": p.order() },
+            "torque_weight": tr.scenario.objective.torque_weight,
+            "feedforward": setup.feedforward_plant.as_ref().map(|fp| json!({
+                "model": fp,
+                "preview_s": tr.preview,
+            })),
+            "metrics": m,
+            "metrics_pid_only": pid_only.as_ref().map(|p| p.2),
+            "warnings": warnings,
+            "settings": settings,
+            "track": setup.section,
+        });
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+
+    println!("ibl-gpu {} track", ibl_gpu::VERSION);
+    if embedded {
+        println!("reference: {}", gait::CITATION);
+    } else {
+        println!(
+            "reference: {} ({} axis, {})",
+            r.source,
+            match r.axis {
+                Axis::Time => "time",
+                _ => "percent",
+            },
+            r.axis_reason
+        );
+    }
+    let seam = match r.seam_mismatch {
+        Some(d) => format!(
+            "closing row dropped{} ({d:+.3} deg from the first row)",
+            if r.seam == Seam::Average {
+                ", first knot set to the mean of both"
+            } else {
+                ""
+            }
+        ),
+        None => "no closing row; the spline closes the gap".into(),
+    };
+    println!(
+        "  periodic cubic spline through {} knots, {seam}",
+        r.spline().knots().0.len()
+    );
+    println!(
+        "  stride {} s x {} strides from rest, {}; Ts = {} s ({:.1} samples per stride), {} samples",
+        tr.period,
+        tr.strides,
+        match tr.lead_in_window {
+            Some((s, e)) => format!("easing in over {s:.3}..{e:.3} s"),
+            None => "no lead-in".into(),
+        },
+        tr.ts(),
+        tr.samples_per_stride(),
+        tr.horizon()
+    );
+    println!(
+        "plant {}: delay {} s = {} samples + {:.6} s ({} mode); limits [{}, {}] N m",
+        settings.plant.kind(),
+        settings.plant.delay(),
+        p.d,
+        p.tau,
+        settings.simulation.delay_mode.name(),
+        c.u_min,
+        c.u_max
+    );
+    println!(
+        "gains kp = {}, kd = {}, ki = {}   loop {}",
+        g.kp,
+        g.kd,
+        g.ki,
+        c.loop_order.name()
+    );
+    if let (Some(fp), Some(pv)) = (&setup.feedforward_plant, tr.preview) {
+        println!(
+            "feedforward: inverse of the delay-free {} model, previewed {pv:.4} s (delay + Ts/2)",
+            fp.kind()
+        );
+    }
+    let t0 = tr.window_start() as f64 * tr.ts();
+    println!(
+        "last stride, {:.3}..{:.3} s (tracking cost = RMS e + {} RMS u):",
+        t0,
+        tr.horizon() as f64 * tr.ts(),
+        tr.scenario.objective.torque_weight
+    );
+    let cols: Vec<(&str, &TrackMetrics)> = match &pid_only {
+        Some((_, _, m0)) => vec![("PID alone", m0), ("PID + feedforward", &m)],
+        None => vec![("PID", &m)],
+    };
+    print_table(&cols);
+    for w in &warnings {
+        println!("warning: {w}");
+    }
+    Ok(())
+}
+
+fn print_table(cols: &[(&str, &TrackMetrics)]) {
+    let row = |label: &str, f: &dyn Fn(&TrackMetrics) -> String| {
+        let mut line = format!("  {label:<30}");
+        for (_, m) in cols {
+            line.push_str(&format!("{:>20}", f(m)));
+        }
+        println!("{line}");
+    };
+    let mut head = format!("  {:<30}", "");
+    for (name, _) in cols {
+        head.push_str(&format!("{name:>20}"));
+    }
+    println!("{head}");
+    row("tracking cost", &|m| format!("{:.4}", m.cost));
+    row("RMS error / deg", &|m| format!("{:.4}", m.last_stride.rms));
+    row("max |error| / deg", &|m| format!("{:.4}", m.last_stride.max_abs));
+    row("stance 0-60 % RMS / max, deg", &|m| {
+        format!("{:.3} / {:.3}", m.stance.rms, m.stance.max_abs)
+    });
+    row("swing 60-100 % RMS / max, deg", &|m| {
+        format!("{:.3} / {:.3}", m.swing.rms, m.swing.max_abs)
+    });
+    row("peak flexion ref / knee, deg", &|m| {
+        format!("{:.2} / {:.2}", m.peak.reference, m.peak.angle)
+    });
+    row("peak flexion error / deg", &|m| format!("{:+.3}", m.peak.error));
+    row("peak timing error / s (%)", &|m| {
+        format!(
+            "{:+.4} ({:+.1})",
+            m.peak.timing_error, m.peak.timing_error_percent
+        )
+    });
+    row("torque peak / RMS, N m", &|m| {
+        format!("{:.2} / {:.2}", m.torque_peak, m.torque_rms)
+    });
+    row("samples at a torque limit", &|m| {
+        format!("{} / {}", m.saturated_last_stride, m.samples_last_stride)
+    });
+}
+
+fn panels(
+    tr: &Tracking,
+    g: Gains,
+    t: &Trace,
+    m: &TrackMetrics,
+    pid_only: Option<&Trace>,
+) -> Vec<Panel> {
+    let with_ff = pid_only.is_some();
+    let label = if with_ff {
+        "knee angle (PID + feedforward)"
+    } else {
+        "knee angle"
+    };
+    let mut angle = vec![
+        Series::new("reference (gait)", &t.t, &t.r, 7).dashed(),
+        Series::new(label, &t.t, &t.y, 0),
+    ];
+    let mut err = vec![Series::new(
+        if with_ff {
+            "error (PID + feedforward)"
+        } else {
+            "error"
+        },
+        &t.t,
+        &t.e,
+        1,
+    )];
+    let mut torque = vec![Series::new("torque u", &t.t, &t.u, 2)];
+    if let Some(p) = pid_only {
+        angle.push(Series::new("knee angle (PID alone)", &p.t, &p.y, 3));
+        err.push(Series::new("error (PID alone)", &p.t, &p.e, 3));
+        torque.push(Series::new("torque (PID alone)", &p.t, &p.u, 3));
+    }
+    if !tr.scenario.feedforward.is_empty() {
+        let ff: Vec<f64> = (0..t.t.len())
+            .map(|k| tr.scenario.feedforward_at(k))
+            .collect();
+        torque.push(Series::new("feedforward u_ff (before limits)", &t.t, &ff, 4).dashed());
+    }
+    vec![
+        Panel {
+            title: format!(
+                "Gait tracking of the knee (Fig. 14), kp={} kd={} ki={}",
+                g.kp, g.kd, g.ki
+            ),
+            x_label: "t / s".into(),
+            y_label: "knee flexion / deg".into(),
+            series: angle,
+            log_y: false,
+        },
+        Panel {
+            title: format!(
+                "Tracking error (Fig. 15), last stride RMS {:.3} deg, max {:.3} deg",
+                m.last_stride.rms, m.last_stride.max_abs
+            ),
+            x_label: "t / s".into(),
+            y_label: "reference - angle / deg".into(),
+            series: err,
+            log_y: false,
+        },
+        Panel {
+            title: "Knee torque".into(),
+            x_label: "t / s".into(),
+            y_label: "u / N m".into(),
+            series: torque,
+            log_y: false,
+        },
+    ]
+}

@@ -1,0 +1,177 @@
+//! Where populations are evaluated: the `--device` / `--adapter` flags, the choice between the
+//! WGSL evaluator and the f32 CPU kernel, and the fallback to the CPU when the GPU fails.
+
+use serde::{Deserialize, Serialize};
+
+use crate::batch::{BatchEvaluator, CpuEvaluator, Population, Problem};
+use crate::error::{Error, Result};
+use crate::gpu::{AdapterQuery, AdapterSummary, GpuContext, GpuEvaluator};
+
+/// `--device`
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceChoice {
+    /// A hardware GPU if there is one, else the CPU kernel.
+    #[default]
+    Auto,
+    /// Any GPU adapter, software ones (lavapipe) included; an error if there is none.
+    Gpu,
+    /// The f32 CPU kernel on every core.
+    Cpu,
+}
+
+/// The device flags, for subcommands to flatten.
+#[derive(Debug, Clone, Default, PartialEq, clap::Args)]
+pub struct DeviceArgs {
+    /// Where populations are evaluated: auto (a hardware GPU if one exists, else the CPU),
+    /// gpu (any adapter, software ones included), cpu
+    #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+    pub device: DeviceChoice,
+    /// GPU adapter to use: a case-insensitive substring of its name (default: WGPU_ADAPTER_NAME;
+    /// `ibl-gpu devices` lists them). WGPU_BACKEND limits the backends.
+    #[arg(long, value_name = "NAME")]
+    pub adapter: Option<String>,
+}
+
+impl DeviceArgs {
+    pub fn make_evaluator(&self, problem: &Problem) -> Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
+        make_evaluator(problem, self.device, self.adapter.as_deref())
+    }
+}
+
+/// What evaluated a run, for the JSON reports.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DeviceInfo {
+    /// "gpu" or "cpu".
+    pub kind: String,
+    /// The evaluator's own name.
+    pub name: String,
+    /// The adapter, on the GPU path.
+    pub adapter: Option<AdapterSummary>,
+    /// Why the CPU runs where a GPU was looked for.
+    pub note: Option<String>,
+}
+
+impl DeviceInfo {
+    fn cpu(ev: &CpuEvaluator, note: Option<String>) -> Self {
+        DeviceInfo {
+            kind: "cpu".into(),
+            name: ev.name(),
+            adapter: None,
+            note,
+        }
+    }
+
+    /// The one line the binary prints about the choice.
+    pub fn line(&self) -> String {
+        match &self.note {
+            Some(n) => format!("device: {} ({n})", self.name),
+            None => format!("device: {}", self.name),
+        }
+    }
+}
+
+fn open_gpu(problem: &Problem, query: &AdapterQuery) -> Result<(GpuEvaluator, AdapterSummary)> {
+    let ctx = GpuContext::request(query)?;
+    let ev = GpuEvaluator::new(&ctx, problem)?;
+    Ok((ev, ctx.summary()))
+}
+
+/// The evaluator `choice` asks for, and what it is. Prints one line on stderr saying which.
+///
+/// `auto` takes the best hardware adapter (never a software rasteriser such as llvmpipe) and
+/// otherwise the CPU kernel; `gpu` takes any adapter and is an error when none can be opened.
+/// On the GPU path the evaluator falls back to the CPU kernel, with a warning, if the device is
+/// lost or fails mid-run.
+pub fn make_evaluator(
+    problem: &Problem,
+    choice: DeviceChoice,
+    adapter: Option<&str>,
+) -> Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
+    let query = |hardware_only| AdapterQuery {
+        name: adapter.map(str::to_string),
+        hardware_only,
+    };
+    let (ev, info): (Box<dyn BatchEvaluator>, DeviceInfo) = match choice {
+        DeviceChoice::Cpu => {
+            let ev = CpuEvaluator::new(problem);
+            let info = DeviceInfo::cpu(&ev, None);
+            (Box::new(ev), info)
+        }
+        DeviceChoice::Auto | DeviceChoice::Gpu => {
+            match open_gpu(problem, &query(choice == DeviceChoice::Auto)) {
+                Ok((ev, summary)) => {
+                    let info = DeviceInfo {
+                        kind: "gpu".into(),
+                        name: ev.name(),
+                        adapter: Some(summary),
+                        note: None,
+                    };
+                    (Box::new(Fallback::new(Box::new(ev), problem)), info)
+                }
+                Err(e) if choice == DeviceChoice::Auto => {
+                    let ev = CpuEvaluator::new(problem);
+                    let note = match e {
+                        Error::Gpu(m) => m,
+                        other => other.to_string(),
+                    };
+                    let info = DeviceInfo::cpu(&ev, Some(note));
+                    (Box::new(ev), info)
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    };
+    eprintln!("{}", info.line());
+    Ok((ev, info))
+}
+
+/// A primary evaluator (the GPU) that hands over to the CPU kernel for good when it fails with
+/// a device error: the failed call is redone on the CPU, so a run never stops for it.
+pub struct Fallback {
+    primary: Option<Box<dyn BatchEvaluator>>,
+    cpu: Option<CpuEvaluator>,
+    problem: Problem,
+}
+
+impl Fallback {
+    pub fn new(primary: Box<dyn BatchEvaluator>, problem: &Problem) -> Self {
+        Fallback {
+            primary: Some(primary),
+            cpu: None,
+            problem: problem.clone(),
+        }
+    }
+
+    /// True once the primary has failed and the CPU kernel runs.
+    pub fn fell_back(&self) -> bool {
+        self.primary.is_none()
+    }
+}
+
+impl BatchEvaluator for Fallback {
+    fn name(&self) -> String {
+        match (&self.primary, &self.cpu) {
+            (Some(p), _) => p.name(),
+            (None, Some(c)) => format!("{} (after a GPU failure)", c.name()),
+            (None, None) => "cpu f32 kernel".into(),
+        }
+    }
+
+    fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
+        if let Some(p) = self.primary.as_mut() {
+            match p.evaluate(pop, out) {
+                Ok(()) => return Ok(()),
+                Err(Error::Gpu(m)) => {
+                    eprintln!("warning: GPU evaluation failed ({m}); continuing on the CPU f32 kernel");
+                    self.primary = None;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        let problem = &self.problem;
+        self.cpu
+            .get_or_insert_with(|| CpuEvaluator::new(problem))
+            .evaluate(pop, out)
+    }
+}

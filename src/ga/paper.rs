@@ -1,0 +1,205 @@
+//! The paper's GA exactly as SPEC section 5 defines it (after the MATLAB program in Liu's
+//! "Advanced PID control", which the paper's 30 x 100 run comes from):
+//!
+//! 1. fitness f_i = 1 / (J_i + 1e-10);
+//! 2. proportional reproduction: floor(f_i / sum f * N) copies of each individual, the remaining
+//!    slots to the largest remainders; the new population is ordered best first;
+//! 3. arithmetic crossover of consecutive pairs (1, 2), (3, 4), ... with probability Pc:
+//!    child_i = a x_{i+1} + (1 - a) x_i and child_{i+1} = a x_i + (1 - a) x_{i+1}, a ~ U[0, 1);
+//!    the best individual is then written into the last slot;
+//! 4. per-gene mutation with probability Pm, replacing the gene by a uniform draw from its box;
+//!    the best individual is again written into the last slot.
+//!
+//! Variants: the program's rank-graded Pm_i = 0.10 - i 0.01 / N (i = 1..N, slot i of the
+//! reproduced, best-first population) instead of the constant Pm, and its literal crossover,
+//! which crosses the population from before reproduction (its `Kpid`, not `TempE`).
+
+use serde::{Deserialize, Serialize};
+
+use super::{BoundHandling, Context, DIM, Draws, Strategy, gene, gene_mut};
+use crate::batch::Population;
+
+/// The mutation probability the paper states.
+pub const PAPER_PM: f64 = 0.033;
+
+/// Added to J before inverting, as the MATLAB program does.
+pub const FITNESS_EPS: f64 = 1e-10;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PmSchedule {
+    /// The same Pm for every slot (the paper: 0.033).
+    #[default]
+    Constant,
+    /// Pm_i = 0.10 - i 0.01 / N, slot i = 1..N (the MATLAB program).
+    Graded,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum CrossoverSource {
+    /// Cross the reproduced population (what the algorithm describes).
+    #[default]
+    Reproduced,
+    /// Cross the population from before reproduction (what the MATLAB program literally does).
+    PreReproduction,
+}
+
+/// Mutation probability of slot `i` (0-based) of `n`.
+pub fn pm_at(schedule: PmSchedule, pm: f64, i: usize, n: usize) -> f64 {
+    match schedule {
+        PmSchedule::Constant => pm,
+        PmSchedule::Graded => 0.10 - (i + 1) as f64 * 0.01 / n as f64,
+    }
+}
+
+/// Buffers of [`reproduce`], kept across generations so that breeding does not allocate.
+#[derive(Debug, Clone, Default)]
+pub struct Scratch {
+    /// Parent of each slot of the new population, best first.
+    pub slots: Vec<usize>,
+    order: Vec<usize>,
+    fitness: Vec<f64>,
+    copies: Vec<usize>,
+    remainders: Vec<(f64, usize)>,
+}
+
+/// Proportional reproduction: fills `s.slots` with the parent of each slot of the new
+/// population (best first) and returns the index of the best individual.
+pub fn reproduce(costs: &[f32], s: &mut Scratch) -> usize {
+    let n = costs.len();
+    s.fitness.clear();
+    s.fitness.extend(costs.iter().map(|&j| {
+        let f = 1.0 / (j as f64 + FITNESS_EPS);
+        // A non-finite cost gets no share (1/inf is 0 already; this also catches J < -eps).
+        if f.is_finite() && f > 0.0 { f } else { 0.0 }
+    }));
+    // Ascending by fitness and stable, like MATLAB's sort: equal fitness keeps index order.
+    let fitness = &s.fitness;
+    s.order.clear();
+    s.order.extend(0..n);
+    s.order.sort_by(|&a, &b| fitness[a].total_cmp(&fitness[b]));
+    let best = s.order[n - 1];
+    let sum: f64 = fitness.iter().sum();
+    s.slots.clear();
+    if !(sum > 0.0 && sum.is_finite()) {
+        // Nothing to prefer: keep everyone, best first.
+        s.slots.extend(s.order.iter().rev());
+        return best;
+    }
+    // Copies per rank k (individual order[k]), then the leftover slots to the largest
+    // remainders.
+    s.copies.clear();
+    s.remainders.clear();
+    let mut assigned = 0usize;
+    for (k, &i) in s.order.iter().enumerate() {
+        let share = fitness[i] / sum * n as f64;
+        let c = share.floor() as usize;
+        s.copies.push(c);
+        assigned += c;
+        s.remainders.push((share - share.floor(), k));
+    }
+    let left = n.saturating_sub(assigned);
+    // Stable ascending sort; the last `left` get one more (MATLAB loops from the end), so among
+    // equal remainders the better rank wins.
+    s.remainders.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for &(_, k) in s.remainders.iter().rev().take(left) {
+        s.copies[k] += 1;
+    }
+    for k in (0..n).rev() {
+        for _ in 0..s.copies[k] {
+            if s.slots.len() < n {
+                s.slots.push(s.order[k]);
+            }
+        }
+    }
+    // Shares sum to n up to rounding; should one slot be left, it goes to the best.
+    while s.slots.len() < n {
+        s.slots.push(best);
+    }
+    best
+}
+
+/// SPEC section 5's GA.
+#[derive(Debug, Clone)]
+pub struct PaperGa {
+    pub pc: f64,
+    pub pm: f64,
+    pub schedule: PmSchedule,
+    pub source: CrossoverSource,
+    scratch: Scratch,
+}
+
+impl PaperGa {
+    pub fn new(pc: f64, pm: f64, schedule: PmSchedule, source: CrossoverSource) -> Self {
+        PaperGa {
+            pc,
+            pm,
+            schedule,
+            source,
+            scratch: Scratch::default(),
+        }
+    }
+}
+
+impl Strategy for PaperGa {
+    fn breed(
+        &mut self,
+        ctx: &Context,
+        pop: &Population,
+        costs: &[f32],
+        next: &mut Population,
+        rng: &mut Draws,
+    ) {
+        let n = pop.len();
+        let best = reproduce(costs, &mut self.scratch);
+        for j in 0..DIM {
+            let (src, dst) = (gene(pop, j), gene_mut(next, j));
+            for (d, &s) in dst.iter_mut().zip(&self.scratch.slots) {
+                *d = src[s];
+            }
+        }
+        let best_x = [pop.kp[best], pop.kd[best], pop.ki[best]];
+        let hold = BoundHandling::Clamp;
+
+        let pc = self.pc as f32;
+        let mut i = 0;
+        while i + 1 < n {
+            if rng.unit() < pc {
+                let a = rng.unit();
+                for j in 0..DIM {
+                    let (x0, x1) = match self.source {
+                        CrossoverSource::Reproduced => {
+                            let g = gene(next, j);
+                            (g[i], g[i + 1])
+                        }
+                        CrossoverSource::PreReproduction => {
+                            let g = gene(pop, j);
+                            (g[i], g[i + 1])
+                        }
+                    };
+                    let g = gene_mut(next, j);
+                    g[i] = ctx.bounds.repair(j, a * x1 + (1.0 - a) * x0, hold);
+                    g[i + 1] = ctx.bounds.repair(j, a * x0 + (1.0 - a) * x1, hold);
+                }
+            }
+            i += 2;
+        }
+        for j in 0..DIM {
+            gene_mut(next, j)[n - 1] = best_x[j];
+        }
+
+        for i in 0..n {
+            let pm = pm_at(self.schedule, self.pm, i, n) as f32;
+            for j in 0..DIM {
+                if rng.unit() < pm {
+                    let (lo, w) = (ctx.bounds.lo[j], ctx.bounds.width[j]);
+                    gene_mut(next, j)[i] = ctx.bounds.repair(j, lo + w * rng.unit(), hold);
+                }
+            }
+        }
+        for j in 0..DIM {
+            gene_mut(next, j)[n - 1] = best_x[j];
+        }
+    }
+}

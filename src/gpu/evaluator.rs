@@ -1,0 +1,643 @@
+//! The WGSL batch evaluator: `shaders/evaluate.wgsl` on a wgpu device, behind
+//! [`BatchEvaluator`].
+//!
+//! Built once per problem (module, pipelines, scenario buffers), then each call only writes the
+//! gains, dispatches, copies to a staging buffer and maps it (the shape of wgpu's
+//! `repeated_compute` example). Per-individual buffers grow to the largest population seen, up to
+//! one chunk; larger populations run chunk by chunk.
+//!
+//! Scenarios of one shape (plant order, whole-sample delay) share a pipeline specialised by
+//! override constants and run in one dispatch, one workgroup row per scenario.
+
+use std::collections::BTreeMap;
+use std::sync::mpsc;
+
+use bytemuck::{Pod, Zeroable};
+
+use super::device::GpuContext;
+use crate::batch::{BatchEvaluator, Population, Problem, Reduction};
+use crate::error::{Error, Result};
+use crate::kernel::StepMetrics;
+
+/// The shader source, compiled in.
+pub const SHADER: &str = include_str!("../../shaders/evaluate.wgsl");
+
+/// Invocations per workgroup. Keep in sync with `@workgroup_size` in the shader.
+pub const WORKGROUP: u32 = 64;
+
+/// Private delay-line length in the shader: delays below it stay in registers; longer ones use a
+/// storage-buffer ring. Keep in sync with `SHORT_RING` in the shader.
+pub const SHORT_RING: u32 = 16;
+
+/// At most this much scratch for long delay rings (bytes), whatever the device allows.
+const RING_BUDGET: u64 = 1 << 30;
+
+/// Keep in sync with `struct Params` in the shader.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Pod, Zeroable)]
+pub struct DispatchParams {
+    pub count: u32,
+    pub stride: u32,
+    pub n_scenarios: u32,
+    pub reduction: u32,
+}
+
+/// Keep in sync with RED_* in the shader.
+fn reduction_code(r: Reduction) -> u32 {
+    match r {
+        Reduction::Mean => 0,
+        Reduction::Max => 1,
+        Reduction::WeightedSum => 2,
+    }
+}
+
+/// What a pipeline is specialised on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+struct Shape {
+    order: u32,
+    delay: u32,
+}
+
+impl Shape {
+    fn long(self) -> bool {
+        self.delay >= SHORT_RING
+    }
+
+    /// Slots per invocation of the storage ring: it holds u[k-d] ..= u[k].
+    fn ring_len(self) -> u32 {
+        if self.long() { (self.delay + 1).next_power_of_two() } else { 0 }
+    }
+}
+
+struct Group {
+    shape: Shape,
+    /// First entry in the group list buffer; the group's scenarios follow.
+    base: u32,
+    len: u32,
+    pipeline: wgpu::ComputePipeline,
+    metrics_pipeline: Option<wgpu::ComputePipeline>,
+}
+
+/// Per-individual buffers for `cap` individuals.
+struct Buffers {
+    cap: u32,
+    gains: wgpu::Buffer,
+    costs: wgpu::Buffer,
+    /// Only the shader touches it (bound in `bind_group`).
+    _ring: wgpu::Buffer,
+    reduced: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    metrics: Option<(wgpu::Buffer, wgpu::Buffer)>,
+    bind_group: wgpu::BindGroup,
+}
+
+/// The shader on one device for one [`Problem`].
+pub struct GpuEvaluator {
+    ctx: GpuContext,
+    n_scenarios: u32,
+    reduction: u32,
+    module: wgpu::ShaderModule,
+    layout: wgpu::BindGroupLayout,
+    pipeline_layout: wgpu::PipelineLayout,
+    scenarios: wgpu::Buffer,
+    refs: wgpu::Buffer,
+    group_list: wgpu::Buffer,
+    params: wgpu::Buffer,
+    dummy_metrics: wgpu::Buffer,
+    groups: Vec<Group>,
+    reduce: wgpu::ComputePipeline,
+    /// Ring words per individual: the largest long group's len * ring_len.
+    ring_words: u64,
+    bufs: Option<Buffers>,
+    max_chunk: u32,
+    device_chunk: u32,
+}
+
+/// Runs `f` inside validation, out-of-memory and internal error scopes and turns what they catch
+/// into an error.
+fn scoped<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+    let internal = device.push_error_scope(wgpu::ErrorFilter::Internal);
+    let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let value = f();
+    let errors = [
+        pollster::block_on(validation.pop()),
+        pollster::block_on(oom.pop()),
+        pollster::block_on(internal.pop()),
+    ];
+    match errors.into_iter().flatten().next() {
+        Some(e) => Err(Error::Gpu(format!("{what}: {e}"))),
+        None => Ok(value),
+    }
+}
+
+fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn buffer(device: &wgpu::Device, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size.max(4).next_multiple_of(4),
+        usage,
+        mapped_at_creation: false,
+    })
+}
+
+fn storage_with(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, data: &[u8]) -> wgpu::Buffer {
+    let b = buffer(
+        device,
+        label,
+        data.len() as u64,
+        wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+    );
+    queue.write_buffer(&b, 0, data);
+    b
+}
+
+impl GpuEvaluator {
+    /// Compiles the pipelines for `problem` on `ctx`. Validation failures and unsupported sizes
+    /// are errors, not panics.
+    pub fn new(ctx: &GpuContext, problem: &Problem) -> Result<Self> {
+        let ctx = ctx.clone();
+        if ctx.is_lost() {
+            return Err(Error::Gpu("the device is lost".into()));
+        }
+        let device = &ctx.device;
+        let limits = device.limits();
+        let (params, refs) = problem.kernel_inputs();
+        let n_scenarios = params.len() as u32;
+        if n_scenarios == 0 {
+            return Err(Error::invalid("problem", "needs at least one scenario"));
+        }
+
+        // Group scenario indices by shape, in index order within a group.
+        let mut by_shape: BTreeMap<Shape, Vec<u32>> = BTreeMap::new();
+        for (s, p) in params.iter().enumerate() {
+            let shape = Shape {
+                order: p.order.clamp(1, 4),
+                delay: p.delay,
+            };
+            by_shape.entry(shape).or_default().push(s as u32);
+        }
+        if by_shape.values().any(|v| v.len() as u32 > limits.max_compute_workgroups_per_dimension) {
+            return Err(Error::Gpu(format!(
+                "more scenarios of one shape than the device's {} workgroups per dimension",
+                limits.max_compute_workgroups_per_dimension
+            )));
+        }
+
+        let module = scoped(device, "shader evaluate.wgsl", || {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some("evaluate.wgsl"),
+                source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+            })
+        })?;
+        let mut entries: Vec<wgpu::BindGroupLayoutEntry> = vec![
+            storage_entry(0, true),
+            storage_entry(1, true),
+            storage_entry(2, true),
+            storage_entry(3, false),
+            storage_entry(4, false),
+            wgpu::BindGroupLayoutEntry {
+                binding: 5,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            },
+            storage_entry(6, true),
+            storage_entry(7, false),
+            storage_entry(8, false),
+        ];
+        entries.sort_by_key(|e| e.binding);
+        let layout = scoped(device, "bind group layout", || {
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some("evaluate"),
+                entries: &entries,
+            })
+        })?;
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("evaluate"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+
+        let mut groups = Vec::new();
+        let mut list = Vec::new();
+        let mut ring_words = 0u64;
+        for (shape, members) in &by_shape {
+            let base = list.len() as u32;
+            list.extend_from_slice(members);
+            ring_words = ring_words.max(members.len() as u64 * shape.ring_len() as u64);
+            let pipeline = Self::pipeline(&ctx, &module, &pipeline_layout, *shape, base, false)?;
+            groups.push(Group {
+                shape: *shape,
+                base,
+                len: members.len() as u32,
+                pipeline,
+                metrics_pipeline: None,
+            });
+        }
+        let reduce = scoped(device, "reduce pipeline", || {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some("reduce"),
+                layout: Some(&pipeline_layout),
+                module: &module,
+                entry_point: Some("reduce"),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                cache: None,
+            })
+        })?;
+
+        let queue = &ctx.queue;
+        // A step reference has no samples, but a binding cannot be empty.
+        let refs = if refs.is_empty() { vec![0.0f32] } else { refs };
+        let scenarios = storage_with(device, queue, "scenarios", bytemuck::cast_slice(&params));
+        let refs = storage_with(device, queue, "refs", bytemuck::cast_slice(&refs));
+        let group_list = storage_with(device, queue, "groups", bytemuck::cast_slice(&list));
+        let params = buffer(
+            device,
+            "params",
+            std::mem::size_of::<DispatchParams>() as u64,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        );
+        let dummy_metrics = buffer(
+            device,
+            "metrics (unused)",
+            std::mem::size_of::<StepMetrics>() as u64,
+            wgpu::BufferUsages::STORAGE,
+        );
+
+        // One chunk must fit one dispatch row and every per-individual binding.
+        let binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let per_individual = [
+            12u64,
+            4 * n_scenarios as u64,
+            std::mem::size_of::<StepMetrics>() as u64 * n_scenarios as u64,
+        ];
+        let mut device_chunk = (limits.max_compute_workgroups_per_dimension as u64) * WORKGROUP as u64;
+        for b in per_individual {
+            device_chunk = device_chunk.min(binding / b);
+        }
+        if ring_words > 0 {
+            device_chunk = device_chunk.min(binding.min(RING_BUDGET) / (4 * ring_words));
+        }
+        let device_chunk = device_chunk.min(u32::MAX as u64) as u32;
+        if device_chunk == 0 {
+            return Err(Error::Gpu(format!(
+                "one individual needs more memory than one binding allows ({binding} bytes)"
+            )));
+        }
+        let reduction = reduction_code(problem.reduction);
+        Ok(GpuEvaluator {
+            ctx,
+            n_scenarios,
+            reduction,
+            module,
+            layout,
+            pipeline_layout,
+            scenarios,
+            refs,
+            group_list,
+            params,
+            dummy_metrics,
+            groups,
+            reduce,
+            ring_words,
+            bufs: None,
+            max_chunk: device_chunk,
+            device_chunk,
+        })
+    }
+
+    fn pipeline(
+        ctx: &GpuContext,
+        module: &wgpu::ShaderModule,
+        layout: &wgpu::PipelineLayout,
+        shape: Shape,
+        base: u32,
+        metrics: bool,
+    ) -> Result<wgpu::ComputePipeline> {
+        let ring_mask = shape.ring_len().max(1) - 1;
+        let constants = [
+            ("ORDER", shape.order as f64),
+            ("DELAY", shape.delay as f64),
+            ("LONG_RING", if shape.long() { 1.0 } else { 0.0 }),
+            ("RING_MASK", ring_mask as f64),
+            ("GROUP_BASE", base as f64),
+            ("METRICS", if metrics { 1.0 } else { 0.0 }),
+        ];
+        let label = format!("evaluate order {} delay {}", shape.order, shape.delay);
+        scoped(&ctx.device, &label, || {
+            ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(&label),
+                layout: Some(layout),
+                module,
+                entry_point: Some("evaluate"),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    zero_initialize_workgroup_memory: false,
+                },
+                cache: None,
+            })
+        })
+    }
+
+    /// Caps the individuals per dispatch (at least 1; the device's own limit still applies).
+    /// Small values exercise the chunking in tests.
+    pub fn with_max_chunk(mut self, individuals: usize) -> Self {
+        self.set_max_chunk(individuals);
+        self
+    }
+
+    pub fn set_max_chunk(&mut self, individuals: usize) {
+        let want = individuals.clamp(1, u32::MAX as usize) as u32;
+        self.max_chunk = want.min(self.device_chunk);
+    }
+
+    /// Individuals per dispatch at most.
+    pub fn max_chunk(&self) -> usize {
+        self.max_chunk as usize
+    }
+
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// Makes sure the per-individual buffers hold `cap` individuals (and metrics if asked).
+    fn ensure(&mut self, cap: u32, with_metrics: bool) {
+        let fits = self
+            .bufs
+            .as_ref()
+            .is_some_and(|b| b.cap >= cap && (!with_metrics || b.metrics.is_some()));
+        if fits {
+            return;
+        }
+        // Keep the larger capacity so alternating sizes do not reallocate.
+        let cap = cap.max(self.bufs.as_ref().map_or(0, |b| b.cap)).min(self.max_chunk);
+        let with_metrics = with_metrics || self.bufs.as_ref().is_some_and(|b| b.metrics.is_some());
+        let device = &self.ctx.device;
+        let n = cap as u64;
+        let s = self.n_scenarios as u64;
+        let storage = wgpu::BufferUsages::STORAGE;
+        let gains = buffer(device, "gains", 12 * n, storage | wgpu::BufferUsages::COPY_DST);
+        let costs = buffer(device, "costs", 4 * s * n, storage | wgpu::BufferUsages::COPY_SRC);
+        let ring = buffer(device, "delay ring", 4 * self.ring_words * n, storage);
+        let reduced = buffer(device, "reduced", 4 * n, storage | wgpu::BufferUsages::COPY_SRC);
+        let staging = buffer(
+            device,
+            "staging",
+            4 * n,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        );
+        let metrics = with_metrics.then(|| {
+            let bytes = std::mem::size_of::<StepMetrics>() as u64 * s * n;
+            (
+                buffer(device, "metrics", bytes, storage | wgpu::BufferUsages::COPY_SRC),
+                buffer(
+                    device,
+                    "metrics staging",
+                    bytes,
+                    wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                ),
+            )
+        });
+        let metrics_binding = metrics.as_ref().map_or(&self.dummy_metrics, |m| &m.0);
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("evaluate"),
+            layout: &self.layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: self.scenarios.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: self.refs.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: gains.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: costs.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: ring.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: self.params.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 6,
+                    resource: self.group_list.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 7,
+                    resource: reduced.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 8,
+                    resource: metrics_binding.as_entire_binding(),
+                },
+            ],
+        });
+        self.bufs = Some(Buffers {
+            cap,
+            gains,
+            costs,
+            _ring: ring,
+            reduced,
+            staging,
+            metrics,
+            bind_group,
+        });
+    }
+
+    fn check_device(&self) -> Result<()> {
+        if self.ctx.is_lost() {
+            return Err(Error::Gpu(
+                self.ctx.take_error().unwrap_or_else(|| "the device is lost".into()),
+            ));
+        }
+        if let Some(e) = self.ctx.take_error() {
+            return Err(Error::Gpu(e));
+        }
+        Ok(())
+    }
+
+    /// Writes one chunk's gains and parameters and records its dispatches.
+    fn record(&self, pop: &Population, start: usize, len: usize, metrics: bool) -> wgpu::CommandEncoder {
+        let b = self.bufs.as_ref().expect("buffers are made before recording");
+        let q = &self.ctx.queue;
+        let cap = b.cap as u64;
+        let end = start + len;
+        q.write_buffer(&b.gains, 0, bytemuck::cast_slice(&pop.kp[start..end]));
+        q.write_buffer(&b.gains, 4 * cap, bytemuck::cast_slice(&pop.kd[start..end]));
+        q.write_buffer(&b.gains, 8 * cap, bytemuck::cast_slice(&pop.ki[start..end]));
+        let p = DispatchParams {
+            count: len as u32,
+            stride: b.cap,
+            n_scenarios: self.n_scenarios,
+            reduction: self.reduction,
+        };
+        q.write_buffer(&self.params, 0, bytemuck::bytes_of(&p));
+        let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("evaluate"),
+        });
+        let x_groups = (len as u32).div_ceil(WORKGROUP);
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("evaluate"),
+                timestamp_writes: None,
+            });
+            pass.set_bind_group(0, &b.bind_group, &[]);
+            for g in &self.groups {
+                let pipeline = if metrics {
+                    g.metrics_pipeline.as_ref().expect("metrics pipelines are made first")
+                } else {
+                    &g.pipeline
+                };
+                pass.set_pipeline(pipeline);
+                pass.dispatch_workgroups(x_groups, g.len, 1);
+            }
+            if !metrics && self.n_scenarios > 1 {
+                pass.set_pipeline(&self.reduce);
+                pass.dispatch_workgroups(x_groups, 1, 1);
+            }
+        }
+        enc
+    }
+
+    /// Submits, waits and copies the first `bytes` of `staging` out.
+    fn read_back(&self, enc: wgpu::CommandEncoder, staging: &wgpu::Buffer, bytes: u64, dst: &mut [u8]) -> Result<()> {
+        let device = &self.ctx.device;
+        scoped(device, "submit", || {
+            self.ctx.queue.submit([enc.finish()]);
+        })?;
+        let slice = staging.slice(0..bytes);
+        let (tx, rx) = mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Gpu(format!("waiting for the device: {e}")))?;
+        match rx.try_recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(Error::Gpu(format!("reading results back: {e}"))),
+            Err(_) => return Err(Error::Gpu("the results never arrived".into())),
+        }
+        {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| Error::Gpu(format!("reading results back: {e}")))?;
+            dst.copy_from_slice(&view);
+        }
+        staging.unmap();
+        self.check_device()
+    }
+
+    /// Every figure of [`StepMetrics`] for every (scenario, individual): entry `s * n + i` is
+    /// individual i on scenario s. Not reduced.
+    pub fn metrics(&mut self, pop: &Population) -> Result<Vec<StepMetrics>> {
+        self.check_device()?;
+        check_population(pop)?;
+        let n = pop.len();
+        let s = self.n_scenarios as usize;
+        let mut out = vec![StepMetrics::zeroed(); s * n];
+        if n == 0 {
+            return Ok(out);
+        }
+        for gi in 0..self.groups.len() {
+            if self.groups[gi].metrics_pipeline.is_none() {
+                let g = &self.groups[gi];
+                let p = Self::pipeline(&self.ctx, &self.module, &self.pipeline_layout, g.shape, g.base, true)?;
+                self.groups[gi].metrics_pipeline = Some(p);
+            }
+        }
+        self.ensure((n as u32).min(self.max_chunk), true);
+        let chunk = self.max_chunk as usize;
+        let size = std::mem::size_of::<StepMetrics>();
+        let mut start = 0;
+        while start < n {
+            let len = chunk.min(n - start);
+            let mut enc = self.record(pop, start, len, true);
+            let b = self.bufs.as_ref().expect("made above");
+            let (mbuf, mstaging) = b.metrics.as_ref().expect("made above");
+            let cap = b.cap as u64;
+            for sc in 0..s as u64 {
+                enc.copy_buffer_to_buffer(
+                    mbuf,
+                    sc * cap * size as u64,
+                    mstaging,
+                    sc * len as u64 * size as u64,
+                    len as u64 * size as u64,
+                );
+            }
+            let mut tmp = vec![StepMetrics::zeroed(); s * len];
+            self.read_back(enc, mstaging, (s * len * size) as u64, bytemuck::cast_slice_mut(&mut tmp))?;
+            for sc in 0..s {
+                out[sc * n + start..sc * n + start + len].copy_from_slice(&tmp[sc * len..(sc + 1) * len]);
+            }
+            start += len;
+        }
+        Ok(out)
+    }
+}
+
+fn check_population(pop: &Population) -> Result<()> {
+    let n = pop.kp.len();
+    if pop.kd.len() != n || pop.ki.len() != n {
+        return Err(Error::invalid("population", "kp, kd and ki differ in length"));
+    }
+    Ok(())
+}
+
+impl BatchEvaluator for GpuEvaluator {
+    fn name(&self) -> String {
+        format!("gpu {}", self.ctx.describe())
+    }
+
+    fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
+        self.check_device()?;
+        check_population(pop)?;
+        let n = pop.len();
+        if out.len() != n {
+            return Err(Error::invalid("output", "length differs from the population"));
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        self.ensure((n as u32).min(self.max_chunk), false);
+        let chunk = self.max_chunk as usize;
+        let mut start = 0;
+        while start < n {
+            let len = chunk.min(n - start);
+            let mut enc = self.record(pop, start, len, false);
+            let b = self.bufs.as_ref().expect("made above");
+            let src = if self.n_scenarios > 1 { &b.reduced } else { &b.costs };
+            let bytes = 4 * len as u64;
+            enc.copy_buffer_to_buffer(src, 0, &b.staging, 0, bytes);
+            self.read_back(enc, &b.staging, bytes, bytemuck::cast_slice_mut(&mut out[start..start + len]))?;
+            start += len;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,120 @@
+//! `ibl-gpu simulate` through the real binary.
+
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
+}
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let out = bin().args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn paper_gains_print_the_specified_j() {
+    let (code, out, _) = run(&["simulate", "--kp", "0.6733", "--kd", "0.7145", "--ki", "0.0952"]);
+    assert_eq!(code, 0);
+    let j: f64 = out
+        .lines()
+        .find_map(|l| l.strip_prefix("J = "))
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no J line in {out}"));
+    assert!((j - 12.5101).abs() < 5e-5, "J {j}");
+    let (code, out, _) = run(&["simulate", "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!((v["cost"].as_f64().unwrap() - 12.5101).abs() < 5e-5);
+    assert_eq!(v["discretisation"]["d"], 1);
+    assert!(v["version"].is_string());
+}
+
+#[test]
+fn writes_csv_and_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("run.csv");
+    let svg = dir.path().join("run.svg");
+    let png = dir.path().join("run.png");
+    let (code, _, err) = run(&[
+        "simulate",
+        "--out",
+        csv.to_str().unwrap(),
+        "--plot",
+        svg.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().count(), 101);
+    assert!(text.starts_with("t,r,y,u,e"));
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    let (code, _, err) = run(&["simulate", "--plot", png.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    // Nothing but the outputs is left behind (no temporary files).
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3);
+}
+
+#[test]
+fn config_file_and_flags() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("p.toml");
+    std::fs::write(
+        &cfg,
+        "[simulation]\nts = 0.05\nhorizon = 200\n[plant]\ntype = \"P2D\"\nKp = 21.635\nTp1 = 5.925\nTp2 = 1.305\nTd = 0.15\n",
+    )
+    .unwrap();
+    let (code, out, err) = run(&["simulate", "--config", cfg.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["discretisation"]["d"], 3);
+    assert_eq!(v["settings"]["simulation"]["horizon"], 200);
+    // A flag overrides the file.
+    let (_, out, _) = run(&["simulate", "--config", cfg.to_str().unwrap(), "--horizon", "50", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["settings"]["simulation"]["horizon"], 50);
+    // A plant file in the wrapped form identify writes.
+    let plant = dir.path().join("model.json");
+    std::fs::write(&plant, r#"{"plant": {"type": "P1D", "Kp": 2.0, "Tp1": 1.0, "Td": 0.05}, "fit_percent": 99}"#).unwrap();
+    let (code, out, err) = run(&["simulate", "--plant", plant.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["settings"]["plant"]["type"], "P1D");
+}
+
+#[test]
+fn bad_input_is_one_line_and_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad_toml = dir.path().join("bad.toml");
+    std::fs::write(&bad_toml, "[simulation\nts = ").unwrap();
+    let unknown = dir.path().join("unknown.toml");
+    std::fs::write(&unknown, "[plant]\ntype = \"P9Z\"\nKp = 1.0\n").unwrap();
+    let neg = dir.path().join("neg.json");
+    std::fs::write(&neg, r#"{"type": "P1D", "Kp": 1.0, "Tp1": -2.0}"#).unwrap();
+    let cases: Vec<Vec<&str>> = vec![
+        vec!["simulate", "--kp", "nan"],
+        vec!["simulate", "--kd", "inf"],
+        vec!["simulate", "--ki", "-1"],
+        vec!["simulate", "--ts", "0"],
+        vec!["simulate", "--ts", "-0.1"],
+        vec!["simulate", "--horizon", "0"],
+        vec!["simulate", "--u-min", "5", "--u-max", "-5"],
+        vec!["simulate", "--config", bad_toml.to_str().unwrap()],
+        vec!["simulate", "--config", unknown.to_str().unwrap()],
+        vec!["simulate", "--plant", neg.to_str().unwrap()],
+        vec!["simulate", "--plant", "/nonexistent/model.json"],
+        vec!["simulate", "--delay-mode", "sideways"],
+        vec!["simulate", "--plot", "/tmp/x.jpeg"],
+    ];
+    for args in cases {
+        let (code, out, err) = run(&args);
+        assert_eq!(code, 2, "{args:?}: stdout {out} stderr {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        if !args.contains(&"--delay-mode") {
+            assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        }
+    }
+}

@@ -1,0 +1,356 @@
+//! The GA engine (src/ga) and the tune run (src/tune.rs): determinism, bounds, stopping rules,
+//! the paper GA's operators (SPEC section 5), and the headline results on the paper's problem
+//! (issue 4): 4096 x 100 within 0.1 % of the minimum that a grid plus f64 refinement finds, and
+//! the paper-preset GA beating the paper's gains (J = 12.5101, SPEC section 4) on most seeds.
+
+use std::sync::OnceLock;
+
+use ibl_gpu::batch::{BatchEvaluator, CpuEvaluator, Population, Problem, cost_f64};
+use ibl_gpu::controller::Gains;
+use ibl_gpu::discretise::DelayMode;
+use ibl_gpu::ga::grid::{Grid, minimum, scan};
+use ibl_gpu::ga::local::{RefineOptions, pattern_search};
+use ibl_gpu::ga::modern::{CrossoverKind, MutationKind};
+use ibl_gpu::ga::paper::{self, CrossoverSource, PmSchedule};
+use ibl_gpu::ga::{BoundHandling, Bounds, GaConfig, GaKind, Outcome, StopReason};
+use ibl_gpu::tune;
+
+use super::util::paper_scenario;
+
+/// J of the paper's gains under the default reading (SPEC section 4).
+const J_PAPER: f64 = 12.5101;
+
+fn paper_problem() -> Problem {
+    Problem::single(paper_scenario())
+}
+
+fn run(cfg: &GaConfig, bounds: &Bounds) -> Outcome {
+    let problem = paper_problem();
+    let mut ev = CpuEvaluator::new(&problem);
+    cfg.run(bounds, &mut ev, &mut ()).unwrap()
+}
+
+fn bits(p: &Population) -> Vec<[u32; 3]> {
+    (0..p.len())
+        .map(|i| [p.kp[i].to_bits(), p.kd[i].to_bits(), p.ki[i].to_bits()])
+        .collect()
+}
+
+fn same_run(a: &Outcome, b: &Outcome) -> bool {
+    bits(&a.population) == bits(&b.population)
+        && a.costs.iter().map(|c| c.to_bits()).eq(b.costs.iter().map(|c| c.to_bits()))
+        && a.history == b.history
+        && a.best == b.best
+}
+
+fn modern(pop: usize, generations: usize, seed: u64) -> GaConfig {
+    GaConfig {
+        pop,
+        generations,
+        seed,
+        ..GaConfig::default()
+    }
+}
+
+fn paper_ga(seed: u64) -> GaConfig {
+    GaConfig {
+        seed,
+        ..GaConfig::paper()
+    }
+}
+
+#[test]
+fn same_seed_gives_a_bit_identical_run() {
+    let b = Bounds::PAPER;
+    for cfg in [modern(512, 30, 7), paper_ga(7)] {
+        let (x, y) = (run(&cfg, &b), run(&cfg, &b));
+        assert!(same_run(&x, &y), "{:?} differs between two runs", cfg.kind);
+        let z = run(&GaConfig { seed: 8, ..cfg.clone() }, &b);
+        assert!(!same_run(&x, &z), "{:?}: seed has no effect", cfg.kind);
+    }
+}
+
+#[test]
+fn the_path_does_not_depend_on_the_thread_count() {
+    // 2048 individuals: the CPU evaluator splits them over the pool's threads (chunks of 256).
+    let cfg = modern(2048, 15, 3);
+    let in_pool = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| run(&cfg, &Bounds::PAPER))
+    };
+    let (one, two, four) = (in_pool(1), in_pool(2), in_pool(4));
+    assert!(same_run(&one, &two) && same_run(&one, &four));
+}
+
+/// Fails the run if any individual handed to the evaluator lies outside the box.
+struct BoxCheck {
+    inner: CpuEvaluator,
+    bounds: Bounds,
+    seen: usize,
+}
+
+impl BatchEvaluator for BoxCheck {
+    fn name(&self) -> String {
+        "box check".into()
+    }
+
+    fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> ibl_gpu::Result<()> {
+        for i in 0..pop.len() {
+            let g = pop.gains(i);
+            assert!(self.bounds.contains(g), "{g:?} outside {:?}", self.bounds);
+        }
+        self.seen += pop.len();
+        self.inner.evaluate(pop, out)
+    }
+}
+
+#[test]
+fn every_evaluated_individual_lies_in_the_box() {
+    // A small box that cuts through the paper's basin, with bounds that are not f32 numbers,
+    // so operators keep pushing genes onto its faces.
+    let bounds = Bounds::new([0.3, 0.7], [0.1, 0.6], [0.05, 0.1]).unwrap();
+    let problem = paper_problem();
+    let mut cases = Vec::new();
+    for handling in [BoundHandling::Clamp, BoundHandling::Reflect] {
+        for crossover in [CrossoverKind::Blend, CrossoverKind::Sbx] {
+            for mutation in [MutationKind::Gaussian, MutationKind::Polynomial] {
+                cases.push(GaConfig {
+                    bound_handling: handling,
+                    crossover,
+                    mutation,
+                    alpha: 2.0,
+                    sigma: 0.8,
+                    pm: Some(0.5),
+                    ..modern(200, 20, 5)
+                });
+            }
+        }
+        for (schedule, source) in [
+            (PmSchedule::Constant, CrossoverSource::Reproduced),
+            (PmSchedule::Graded, CrossoverSource::PreReproduction),
+        ] {
+            cases.push(GaConfig {
+                bound_handling: handling,
+                pm_schedule: schedule,
+                crossover_source: source,
+                ..paper_ga(5)
+            });
+        }
+    }
+    for cfg in cases {
+        let mut ev = BoxCheck {
+            inner: CpuEvaluator::new(&problem),
+            bounds,
+            seen: 0,
+        };
+        let out = cfg.run(&bounds, &mut ev, &mut ()).unwrap();
+        assert_eq!(ev.seen as u64, out.evaluations);
+        assert!(bounds.contains(out.best));
+    }
+}
+
+#[test]
+fn elitism_never_loses_the_best() {
+    // With a deterministic evaluator an elite is re-evaluated to the same cost, so the best of
+    // each generation can only fall.
+    for cfg in [modern(256, 40, 2), paper_ga(2)] {
+        let out = run(&cfg, &Bounds::PAPER);
+        let h = &out.history;
+        assert_eq!(h.best.len(), 40.min(cfg.generations));
+        for g in 1..h.best.len() {
+            assert!(h.best[g] <= h.best[g - 1], "{:?} gen {g}: {:?}", cfg.kind, h.best);
+            assert_eq!(h.best_so_far[g], h.best[g]);
+        }
+        assert_eq!(out.best_cost, *h.best.last().unwrap());
+    }
+}
+
+#[test]
+fn proportional_reproduction_follows_spec_section_5() {
+    let costs = [4.0f32, 1.0, 2.0, f32::INFINITY, 8.0, 1.0, 3.0];
+    let n = costs.len();
+    let mut s = paper::Scratch::default();
+    let best = paper::reproduce(&costs, &mut s);
+    // Fitness ties (indices 1 and 5) sort stably ascending, so the later index ranks last.
+    assert_eq!(best, 5);
+    assert_eq!(s.slots.len(), n);
+    let f: Vec<f64> = costs.iter().map(|&j| 1.0 / (j as f64 + 1e-10)).collect();
+    let sum: f64 = f.iter().sum();
+    for i in 0..n {
+        let share = f[i] / sum * n as f64;
+        let copies = s.slots.iter().filter(|&&p| p == i).count();
+        assert!(
+            copies == share.floor() as usize || copies == share.floor() as usize + 1,
+            "individual {i}: {copies} copies for a share of {share}"
+        );
+    }
+    assert!(!s.slots.contains(&3), "an infinite cost has no share");
+    // Best first: parents appear in order of falling fitness.
+    for w in s.slots.windows(2) {
+        assert!(f[w[0]] >= f[w[1]], "{:?}", s.slots);
+    }
+    // The MATLAB program's graded Pm_i = 0.10 - i 0.01 / N, i = 1..N.
+    assert_eq!(paper::pm_at(PmSchedule::Graded, 0.5, 0, 30), 0.10 - 0.01 / 30.0);
+    assert_eq!(paper::pm_at(PmSchedule::Graded, 0.5, 29, 30), 0.09);
+    assert_eq!(paper::pm_at(PmSchedule::Constant, 0.033, 29, 30), 0.033);
+}
+
+#[test]
+fn stopping_rules_end_the_run() {
+    let b = Bounds::PAPER;
+    let out = run(
+        &GaConfig {
+            target: Some(1e6),
+            ..modern(64, 50, 1)
+        },
+        &b,
+    );
+    assert_eq!((out.stop, out.generations), (StopReason::Target, 1));
+    let out = run(
+        &GaConfig {
+            stall: Some(3),
+            ..modern(16, 100_000, 1)
+        },
+        &b,
+    );
+    assert_eq!(out.stop, StopReason::Stall);
+    let h = &out.history.best_so_far;
+    let n = h.len();
+    assert!(n < 100_000 && h[n - 1] == h[n - 4] && (n == 4 || h[n - 5] > h[n - 4]));
+    let out = run(
+        &GaConfig {
+            time_s: Some(0.05),
+            ..modern(16, 100_000_000, 1)
+        },
+        &b,
+    );
+    assert_eq!(out.stop, StopReason::Time);
+    assert!(out.elapsed.as_secs_f64() < 2.0);
+    assert_eq!(run(&modern(16, 7, 1), &b).stop, StopReason::Generations);
+}
+
+#[test]
+fn bad_settings_are_refused() {
+    let b = Bounds::PAPER;
+    let bad = [
+        modern(0, 10, 1),
+        modern(1, 10, 1),
+        modern(10, 0, 1),
+        GaConfig { pc: 1.5, ..modern(10, 10, 1) },
+        GaConfig { pm: Some(-0.1), ..modern(10, 10, 1) },
+        GaConfig { pm: Some(f64::NAN), ..paper_ga(1) },
+        GaConfig { tournament: 0, ..modern(10, 10, 1) },
+        GaConfig { elite: Some(10), ..modern(10, 10, 1) },
+        GaConfig { stall: Some(0), ..modern(10, 10, 1) },
+        GaConfig { time_s: Some(0.0), ..modern(10, 10, 1) },
+    ];
+    let problem = paper_problem();
+    for cfg in bad {
+        let mut ev = CpuEvaluator::new(&problem);
+        assert!(cfg.run(&b, &mut ev, &mut ()).is_err(), "{cfg:?} accepted");
+    }
+    assert!(Bounds::new([5.0, 1.0], [0.0, 1.0], [0.0, 1.0]).is_err());
+    assert!(Bounds::new([0.0, 1.0], [0.5, 0.5], [0.0, 1.0]).is_err());
+    assert!(Bounds::new([0.0, f64::INFINITY], [0.0, 1.0], [0.0, 1.0]).is_err());
+    assert_eq!(ibl_gpu::ga::parse_duration("2s").unwrap(), 2.0);
+    assert_eq!(ibl_gpu::ga::parse_duration("250ms").unwrap(), 0.25);
+    assert_eq!(ibl_gpu::ga::parse_duration("1m").unwrap(), 60.0);
+    for t in ["", "0s", "-1s", "2 parsecs", "abc"] {
+        assert!(ibl_gpu::ga::parse_duration(t).is_err(), "{t:?}");
+    }
+}
+
+#[test]
+fn pattern_search_finds_a_bowl_minimum_and_stays_in_the_box() {
+    let b = Bounds::PAPER;
+    // Minimum inside the box at (3, 0.25, 0.5); a second bowl centred outside (ki = 1.5) ends on
+    // the face ki = 1.
+    for (centre, expect) in [([3.0, 0.25, 0.5], [3.0, 0.25, 0.5]), ([3.0, 0.25, 1.5], [3.0, 0.25, 1.0])] {
+        let mut f = |pts: &[[f64; 3]]| {
+            pts.iter()
+                .map(|p| {
+                    assert!(b.contains(Gains::new(p[0], p[1], p[2])));
+                    (0..3).map(|j| (p[j] - centre[j]).powi(2)).sum::<f64>()
+                })
+                .collect()
+        };
+        let r = pattern_search(&mut f, [10.0, 0.9, 0.1], &b, &RefineOptions::default());
+        let x = r.gains.as_array();
+        for j in 0..3 {
+            assert!((x[j] - expect[j]).abs() < 1e-6, "{x:?} vs {expect:?}");
+        }
+        assert!(r.cost <= r.start_cost);
+    }
+}
+
+#[test]
+fn tune_reports_the_f64_best_of_the_rescored() {
+    let problem = paper_problem();
+    let mut ev = CpuEvaluator::new(&problem);
+    let cfg = modern(512, 20, 4);
+    let (r, out) = tune::tune(&problem, &mut ev, &cfg, &Bounds::PAPER, &mut ()).unwrap();
+    assert!(r.rescored.len() > 1 && r.rescored.len() <= cfg.rescore + 1);
+    assert_eq!(r.best.j, cost_f64(&problem, r.best.gains()));
+    assert!(r.rescored.iter().all(|s| s.j >= r.best.j));
+    // The best-ever individual is always among the candidates.
+    assert!(r.rescored.iter().any(|s| s.gains() == out.best));
+    assert_eq!(r.evaluations, 512 * 20);
+    assert_eq!(r.ga.pm, Some(0.1));
+}
+
+/// min J of the paper's problem (exact delay): a 41^3 grid of the box (f32 kernel), its 64
+/// lowest points re-scored in f64, the best 8 refined by f64 pattern search.
+fn reference_minimum() -> (Gains, f64) {
+    static M: OnceLock<(Gains, f64)> = OnceLock::new();
+    *M.get_or_init(|| {
+        let problem = paper_problem();
+        let mut ev = CpuEvaluator::new(&problem);
+        let grid = Grid::new([41; 3], Bounds::PAPER).unwrap();
+        let sc = scan(&grid, &mut ev, 1 << 16, &mut |_, _| {}).unwrap();
+        let (_, r) = minimum(&problem, &sc, 64, 8, &RefineOptions::default()).unwrap();
+        (r.gains, r.cost)
+    })
+}
+
+#[test]
+fn large_ga_reaches_the_grid_minimum_for_10_of_10_seeds() {
+    let (g_ref, j_ref) = reference_minimum();
+    let problem = paper_problem();
+    assert_eq!(problem.scenarios[0].plant.d, 1);
+    assert_eq!(DelayMode::Exact, ibl_gpu::config::Settings::default().simulation.delay_mode);
+    let mut ev = CpuEvaluator::new(&problem);
+    let mut js = Vec::new();
+    for seed in 1..=10 {
+        let (r, _) =
+            tune::tune(&problem, &mut ev, &modern(4096, 100, seed), &Bounds::PAPER, &mut ()).unwrap();
+        js.push(r.best.j);
+    }
+    eprintln!("reference minimum J = {j_ref:.6} at {g_ref:?}; 4096 x 100 over 10 seeds: {js:.6?}");
+    for (s, j) in js.iter().enumerate() {
+        assert!(
+            *j <= j_ref * 1.001,
+            "seed {}: J = {j} is more than 0.1 % above the minimum {j_ref}",
+            s + 1
+        );
+    }
+}
+
+#[test]
+fn paper_preset_beats_the_papers_gains_on_most_of_20_seeds() {
+    let problem = paper_problem();
+    let j_paper = cost_f64(&problem, Gains::PAPER);
+    assert!((j_paper - J_PAPER).abs() < 5e-5, "{j_paper}");
+    let mut ev = CpuEvaluator::new(&problem);
+    let mut js = Vec::new();
+    for seed in 1..=20 {
+        let (r, _) = tune::tune(&problem, &mut ev, &paper_ga(seed), &Bounds::PAPER, &mut ()).unwrap();
+        assert_eq!((r.ga.kind, r.ga.pop, r.generations), (GaKind::Paper, 30, 100));
+        js.push(r.best.j);
+    }
+    let wins = js.iter().filter(|&&j| j < j_paper).count();
+    eprintln!("paper-preset 30 x 100 beats J(paper gains) = {j_paper:.4} on {wins} of 20 seeds: {js:.4?}");
+    assert!(wins > 10, "only {wins} of 20 seeds beat the paper's gains");
+}

@@ -1,0 +1,186 @@
+//! Every shader parses and validates with naga without a device, and the WGSL structs the host
+//! fills have exactly the Rust layouts (size and every member offset).
+
+use std::mem::{offset_of, size_of};
+
+use ibl_gpu::gpu::evaluator::{DispatchParams, SHADER};
+use ibl_gpu::kernel::StepMetrics;
+use ibl_gpu::layout::ScenarioParams;
+
+fn parse(src: &str, name: &str) -> naga::Module {
+    let module = naga::front::wgsl::parse_str(src)
+        .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{name} does not validate: {e:?}"));
+    module
+}
+
+/// (size, [(member name, offset)]) of the WGSL struct `name`.
+fn layout(module: &naga::Module, name: &str) -> (u32, Vec<(String, u32)>) {
+    for (_, ty) in module.types.iter() {
+        if ty.name.as_deref() == Some(name)
+            && let naga::TypeInner::Struct { members, span } = &ty.inner
+        {
+            let m = members
+                .iter()
+                .map(|m| (m.name.clone().unwrap_or_default(), m.offset))
+                .collect();
+            return (*span, m);
+        }
+    }
+    panic!("no struct {name} in the shader");
+}
+
+fn check(module: &naga::Module, wgsl: &str, size: usize, rust: &[(&str, usize)]) {
+    let (span, members) = layout(module, wgsl);
+    assert_eq!(span as usize, size, "size of {wgsl}");
+    assert_eq!(members.len(), rust.len(), "member count of {wgsl}: {members:?}");
+    for ((wname, woff), (rname, roff)) in members.iter().zip(rust) {
+        assert_eq!(wname, rname, "member order of {wgsl}");
+        assert_eq!(*woff as usize, *roff, "offset of {wgsl}.{wname}");
+    }
+}
+
+#[test]
+fn every_shader_parses_and_validates() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "wgsl") {
+            let src = std::fs::read_to_string(&path).unwrap();
+            parse(&src, &path.display().to_string());
+            n += 1;
+        }
+    }
+    assert!(n >= 1, "no shader in {}", dir.display());
+    // The evaluator compiles in the same text.
+    let on_disk = std::fs::read_to_string(dir.join("evaluate.wgsl")).unwrap();
+    assert_eq!(on_disk, SHADER);
+}
+
+#[test]
+fn scenario_struct_matches_scenario_params() {
+    let m = parse(SHADER, "evaluate.wgsl");
+    type P = ScenarioParams;
+    check(
+        &m,
+        "Scenario",
+        size_of::<P>(),
+        &[
+            ("phi", offset_of!(P, phi)),
+            ("gamma_a", offset_of!(P, gamma_a)),
+            ("gamma_b", offset_of!(P, gamma_b)),
+            ("c", offset_of!(P, c)),
+            ("w", offset_of!(P, w)),
+            ("cv", offset_of!(P, cv)),
+            ("order", offset_of!(P, order)),
+            ("delay", offset_of!(P, delay)),
+            ("horizon", offset_of!(P, horizon)),
+            ("flags", offset_of!(P, flags)),
+            ("anti_windup", offset_of!(P, anti_windup)),
+            ("cost_kind", offset_of!(P, cost_kind)),
+            ("window_start", offset_of!(P, window_start)),
+            ("ref_offset", offset_of!(P, ref_offset)),
+            ("ref_len", offset_of!(P, ref_len)),
+            ("ff_offset", offset_of!(P, ff_offset)),
+            ("ff_len", offset_of!(P, ff_len)),
+            ("actuator", offset_of!(P, actuator)),
+            ("ts", offset_of!(P, ts)),
+            ("u_min", offset_of!(P, u_min)),
+            ("u_max", offset_of!(P, u_max)),
+            ("ref_amplitude", offset_of!(P, ref_amplitude)),
+            ("beta", offset_of!(P, beta)),
+            ("d_alpha", offset_of!(P, d_alpha)),
+            ("d_gain", offset_of!(P, d_gain)),
+            ("kb_ts", offset_of!(P, kb_ts)),
+            ("band", offset_of!(P, band)),
+            ("tu_offset", offset_of!(P, tu_offset)),
+            ("torque_weight", offset_of!(P, torque_weight)),
+            ("weight", offset_of!(P, weight)),
+            ("damper_max", offset_of!(P, damper_max)),
+            ("damper_off", offset_of!(P, damper_off)),
+            ("_pad0", offset_of!(P, _pad)),
+            ("_pad1", offset_of!(P, _pad) + 4),
+        ],
+    );
+    // An array<Scenario> element is exactly one ScenarioParams: the stride is the size.
+    assert_eq!(size_of::<P>() % 16, 0);
+}
+
+#[test]
+fn metrics_and_params_structs_match_rust() {
+    let m = parse(SHADER, "evaluate.wgsl");
+    type M = StepMetrics;
+    check(
+        &m,
+        "Metrics",
+        size_of::<M>(),
+        &[
+            ("cost", offset_of!(M, cost)),
+            ("iae", offset_of!(M, iae)),
+            ("ise", offset_of!(M, ise)),
+            ("itae", offset_of!(M, itae)),
+            ("j_error", offset_of!(M, j_error)),
+            ("j_effort", offset_of!(M, j_effort)),
+            ("j_penalty", offset_of!(M, j_penalty)),
+            ("j_rise", offset_of!(M, j_rise)),
+            ("overshoot", offset_of!(M, overshoot)),
+            ("peak", offset_of!(M, peak)),
+            ("tu_sample", offset_of!(M, tu_sample)),
+            ("rise_start", offset_of!(M, rise_start)),
+            ("rise_end", offset_of!(M, rise_end)),
+            ("settling_sample", offset_of!(M, settling_sample)),
+            ("_pad0", offset_of!(M, _pad)),
+            ("_pad1", offset_of!(M, _pad) + 4),
+        ],
+    );
+    type D = DispatchParams;
+    check(
+        &m,
+        "Params",
+        size_of::<D>(),
+        &[
+            ("count", offset_of!(D, count)),
+            ("stride", offset_of!(D, stride)),
+            ("n_scenarios", offset_of!(D, n_scenarios)),
+            ("reduction", offset_of!(D, reduction)),
+        ],
+    );
+}
+
+/// The constants the host and the kernels share have one value on both sides.
+#[test]
+fn shared_constants_agree() {
+    use ibl_gpu::gpu::evaluator::{SHORT_RING, WORKGROUP};
+    use ibl_gpu::layout;
+    let m = parse(SHADER, "evaluate.wgsl");
+    let value = |name: &str| -> u32 {
+        let (_, c) = m
+            .constants
+            .iter()
+            .find(|(_, c)| c.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("no const {name}"));
+        match m.global_expressions[c.init] {
+            naga::Expression::Literal(naga::Literal::U32(v)) => v,
+            ref e => panic!("{name} is {e:?}"),
+        }
+    };
+    assert_eq!(value("FLAG_LIU"), layout::FLAG_LIU);
+    assert_eq!(value("AW_NONE"), layout::AW_NONE);
+    assert_eq!(value("AW_CLAMPING"), layout::AW_CLAMPING);
+    assert_eq!(value("COST_PAPER"), layout::COST_PAPER);
+    assert_eq!(value("COST_PAPER_NEG_ERROR"), layout::COST_PAPER_NEG_ERROR);
+    assert_eq!(value("COST_IAE"), layout::COST_IAE);
+    assert_eq!(value("COST_ISE"), layout::COST_ISE);
+    assert_eq!(value("COST_ITAE"), layout::COST_ITAE);
+    assert_eq!(value("NEVER"), ibl_gpu::kernel::NEVER);
+    assert_eq!(value("SHORT_RING"), SHORT_RING);
+    let wg = m
+        .entry_points
+        .iter()
+        .map(|e| e.workgroup_size[0])
+        .collect::<Vec<_>>();
+    assert!(wg.iter().all(|&w| w == WORKGROUP), "workgroup sizes {wg:?}");
+}
