@@ -26,7 +26,10 @@ const CHUNKED: usize = 4_500_000;
 
 fn list(var: &str, default: &[usize]) -> Vec<usize> {
     match std::env::var(var) {
-        Ok(v) => v.split(',').filter_map(|s| s.trim().replace('_', "").parse().ok()).collect(),
+        Ok(v) => v
+            .split(',')
+            .filter_map(|s| s.trim().replace('_', "").parse().ok())
+            .collect(),
         Err(_) => default.to_vec(),
     }
 }
@@ -67,12 +70,17 @@ fn bench(c: &mut Criterion) {
             None
         }
     };
-    let sizes = list("IBL_BENCH_SIZES", &[30, 256, 4096, 65_536, 1_048_576, CHUNKED]);
+    let sizes = list(
+        "IBL_BENCH_SIZES",
+        &[30, 256, 4096, 65_536, 1_048_576, CHUNKED],
+    );
     let horizons = list("IBL_BENCH_HORIZONS", &[100, 1000]);
     for &horizon in &horizons {
         let problem = problem(horizon);
         let mut cpu = CpuEvaluator::new(&problem);
-        let mut gpu_ev = gpu.as_ref().map(|ctx| GpuEvaluator::new(ctx, &problem).expect("pipelines build"));
+        let mut gpu_ev = gpu
+            .as_ref()
+            .map(|ctx| GpuEvaluator::new(ctx, &problem).expect("pipelines build"));
         eprintln!("cpu: {}", cpu.name());
         let mut group = c.benchmark_group(format!("evaluate_p{horizon}"));
         for &pop in &sizes {
@@ -83,9 +91,15 @@ fn bench(c: &mut Criterion) {
             let steps = (pop * horizon) as u64;
             group.throughput(Throughput::Elements(steps));
             if steps >= 50_000_000 {
-                group.sample_size(10).warm_up_time(Duration::from_millis(200)).measurement_time(Duration::from_secs(2));
+                group
+                    .sample_size(10)
+                    .warm_up_time(Duration::from_millis(200))
+                    .measurement_time(Duration::from_secs(2));
             } else {
-                group.sample_size(20).warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_secs(2));
+                group
+                    .sample_size(20)
+                    .warm_up_time(Duration::from_millis(300))
+                    .measurement_time(Duration::from_secs(2));
             }
             let p = population(pop);
             let mut out = vec![0.0f32; pop];

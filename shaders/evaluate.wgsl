@@ -1,19 +1,17 @@
 // Closed-loop batch evaluation: one invocation per (individual, scenario).
 //
 // Twin of src/kernel.rs (`group` for the cost, `metrics_group` for the metrics; both mirror
-// `evaluate_one` here): the same loop
-// shape and the same operation order, written out so the two can be read side by side. Keep them
-// in step; tests/suite/gpu_parity.rs compares them. Only + - * /, min/max, select and a delay line
+// `evaluate_one` here): the same loop shape and the same operation order, written out so the two
+// can be read side by side. Keep them in step; tests/suite/gpu_parity.rs compares them. Only + - * /, min/max, select and a delay line
 // in the loop, and no fma on either side.
 //
-// WGSL leaves min/max/clamp of NaN undefined; the CPU kernel uses Rust's f32::max/min, which return
-// the other operand. `rmax`/`rmin` spell that rule out so both paths agree even when a loop
-// overflows, and the final non-finite rule uses bit tests, which no driver can fold away.
+// WGSL leaves min/max/clamp of NaN undefined; the CPU kernel's max/min are compare-and-pick.
+// `rmax`/`rmin` spell that rule out so both paths agree even when a loop overflows, and the final
+// non-finite rule uses bit tests, which no driver can fold away.
 
 // Keep in sync with `layout::ScenarioParams` (src/layout.rs). The [f32; 4] groups are vec4 at
 // 16-byte offsets; tests/suite/shader_layout.rs checks every offset with naga. `order` and
-// `delay` arrive as the ORDER/DELAY overrides too; `cv`, `actuator` and `damper_*` are not read
-// here because the CPU kernel does not read them (yet): the ideal actuator.
+// `delay` arrive as the ORDER/DELAY overrides too.
 struct Scenario {
     phi: array<vec4<f32>, 4>,
     gamma_a: vec4<f32>,
@@ -84,6 +82,7 @@ struct Params {
 
 // Keep in sync with src/layout.rs.
 const FLAG_LIU: u32 = 1u;
+const ACTUATOR_MR_DAMPER: u32 = 1u;
 const AW_NONE: u32 = 0u;
 const AW_CLAMPING: u32 = 1u;
 const COST_PAPER: u32 = 0u;
@@ -142,13 +141,21 @@ fn inf() -> f32 {
     return bitcast<f32>(0x7f800000u);
 }
 
-// Rust's f32::max: a NaN operand yields the other one.
+// The CPU kernel's V::max / V::min: compare and pick (a NaN comparison picks b).
 fn rmax(a: f32, b: f32) -> f32 {
-    return select(select(max(a, b), a, is_nan(b)), b, is_nan(a));
+    return select(b, a, a > b);
 }
 
 fn rmin(a: f32, b: f32) -> f32 {
-    return select(select(min(a, b), a, is_nan(b)), b, is_nan(a));
+    return select(b, a, a < b);
+}
+
+// The MR damper, as `damper` in src/kernel.rs: the command within +-dmax where it opposes the
+// output rate w, else the off-state torque (-c) w.
+fn damper(u: f32, w: f32, dmax: f32, neg_off: f32) -> f32 {
+    let brake = u * w < 0.0;
+    let lo = 0.0 - dmax;
+    return select(neg_off * w, rmin(rmax(u, lo), dmax), brake);
 }
 
 // p . x over the first ORDER entries, summed left to right as the CPU's `for j in 1..N`.
@@ -184,6 +191,9 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
     let d_alpha = sc.d_alpha;
     let kb_ts = sc.kb_ts;
     let liu = (sc.flags & FLAG_LIU) != 0u;
+    let mr = sc.actuator == ACTUATOR_MR_DAMPER;
+    let dmax = sc.damper_max;
+    let neg_off = -sc.damper_off;
     let cost_kind = sc.cost_kind;
     let aw = sc.anti_windup;
     let paper = cost_kind == COST_PAPER || cost_kind == COST_PAPER_NEG_ERROR;
@@ -219,6 +229,8 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
     var peak = 0.0;
     var y_os = -inf();
 
+    // f32(k), counted in f32: exact below 2^24 > MAX_HORIZON, and no conversion per step.
+    var kf = 0.0;
     for (var k = 0u; k < horizon; k++) {
         var r = sc.ref_amplitude;
         if (sc.ref_len != 0u) {
@@ -250,7 +262,7 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
         let ae = abs(e);
         if (paper || METRICS) {
             let in_band = ae < sc.band * abs(r);
-            tu = min(tu, select(never, f32(k), in_band));
+            tu = min(tu, select(never, kf, in_band));
         }
         if (k >= window_start) {
             if (METRICS) {
@@ -262,7 +274,7 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
                     acc_pen = acc_pen + rmax(y_prev - y, 0.0);
                 }
                 acc_e2 = acc_e2 + e * e;
-                acc_kabs = acc_kabs + f32(k) * ae;
+                acc_kabs = acc_kabs + kf * ae;
             } else if (cost_kind == COST_PAPER) {
                 acc_abs = acc_abs + ae;
                 acc_u2 = acc_u2 + u * u;
@@ -276,7 +288,7 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
             } else if (cost_kind == COST_ISE) {
                 acc_e2 = acc_e2 + e * e;
             } else if (cost_kind == COST_ITAE) {
-                acc_kabs = acc_kabs + f32(k) * ae;
+                acc_kabs = acc_kabs + kf * ae;
             } else {
                 acc_e2 = acc_e2 + e * e;
                 acc_u2 = acc_u2 + u * u;
@@ -317,8 +329,14 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
             hist[0] = u;
             u_b = hist[min(DELAY, SHORT_RING - 1u)];
         }
-        let u_a = u_b_prev;
+        // The delay line holds commands; the damper acts on them with the rate w of now.
+        var u_a = u_b_prev;
         u_b_prev = u_b;
+        if (mr) {
+            let w = dot_order(sc.cv, x);
+            u_b = damper(u_b, w, dmax, neg_off);
+            u_a = damper(u_a, w, dmax, neg_off);
+        }
 
         var xn = vec4<f32>(0.0);
         xn.x = dot_order(sc.phi[0], x) + sc.gamma_a.x * u_a + sc.gamma_b.x * u_b;
@@ -332,6 +350,7 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
             xn.w = dot_order(sc.phi[3], x) + sc.gamma_a.w * u_a + sc.gamma_b.w * u_b;
         }
         x = xn;
+        kf = kf + 1.0;
     }
 
     let t_u = select(never, tu + sc.tu_offset, tu < never) * ts;
@@ -390,7 +409,8 @@ fn evaluate(@builtin(global_invocation_id) gid: vec3<u32>) {
     let stride = params.stride;
     let o = evaluate_one(s, gid.y, i, gains[i], gains[stride + i], gains[2u * stride + i]);
     if (METRICS) {
-        metrics[s * stride + i] = o.m;
+        // Scenario-major within the chunk, so that the read-back is one copy.
+        metrics[s * params.count + i] = o.m;
     } else {
         costs[s * stride + i] = o.cost;
     }

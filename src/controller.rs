@@ -106,6 +106,59 @@ pub enum AntiWindup {
     BackCalculation,
 }
 
+/// What turns the commanded torque into the torque the knee feels.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Actuator {
+    /// The commanded torque, as the paper's simulation.
+    #[default]
+    Ideal,
+    /// Semi-active magneto-rheological damper: it can only brake. The command passes (within
+    /// +-`damper_max`) where it opposes the output rate w; elsewhere the damper gives its
+    /// off-state viscous torque -`damper_off` w.
+    MrDamper { damper_max: f64, damper_off: f64 },
+}
+
+impl Actuator {
+    /// The torque applied for command `u` at output rate `w`. Its product with `w` is never
+    /// positive: the damper only dissipates.
+    pub fn apply(&self, u: f64, w: f64) -> f64 {
+        match *self {
+            Actuator::Ideal => u,
+            Actuator::MrDamper {
+                damper_max,
+                damper_off,
+            } => {
+                if u * w < 0.0 {
+                    u.clamp(-damper_max, damper_max)
+                } else {
+                    // (-c) w, not -(c w): the f32 kernels compute it this way.
+                    (-damper_off) * w
+                }
+            }
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if let Actuator::MrDamper {
+            damper_max,
+            damper_off,
+        } = *self
+        {
+            positive("damper-max", damper_max)?;
+            non_negative("damper-off", damper_off)?;
+        }
+        Ok(())
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Actuator::Ideal => "ideal",
+            Actuator::MrDamper { .. } => "mr-damper",
+        }
+    }
+}
+
 /// Everything about the controller except its gains.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -119,6 +172,8 @@ pub struct Controller {
     pub anti_windup: AntiWindup,
     /// Back-calculation gain Kb in 1/s (Simulink's PID block defaults to 1).
     pub back_calc_gain: f64,
+    /// The actuator between the controller and the knee; ideal unless configured.
+    pub actuator: Actuator,
 }
 
 impl Default for Controller {
@@ -131,6 +186,7 @@ impl Default for Controller {
             filter_tf: 0.0,
             anti_windup: AntiWindup::None,
             back_calc_gain: 1.0,
+            actuator: Actuator::Ideal,
         }
     }
 }
@@ -147,6 +203,7 @@ impl Controller {
         }
         non_negative("derivative filter Tf", self.filter_tf)?;
         positive("back-calculation gain", self.back_calc_gain)?;
+        self.actuator.validate()?;
         Ok(())
     }
 

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::batch::{BatchEvaluator, CpuEvaluator, Population, Problem};
 use crate::error::{Error, Result};
 use crate::gpu::{AdapterQuery, AdapterSummary, GpuContext, GpuEvaluator};
+use crate::kernel::{self, Scratch, StepMetrics};
 
 /// `--device`
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -34,7 +35,10 @@ pub struct DeviceArgs {
 }
 
 impl DeviceArgs {
-    pub fn make_evaluator(&self, problem: &Problem) -> Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
+    pub fn make_evaluator(
+        &self,
+        problem: &Problem,
+    ) -> Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
         make_evaluator(problem, self.device, self.adapter.as_deref())
     }
 }
@@ -163,7 +167,9 @@ impl BatchEvaluator for Fallback {
             match p.evaluate(pop, out) {
                 Ok(()) => return Ok(()),
                 Err(Error::Gpu(m)) => {
-                    eprintln!("warning: GPU evaluation failed ({m}); continuing on the CPU f32 kernel");
+                    eprintln!(
+                        "warning: GPU evaluation failed ({m}); continuing on the CPU f32 kernel"
+                    );
                     self.primary = None;
                 }
                 Err(e) => return Err(e),
@@ -174,4 +180,34 @@ impl BatchEvaluator for Fallback {
             .get_or_insert_with(|| CpuEvaluator::new(problem))
             .evaluate(pop, out)
     }
+}
+
+/// Every figure of [`StepMetrics`] for every (scenario, individual) on the CPU kernel, in the
+/// layout of [`GpuEvaluator::metrics`]: entry `s * n + i` is individual i on scenario s.
+pub fn cpu_metrics(problem: &Problem, pop: &Population) -> Vec<StepMetrics> {
+    use rayon::prelude::*;
+    const CHUNK: usize = 256;
+    let (params, refs) = problem.kernel_inputs();
+    let n = pop.len();
+    let mut out = vec![<StepMetrics as bytemuck::Zeroable>::zeroed(); params.len() * n];
+    if n == 0 {
+        return out;
+    }
+    for (sp, dst) in params.iter().zip(out.chunks_mut(n)) {
+        dst.par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each_init(Scratch::default, |scratch, (c, o)| {
+                let r = c * CHUNK..c * CHUNK + o.len();
+                kernel::metrics(
+                    sp,
+                    &refs,
+                    &pop.kp[r.clone()],
+                    &pop.kd[r.clone()],
+                    &pop.ki[r],
+                    o,
+                    scratch,
+                );
+            });
+    }
+    out
 }

@@ -106,6 +106,9 @@ fn group<const N: usize, const COST: u32>(
     let d_alpha = V::splat(sc.d_alpha);
     let kb_ts = V::splat(sc.kb_ts);
     let liu = sc.flags & layout::FLAG_LIU != 0;
+    let mr = sc.actuator == layout::ACTUATOR_MR_DAMPER;
+    let dmax = V::splat(sc.damper_max);
+    let neg_off = V::splat(-sc.damper_off);
     let paper = COST == layout::COST_PAPER || COST == layout::COST_PAPER_NEG_ERROR;
 
     let mut x = [zero; N];
@@ -185,8 +188,16 @@ fn group<const N: usize, const COST: u32>(
         y_prev = y;
 
         ring[k & mask] = u;
-        let u_b = ring[k.wrapping_sub(d) & mask];
-        let u_a = ring[k.wrapping_sub(d + 1) & mask];
+        let mut u_b = ring[k.wrapping_sub(d) & mask];
+        let mut u_a = ring[k.wrapping_sub(d + 1) & mask];
+        if mr {
+            let mut w = V::splat(sc.cv[0]) * x[0];
+            for i in 1..N {
+                w = w + V::splat(sc.cv[i]) * x[i];
+            }
+            u_b = damper(u_b, w, dmax, neg_off);
+            u_a = damper(u_a, w, dmax, neg_off);
+        }
         let mut xn = [zero; N];
         for i in 0..N {
             let mut acc = V::splat(sc.phi[i][0]) * x[0];
@@ -223,6 +234,15 @@ fn group<const N: usize, const COST: u32>(
         cost,
         cost.le(big).and(finite_gains),
     )
+}
+
+/// The MR damper (`controller::Actuator::apply`): the command within +-dmax where it opposes
+/// the output rate w, else the off-state torque (-c) w.
+#[inline(always)]
+fn damper(u: V, w: V, dmax: V, neg_off: V) -> V {
+    let brake = (u * w).lt(V::zero());
+    let lo = V::zero() - dmax;
+    V::select(neg_off * w, u.max(lo).min(dmax), brake)
 }
 
 /// "Never happened" for the sample fields of [`StepMetrics`].
@@ -325,6 +345,9 @@ fn metrics_group<const N: usize>(
     let d_alpha = V::splat(sc.d_alpha);
     let kb_ts = V::splat(sc.kb_ts);
     let liu = sc.flags & layout::FLAG_LIU != 0;
+    let mr = sc.actuator == layout::ACTUATOR_MR_DAMPER;
+    let dmax = V::splat(sc.damper_max);
+    let neg_off = V::splat(-sc.damper_off);
     let neg_error = sc.cost_kind == layout::COST_PAPER_NEG_ERROR;
 
     let yf = sc.ref_amplitude;
@@ -418,8 +441,16 @@ fn metrics_group<const N: usize>(
         y_prev = y;
 
         ring[k & mask] = u;
-        let u_b = ring[k.wrapping_sub(d) & mask];
-        let u_a = ring[k.wrapping_sub(d + 1) & mask];
+        let mut u_b = ring[k.wrapping_sub(d) & mask];
+        let mut u_a = ring[k.wrapping_sub(d + 1) & mask];
+        if mr {
+            let mut w = V::splat(sc.cv[0]) * x[0];
+            for i in 1..N {
+                w = w + V::splat(sc.cv[i]) * x[i];
+            }
+            u_b = damper(u_b, w, dmax, neg_off);
+            u_a = damper(u_a, w, dmax, neg_off);
+        }
         let mut xn = [zero; N];
         for i in 0..N {
             let mut acc = V::splat(sc.phi[i][0]) * x[0];
@@ -464,7 +495,7 @@ fn metrics_group<const N: usize>(
     let (overshoot, peak) = (checked(overshoot), checked(peak));
     let mut out = [<StepMetrics as bytemuck::Zeroable>::zeroed(); LANES];
     for l in 0..LANES {
-        let ok = finite_gains.0[l];
+        let ok = finite_gains.test(l);
         out[l] = StepMetrics {
             cost: cost.0[l],
             iae: iae.0[l],

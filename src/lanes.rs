@@ -4,16 +4,25 @@
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
-/// Individuals per group.
-pub const LANES: usize = 16;
+/// Individuals per group: one 256-bit register. LLVM prefers 256-bit vectors even where AVX-512
+/// exists, and a 16-wide group was split into halves joined by permutes.
+pub const LANES: usize = 8;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[repr(C, align(64))]
+#[repr(C, align(32))]
 pub struct V(pub [f32; LANES]);
 
-/// A per-lane condition.
+/// A per-lane condition as an all-ones / all-zeros bit mask: what a vector compare produces, so
+/// compares, ands and selects stay in vector registers.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct M(pub [bool; LANES]);
+pub struct M(pub [u32; LANES]);
+
+impl M {
+    #[inline(always)]
+    pub fn test(self, l: usize) -> bool {
+        self.0[l] != 0
+    }
+}
 
 macro_rules! lanewise {
     ($a:expr, $b:expr, |$x:ident, $y:ident| $body:expr) => {{
@@ -30,10 +39,10 @@ macro_rules! lanewise {
 macro_rules! compare {
     ($a:expr, $b:expr, |$x:ident, $y:ident| $body:expr) => {{
         let (a, b) = ($a, $b);
-        let mut out = [false; LANES];
+        let mut out = [0u32; LANES];
         for l in 0..LANES {
             let ($x, $y) = (a.0[l], b.0[l]);
-            out[l] = $body;
+            out[l] = if $body { u32::MAX } else { 0 };
         }
         M(out)
     }};
@@ -60,15 +69,16 @@ impl V {
         lanewise!(self, self, |x, _y| x.sqrt())
     }
 
-    /// Per-lane max; like WGSL's, what it does with NaN is not relied on.
+    /// Per-lane max. Like WGSL's, what it does with NaN is not relied on (the final cost check is),
+    /// so it is the single instruction a compare-and-pick compiles to, not f32::max.
     #[inline(always)]
     pub fn max(self, o: V) -> V {
-        lanewise!(self, o, |x, y| x.max(y))
+        lanewise!(self, o, |x, y| if x > y { x } else { y })
     }
 
     #[inline(always)]
     pub fn min(self, o: V) -> V {
-        lanewise!(self, o, |x, y| x.min(y))
+        lanewise!(self, o, |x, y| if x < y { x } else { y })
     }
 
     #[inline(always)]
@@ -91,7 +101,8 @@ impl V {
     pub fn select(f: V, t: V, cond: M) -> V {
         let mut out = [0.0f32; LANES];
         for l in 0..LANES {
-            out[l] = if cond.0[l] { t.0[l] } else { f.0[l] };
+            let m = cond.0[l];
+            out[l] = f32::from_bits((t.0[l].to_bits() & m) | (f.0[l].to_bits() & !m));
         }
         V(out)
     }
@@ -100,7 +111,7 @@ impl V {
 impl M {
     #[inline(always)]
     pub fn and(self, o: M) -> M {
-        let mut out = [false; LANES];
+        let mut out = [0u32; LANES];
         for l in 0..LANES {
             out[l] = self.0[l] & o.0[l];
         }
@@ -109,7 +120,7 @@ impl M {
 
     #[inline(always)]
     pub fn or(self, o: M) -> M {
-        let mut out = [false; LANES];
+        let mut out = [0u32; LANES];
         for l in 0..LANES {
             out[l] = self.0[l] | o.0[l];
         }

@@ -10,6 +10,7 @@ pub mod controller;
 pub mod device;
 pub mod discretise;
 pub mod error;
+pub mod ga;
 pub mod gait;
 pub mod gpu;
 pub mod identify;
@@ -20,10 +21,12 @@ pub mod model;
 pub mod objective;
 pub mod output;
 pub mod plot;
+pub mod robust;
 pub mod scenario;
 pub mod sim64;
 pub mod stepinfo;
 pub mod track;
+pub mod tune;
 
 pub use error::{Error, Result};
 

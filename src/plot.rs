@@ -319,6 +319,8 @@ where
         .disable_mesh()
         .x_desc(&h.x_label)
         .y_desc(&h.y_label)
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
         .draw()
         .map_err(plot_err)?;
     let nx = h.xs.len();
@@ -354,6 +356,8 @@ where
         .disable_mesh()
         .disable_x_axis()
         .y_desc(label)
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
         .draw()
         .map_err(plot_err)?;
     let steps = 128;

@@ -188,7 +188,17 @@ impl Scenario {
         };
         sp.ff_offset = ref_offset + sp.ref_len;
         sp.ff_len = self.feedforward.len() as u32;
-        sp.actuator = layout::ACTUATOR_IDEAL;
+        match c.actuator {
+            crate::controller::Actuator::Ideal => sp.actuator = layout::ACTUATOR_IDEAL,
+            crate::controller::Actuator::MrDamper {
+                damper_max,
+                damper_off,
+            } => {
+                sp.actuator = layout::ACTUATOR_MR_DAMPER;
+                sp.damper_max = damper_max as f32;
+                sp.damper_off = damper_off as f32;
+            }
+        }
         let cv = p.c.transpose() * &p.a_continuous;
         for i in 0..n {
             sp.cv[i] = cv[i] as f32;

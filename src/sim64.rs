@@ -18,6 +18,12 @@ pub struct Trace {
     /// The input applied to the plant at sample k (after the limits).
     pub u: Vec<f64>,
     pub e: Vec<f64>,
+    /// Output rate w[k] = C A x[k] (what an MR damper reacts to).
+    pub rate: Vec<f64>,
+    /// Torques entering the plant during sample k after the actuator: for u[k-d-1] over the
+    /// first tau of the interval and for u[k-d] over the rest (equal to those inputs when ideal).
+    pub torque_a: Vec<f64>,
+    pub torque_b: Vec<f64>,
 }
 
 /// A run with its cost.
@@ -68,7 +74,9 @@ pub fn simulate(sc: &Scenario, g: Gains) -> Trace {
         y: Vec::with_capacity(horizon),
         u: Vec::with_capacity(horizon),
         e: Vec::with_capacity(horizon),
+        ..Trace::default()
     };
+    let cv = p.c.transpose() * &p.a_continuous;
     // u applied before time 0 is 0.
     let applied = |u: &Vec<f64>, j: isize| if j < 0 { 0.0 } else { u[j as usize] };
     let beta = c.beta();
@@ -107,8 +115,12 @@ pub fn simulate(sc: &Scenario, g: Gains) -> Trace {
         tr.e.push(e);
         let kk = k as isize;
         let d = p.d as isize;
-        let u_b = applied(&tr.u, kk - d);
-        let u_a = applied(&tr.u, kk - d - 1);
+        let w = (&cv * &x)[0];
+        let u_b = c.actuator.apply(applied(&tr.u, kk - d), w);
+        let u_a = c.actuator.apply(applied(&tr.u, kk - d - 1), w);
+        tr.rate.push(w);
+        tr.torque_a.push(u_a);
+        tr.torque_b.push(u_b);
         x = &p.phi * &x + &p.gamma_a * u_a + &p.gamma_b * u_b;
     }
     tr

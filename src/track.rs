@@ -7,9 +7,12 @@
 //! i.e. num(d/dt) u = den(d/dt) r(t + L). For a numerator of degree 0 (the paper's model) that is
 //! u(t) = (den(d/dt) r)(t + L) / K, computed analytically from the spline's derivatives. A numerator
 //! with zeros is split into a polynomial part (derivatives again) plus a strictly proper filter of
-//! r, integrated from rest. The zero-order hold makes a held input act on average half a sample
-//! late, so sample k holds the inverse at t_k + L + Ts/2 (one more Ts in the Liu loop order, where
-//! u[k] is computed a sample early); what remains is O(Ts^2 r'').
+//! r, integrated from rest. The zero-order hold applies u[k] over [t_k, t_k + Ts), so sample k
+//! holds the inverse's average over that interval, previewed by L (one more Ts in the Liu loop
+//! order, where u[k] is computed a sample early). Averages rather than point samples: the
+//! spline's r'' has a kink at every knot, and point samples of it alias (sample and knot spacings
+//! beat) into a slow drift of the slow plant; averages are exact for the derivative terms and
+//! leave an O(Ts^2 r'') output error.
 
 use std::path::PathBuf;
 
@@ -140,9 +143,36 @@ fn poly_div(num: &[f64], den: &[f64]) -> (Vec<f64>, Vec<f64>) {
     (q, rem)
 }
 
-/// u_k = (G0^{-1} r)(t_k + preview) for k = 0..horizon-1, t_k = k ts, where G0 is `tf` without
-/// its delay (see the module comment). Fails for a relative degree above 3 (the spline has no
-/// bounded fourth derivative) and for zeros in the closed right half-plane (unstable inverse).
+/// Average of r over [a, b] by two-point Gauss-Legendre on two halves: exact for a cubic, and
+/// for a C2 spline straddling a knot off by O(jump in r''' times (b - a)^4) only.
+fn mean_value(r: &dyn Reference, a: f64, b: f64) -> f64 {
+    let g = 0.5 / 3f64.sqrt();
+    let h = 0.5 * (b - a);
+    let mut acc = 0.0;
+    for half in [a, a + h] {
+        let m = half + 0.5 * h;
+        acc += r.derivatives(m - g * h)[0] + r.derivatives(m + g * h)[0];
+    }
+    0.25 * acc
+}
+
+/// Averages of r, r', r'', r''' over [a, b]; the derivatives' exactly (differences of the
+/// lower derivative).
+fn means(r: &dyn Reference, a: f64, b: f64) -> [f64; 4] {
+    let (da, db) = (r.derivatives(a), r.derivatives(b));
+    let h = b - a;
+    [
+        mean_value(r, a, b),
+        (db[0] - da[0]) / h,
+        (db[1] - da[1]) / h,
+        (db[2] - da[2]) / h,
+    ]
+}
+
+/// u_k = the average of (G0^{-1} r)(t + preview) over the hold interval t_k <= t < t_k + ts,
+/// k = 0..horizon-1, where G0 is `tf` without its delay (see the module comment). Fails for a
+/// relative degree above 3 (the spline has no bounded fourth derivative) and for zeros in the
+/// closed right half-plane (unstable inverse).
 pub fn inverse_feedforward(
     tf: &TransferFunction,
     r: &dyn Reference,
@@ -168,7 +198,7 @@ pub fn inverse_feedforward(
     let mut den = vec![1.0];
     den.extend_from_slice(&tf.den);
     let (q, rem) = poly_div(&den, &num);
-    // q(D) r: q has degree n - m <= 3, ascending coefficient of D^j is q[len-1-j].
+    // q(D) r: q has degree n - m <= 3; the coefficient of D^j is q[len-1-j].
     let poly = |d: &[f64; 4]| -> f64 {
         q.iter()
             .rev()
@@ -176,13 +206,17 @@ pub fn inverse_feedforward(
             .map(|(j, &c)| c * d[j])
             .sum::<f64>()
     };
-    let times = (0..horizon).map(|k| k as f64 * ts + preview);
+    let cells = (0..horizon).map(|k| {
+        let a = k as f64 * ts + preview;
+        (a, a + ts)
+    });
     let scale = rem.iter().fold(0.0f64, |a, c| a.max(c.abs()));
     let den_scale = den.iter().fold(0.0f64, |a, c| a.max(c.abs()));
     if m == 0 || scale <= 1e-14 * den_scale {
-        return Ok(times.map(|t| poly(&r.derivatives(t))).collect());
+        return Ok(cells.map(|(a, b)| poly(&means(r, a, b))).collect());
     }
-    // The strictly proper part rem(s)/num(s), stepped from rest at reference time 0.
+    // The strictly proper part rem(s)/num(s), stepped from rest at reference time 0, with one more
+    // state integrating its output for the cell averages.
     let filt = TransferFunction::new(&rem, &num, 0.0)?.state_space();
     let eig = filt.a.clone().complex_eigenvalues();
     if let Some(z) = eig.iter().find(|z| z.re >= 0.0) {
@@ -195,8 +229,16 @@ pub fn inverse_feedforward(
             ),
         ));
     }
+    let nf = filt.a.nrows();
     let fastest = eig.iter().fold(0.0f64, |a, z| a.max(z.norm()));
-    let f = |z: &DVector<f64>, t: f64| &filt.a * z + &filt.b * r.derivatives(t)[0];
+    let f = |z: &DVector<f64>, t: f64| {
+        let x = z.rows(0, nf);
+        let mut dz = DVector::zeros(nf + 1);
+        dz.rows_mut(0, nf)
+            .copy_from(&(&filt.a * x + &filt.b * r.derivatives(t)[0]));
+        dz[nf] = filt.c.dot(&x);
+        dz
+    };
     let rk4 = |z: &mut DVector<f64>, t0: f64, t1: f64| {
         let steps = ((t1 - t0) * fastest / 0.1).ceil().max(8.0) as usize;
         let h = (t1 - t0) / steps as f64;
@@ -209,15 +251,15 @@ pub fn inverse_feedforward(
             *z += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
         }
     };
-    let mut z = DVector::zeros(filt.a.nrows());
-    let mut t_prev = 0.0;
+    let mut z = DVector::zeros(nf + 1);
+    if preview > 0.0 {
+        rk4(&mut z, 0.0, preview);
+    }
     let mut out = Vec::with_capacity(horizon);
-    for t in times {
-        if t > t_prev {
-            rk4(&mut z, t_prev, t);
-        }
-        t_prev = t;
-        out.push(poly(&r.derivatives(t)) + filt.c.dot(&z));
+    for (a, b) in cells {
+        let before = z[nf];
+        rk4(&mut z, a, b);
+        out.push(poly(&means(r, a, b)) + (z[nf] - before) / (b - a));
     }
     Ok(out)
 }
@@ -255,7 +297,7 @@ pub struct Tracking {
     pub lead_in: f64,
     /// (start, end) of the lead-in ramp in s, when there is one.
     pub lead_in_window: Option<(f64, f64)>,
-    /// Feedforward preview (s): delay + Ts/2 (+ Ts in the Liu order).
+    /// Feedforward preview (s): the model's delay (+ Ts in the Liu order).
     pub preview: Option<f64>,
 }
 
@@ -355,7 +397,7 @@ impl Tracking {
             } else {
                 0.0
             };
-            let p = delay_of(model) + 0.5 * ts + extra;
+            let p = delay_of(model) + extra;
             let ff = inverse_feedforward(&model.transfer_function()?, r, p, ts, horizon)?;
             scenario = scenario.with_feedforward(ff)?;
             preview = Some(p);
@@ -424,11 +466,22 @@ impl Tracking {
                 ff.add(self.scenario.feedforward_at(k));
             }
         }
-        let (ri, rv) = refined_peak(&tr.r, w0, p);
-        let (yi, yv) = refined_peak(&tr.y, w0, p);
         let ts = self.ts();
+        let (ri, rv) = refined_peak(&tr.r, w0, p);
+        // The knee's peak is sought within half a stride either side of the reference's; where
+        // that runs past the end, one stride earlier (the motion is periodic by then).
+        let stride = self.period / ts;
+        let half = 0.5 * stride;
+        let centre = if ri + half <= p as f64 || ri - stride - half < 0.0 {
+            ri
+        } else {
+            ri - stride
+        };
+        let lo = (centre - half).ceil().max(0.0) as usize;
+        let hi = ((centre + half).ceil() as usize).min(p);
+        let (yi, yv) = refined_peak(&tr.y, lo, hi);
         let rt = ri * ts - t0;
-        let yt = yi * ts - t0;
+        let yt = rt + (yi - centre) * ts;
         TrackMetrics {
             cost,
             last_stride: all.stats(),

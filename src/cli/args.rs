@@ -21,7 +21,7 @@ pub struct SimArgs {
     #[arg(long, value_name = "FILE", help_heading = "Problem")]
     pub plant: Option<PathBuf>,
     /// Sample time in s [default: 0.1]
-    #[arg(long, help_heading = "Problem")]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Problem")]
     pub ts: Option<f64>,
     /// Samples per run [default: 100]
     #[arg(long, help_heading = "Problem")]
@@ -45,28 +45,28 @@ pub struct SimArgs {
     #[arg(long, value_enum, help_heading = "Controller")]
     pub derivative: Option<DerivativeOn>,
     /// Derivative filter time constant Tf in s, kd s/(Tf s + 1); 0 = none [default: 0]
-    #[arg(long, help_heading = "Controller")]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Controller")]
     pub filter_tf: Option<f64>,
     /// Integrator anti-windup [default: none]
     #[arg(long, value_enum, help_heading = "Controller")]
     pub anti_windup: Option<AntiWindup>,
     /// Back-calculation gain Kb in 1/s [default: 1]
-    #[arg(long, help_heading = "Controller")]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Controller")]
     pub back_calc_gain: Option<f64>,
     /// Cost [default: paper]
     #[arg(long, value_enum, help_heading = "Objective")]
     pub objective: Option<ObjectiveKind>,
     /// Weight of sum |e| [default: 0.999]
-    #[arg(long, help_heading = "Objective")]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Objective")]
     pub w1: Option<f64>,
     /// Weight of sum u^2 [default: 0.001]
-    #[arg(long, help_heading = "Objective")]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Objective")]
     pub w2: Option<f64>,
     /// Weight of the rise time t_u [default: 2]
-    #[arg(long, help_heading = "Objective")]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Objective")]
     pub w3: Option<f64>,
     /// Weight of the overshoot penalty [default: 100]
-    #[arg(long, help_heading = "Objective")]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Objective")]
     pub w4: Option<f64>,
     /// What the w4 penalty sees [default: falling-output]
     #[arg(long, value_enum, help_heading = "Objective")]

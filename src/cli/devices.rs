@@ -23,14 +23,13 @@ fn mib(bytes: u64) -> String {
 }
 
 pub fn run(a: DevicesArgs) -> Result<()> {
-    let instance = device::instance();
-    let adapters = device::adapters(&instance);
+    let adapters = device::adapters();
     let list: Vec<AdapterSummary> = adapters.iter().map(AdapterSummary::of).collect();
     let auto = AdapterQuery {
         name: None,
         hardware_only: true,
     };
-    let auto = match auto.find(&instance) {
+    let auto = match auto.find() {
         Ok(adapter) => format!("gpu {}", adapter.get_info().name),
         Err(_) => "cpu f32 kernel (no hardware GPU adapter)".to_string(),
     };
@@ -44,7 +43,10 @@ pub fn run(a: DevicesArgs) -> Result<()> {
         return Ok(());
     }
     if list.is_empty() {
-        println!("no GPU adapter found (WGPU_BACKEND={:?})", std::env::var("WGPU_BACKEND").ok());
+        println!(
+            "no GPU adapter found (WGPU_BACKEND={:?})",
+            std::env::var("WGPU_BACKEND").ok()
+        );
     }
     for (i, s) in list.iter().enumerate() {
         let kind = if s.software {

@@ -152,7 +152,7 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
     println!(
         "{} samples at Ts = {} s ({} .. {} s), step at sample {}; input '{}', output '{}'",
         data.len(),
-        data.ts,
+        (data.ts * 1e9).round() / 1e9,
         data.t[0],
         data.t[data.len() - 1],
         data.step_index,
@@ -160,10 +160,14 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
         rec.output_name
     );
     println!(
-        "removed offsets: input {}, output {} ({:?}{}{})",
+        "removed offsets: input {}, output {} ({}{}{})",
         data.u_offset,
         data.y_offset,
-        a.offset,
+        match a.offset {
+            Offset::Initial => "levels before the step",
+            Offset::Mean => "means",
+            Offset::None => "none",
+        },
         if a.detrend { ", drift removed" } else { "" },
         a.lowpass.map_or(String::new(), |f| format!(
             ", zero-phase low-pass {f} Hz order {}",

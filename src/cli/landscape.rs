@@ -174,8 +174,11 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
         }
         if a.grid_csv {
             let n = sc.costs.len();
-            let (mut kp, mut kd, mut ki) =
-                (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+            let (mut kp, mut kd, mut ki) = (
+                Vec::with_capacity(n),
+                Vec::with_capacity(n),
+                Vec::with_capacity(n),
+            );
             for i in 0..n {
                 let g = sc.point(i);
                 kp.push(g.kp);

@@ -3,9 +3,15 @@
 use clap::{Parser, Subcommand};
 
 pub mod args;
+mod bench;
+mod devices;
 mod identify;
+mod landscape;
+mod reproduce;
+mod robust;
 mod simulate;
 mod track;
+mod tune;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -26,6 +32,18 @@ pub enum Command {
     Identify(identify::IdentifyArgs),
     /// Track the normal knee gait over several strides (the paper's section 5), optionally with feedforward.
     Track(track::TrackArgs),
+    /// Tune over an ensemble of uncertain plants (mean, worst case or CVaR) and compare with the nominal winner on a held-out ensemble.
+    Robust(robust::RobustArgs),
+    /// List the GPU adapters (backend, type, limits) and say which one `--device auto` uses.
+    Devices(devices::DevicesArgs),
+    /// GA-tune the PID gains: best gains (J re-scored in f64), J terms, step metrics, history.
+    Tune(Box<tune::TuneArgs>),
+    /// The paper's tuning experiment under every delay mode and loop order, as a report.
+    Reproduce(reproduce::ReproduceArgs),
+    /// J on a dense grid of the box: its minimum and heatmap slices through it.
+    Landscape(landscape::LandscapeArgs),
+    /// Time whole GA runs at several population sizes on the CPU and the GPU.
+    Bench(bench::BenchArgs),
 }
 
 pub fn run() -> anyhow::Result<()> {
@@ -38,5 +56,11 @@ pub fn run() -> anyhow::Result<()> {
         Command::Simulate(a) => simulate::run(a),
         Command::Identify(a) => identify::run(a),
         Command::Track(a) => track::run(a),
+        Command::Robust(a) => robust::run(a),
+        Command::Devices(a) => devices::run(a),
+        Command::Tune(a) => tune::run(*a),
+        Command::Reproduce(a) => reproduce::run(a),
+        Command::Landscape(a) => landscape::run(a),
+        Command::Bench(a) => bench::run(a),
     }
 }

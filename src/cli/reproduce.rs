@@ -163,10 +163,11 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     };
     paper.validate()?;
     let opt = RefineOptions::default();
-    let cases_spec: Vec<(DelayMode, LoopOrder)> = [DelayMode::Exact, DelayMode::Truncate, DelayMode::Drop]
-        .into_iter()
-        .flat_map(|m| [LoopOrder::Textbook, LoopOrder::Liu].map(|o| (m, o)))
-        .collect();
+    let cases_spec: Vec<(DelayMode, LoopOrder)> =
+        [DelayMode::Exact, DelayMode::Truncate, DelayMode::Drop]
+            .into_iter()
+            .flat_map(|m| [LoopOrder::Textbook, LoopOrder::Liu].map(|o| (m, o)))
+            .collect();
     let mut progress = Progress::new(a.quiet, "readings");
     let start = std::time::Instant::now();
     let mut cases = Vec::new();
@@ -339,54 +340,82 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     Ok(())
 }
 
-/// The plain statement. A reading is consistent with the paper's numbers when its own
-/// 30 x 100 GA spreads over J(paper) (min <= J(paper) <= max: such a run could have printed
-/// those gains' cost) and the paper's gains lie in the basin of the best gains found (the
-/// local search from them reaches the same J within 0.1 %).
+/// J gap and gain distance within which the paper's gains count as the optimum of a reading:
+/// a converged GA run lands that close (the large GA's seeds agree to 1e-4), and the paper
+/// prints four digits.
+const NEAR_GAP: f64 = 0.01;
+const NEAR_DISTANCE: f64 = 0.05;
+
+/// The plain statement. A reading is consistent with the paper's numbers when the paper's
+/// gains are (near) its optimum: J(paper) within 1 % of the best J and the gains within 5 % of
+/// the best gains. Readings that are the same discrete problem (drop + liu is truncate +
+/// textbook: one whole sample of delay) are named together.
 fn verdict(cases: &[Case]) -> Vec<String> {
-    let name = |c: &Case| format!("{} delay / {} loop", c.delay_mode.name(), c.loop_order.name());
+    let name = |c: &Case| {
+        format!(
+            "{} delay / {} loop",
+            c.delay_mode.name(),
+            c.loop_order.name()
+        )
+    };
+    let near = |c: &Case| c.gap <= NEAR_GAP && c.distance <= NEAR_DISTANCE;
     let mut lines = Vec::new();
-    let closest = cases
-        .iter()
-        .min_by(|a, b| a.gap.total_cmp(&b.gap))
-        .expect("six readings");
-    lines.push(format!(
-        "The paper's gains come closest to optimal under {}: J(paper) = {:.4} is {:.2} % above the best J = {:.4}, and the gains are {:.1} % (relative Euclidean distance) from the best gains.",
-        name(closest),
-        closest.j_paper,
-        100.0 * closest.gap,
-        closest.best.j,
-        100.0 * closest.distance
-    ));
-    let consistent: Vec<&Case> = cases
-        .iter()
-        .filter(|c| {
-            let in_spread = c.paper_ga.min <= c.j_paper && c.j_paper <= c.paper_ga.max;
-            let same_basin = (c.paper_local.j - c.best.j).abs() <= 1e-3 * c.best.j;
-            in_spread && same_basin
-        })
-        .collect();
+    let consistent: Vec<&Case> = cases.iter().filter(|c| near(c)).collect();
     if consistent.is_empty() {
-        lines.push("No reading is fully consistent: under none does the paper's own 30 x 100 GA spread over J(paper) with the paper's gains in the basin of the best gains.".into());
-    } else {
+        let closest = cases
+            .iter()
+            .min_by(|a, b| a.gap.total_cmp(&b.gap))
+            .expect("six readings");
         lines.push(format!(
-            "Consistent with the paper's numbers (its 30 x 100 GA can land at J(paper), and the paper's gains lie in the best gains' basin): {}.",
-            consistent.iter().map(|c| name(c)).collect::<Vec<_>>().join(", ")
+            "No reading makes the paper's gains optimal: closest is {} (J(paper) {:.2} % above the best J, gains {:.1} % away).",
+            name(closest),
+            100.0 * closest.gap,
+            100.0 * closest.distance
+        ));
+    } else {
+        let same = consistent.len() > 1
+            && consistent
+                .windows(2)
+                .all(|w| w[0].j_paper == w[1].j_paper && w[0].best.j == w[1].best.j);
+        let c = consistent[0];
+        lines.push(format!(
+            "The paper's numbers are consistent with {}{}: there its gains are {:.1} % from the best gains and J(paper) = {:.4} is {:.2} % above the best J = {:.4}.",
+            consistent.iter().map(|c| name(c)).collect::<Vec<_>>().join(" and "),
+            if same {
+                " (the same discrete problem: a delay of one whole sample)"
+            } else {
+                ""
+            },
+            100.0 * c.distance,
+            c.j_paper,
+            100.0 * c.gap,
+            c.best.j
+        ));
+        lines.push(format!(
+            "There the paper-preset 30 x 100 GA beats the paper's gains in {} of {} seeds (median J {:.4}, best {:.4}).",
+            c.paper_ga.beat_paper, c.paper_ga.runs, c.paper_ga.median, c.paper_ga.min
         ));
     }
     let others: Vec<String> = cases
         .iter()
-        .filter(|c| !consistent.iter().any(|k| std::ptr::eq(*k, *c)))
-        .map(|c| format!("{} ({:+.1} % J gap)", name(c), 100.0 * c.gap))
+        .filter(|c| !near(c))
+        .map(|c| {
+            format!(
+                "{} (J(paper) {:+.1} % above the best, gains {:.0} % away)",
+                name(c),
+                100.0 * c.gap,
+                100.0 * c.distance
+            )
+        })
         .collect();
     if !others.is_empty() {
-        lines.push(format!("Not consistent: {}.", others.join(", ")));
+        lines.push(format!("Not consistent: {}.", others.join("; ")));
     }
     for c in cases {
         if c.delay_mode == DelayMode::Exact && c.loop_order == LoopOrder::Textbook {
             lines.push(format!(
-                "Under the default reading the paper-preset GA beats the paper's gains in {} of {} seeds (median J {:.4} vs {:.4}); the large GA reaches {:.4}.",
-                c.paper_ga.beat_paper, c.paper_ga.runs, c.paper_ga.median, c.j_paper, c.large_ga.min
+                "Under the default reading (exact delay, textbook loop) the paper-preset GA beats the paper's gains (J = {:.4}) in {} of {} seeds (median J {:.4}); the large GA reaches {:.4}.",
+                c.j_paper, c.paper_ga.beat_paper, c.paper_ga.runs, c.paper_ga.median, c.large_ga.min
             ));
         }
     }

@@ -291,7 +291,7 @@ pub fn run(a: TrackArgs) -> Result<()> {
     );
     if let (Some(fp), Some(pv)) = (&setup.feedforward_plant, tr.preview) {
         println!(
-            "feedforward: inverse of the delay-free {} model, previewed {pv:.4} s (delay + Ts/2)",
+            "feedforward: inverse of the delay-free {} model, previewed {pv:.4} s, averaged over each hold interval",
             fp.kind()
         );
     }
@@ -386,13 +386,7 @@ fn panels(
         err.push(Series::new("error (PID alone)", &p.t, &p.e, 3));
         torque.push(Series::new("torque (PID alone)", &p.t, &p.u, 3));
     }
-    if !tr.scenario.feedforward.is_empty() {
-        let ff: Vec<f64> = (0..t.t.len())
-            .map(|k| tr.scenario.feedforward_at(k))
-            .collect();
-        torque.push(Series::new("feedforward u_ff (before limits)", &t.t, &ff, 4).dashed());
-    }
-    vec![
+    let mut out = vec![
         Panel {
             title: format!(
                 "Gait tracking of the knee (Fig. 14), kp={} kd={} ki={}",
@@ -420,5 +414,19 @@ fn panels(
             series: torque,
             log_y: false,
         },
-    ]
+    ];
+    // Its own panel: the inverse may ask for far more than the limits let through.
+    if !tr.scenario.feedforward.is_empty() {
+        let ff: Vec<f64> = (0..t.t.len())
+            .map(|k| tr.scenario.feedforward_at(k))
+            .collect();
+        out.push(Panel {
+            title: "Feedforward torque (before the limits)".into(),
+            x_label: "t / s".into(),
+            y_label: "u_ff / N m".into(),
+            series: vec![Series::new("u_ff", &t.t, &ff, 4)],
+            log_y: false,
+        });
+    }
+    out
 }

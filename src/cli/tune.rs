@@ -145,7 +145,12 @@ pub struct GaArgs {
     #[arg(long, help_heading = "Modern GA")]
     pub elite: Option<usize>,
     /// Stop once the best cost is at or below J
-    #[arg(long, value_name = "J", allow_hyphen_values = true, help_heading = "Stopping")]
+    #[arg(
+        long,
+        value_name = "J",
+        allow_hyphen_values = true,
+        help_heading = "Stopping"
+    )]
     pub target: Option<f64>,
     /// Stop after N generations without a new best
     #[arg(long, value_name = "N", help_heading = "Stopping")]
@@ -420,21 +425,29 @@ fn write_outputs(
         &dir.join("report.json"),
         &serde_json::to_string_pretty(json_report)?,
     )?;
+    // Fig. 11: the best J per generation. The mean spans decades, so it goes below as log10.
+    let log_mean: Vec<f64> = h.mean.iter().map(|m| m.log10()).collect();
     draw(
         &dir.join(format!("convergence.{}", image.ext())),
-        &[Panel {
-            title: format!(
-                "GA convergence ({} x {}), best J = {:.4}",
-                report.ga.pop, report.generations, report.best.j
-            ),
-            x_label: "generation".into(),
-            y_label: "J".into(),
-            series: vec![
-                Series::new("best of generation", &gens, &h.best, 0),
-                Series::new("population mean", &gens, &h.mean, 1).dashed(),
-            ],
-            log_y: true,
-        }],
+        &[
+            Panel {
+                title: format!(
+                    "GA convergence ({} x {}), best J = {:.4}",
+                    report.ga.pop, report.generations, report.best.j
+                ),
+                x_label: "generation".into(),
+                y_label: "J".into(),
+                series: vec![Series::new("best of generation (f32)", &gens, &h.best, 0)],
+                log_y: false,
+            },
+            Panel {
+                title: "Population mean".into(),
+                x_label: "generation".into(),
+                y_label: "log10 mean J".into(),
+                series: vec![Series::new("mean of the finite costs", &gens, &log_mean, 1)],
+                log_y: false,
+            },
+        ],
     )?;
     let b = &report.best;
     draw(
@@ -503,7 +516,13 @@ pub fn run(a: TuneArgs) -> Result<()> {
     let problem = tune::build_problem(&r.settings)?;
     let (mut evaluator, device) = a.device.make_evaluator(&problem)?;
     let mut progress = Progress::new(a.quiet, "generations");
-    let result = tune::tune(&problem, evaluator.as_mut(), &r.ga, &r.bounds, &mut progress);
+    let result = tune::tune(
+        &problem,
+        evaluator.as_mut(),
+        &r.ga,
+        &r.bounds,
+        &mut progress,
+    );
     progress.finish();
     let (report, outcome) = result?;
     let detail = details(&problem, &r.settings, report.best.gains())?;

@@ -1,13 +1,21 @@
-//! Local refinement in f64 inside the box: a Hooke-Jeeves pattern search (compass polls along
-//! each gain, a pattern move after each success, halved steps after each failure).
+//! Local refinement in f64 inside the box: a pattern search that polls all 26 neighbours of the
+//! current point on a cube stencil (every combination of -step, 0, +step per gain) plus a few
+//! random directions (seeded: the search is deterministic), makes a pattern move after each
+//! success and halves the steps after three failures in a row.
 //!
 //! J is piecewise smooth with jumps of w3 Ts where the first in-band sample moves (SPEC
 //! section 4), so gradient methods are out; a poll-based search needs only comparisons and
-//! stops on the better side of such an edge.
+//! stops on the better side of such an edge. The optimum of the paper's J sits on such an edge,
+//! where only moves along the edge surface keep improving. A fixed set of directions stalls
+//! there (the classic failure of compass search on curved constraints); fresh random
+//! directions at every poll, as in mesh-adaptive direct search, keep finding the way along it.
 
 use serde::Serialize;
 
-use super::{Bounds, DIM};
+use super::{Bounds, DIM, Draws};
+
+/// Random poll directions per iteration, besides the 26 of the stencil.
+const RANDOM_DIRECTIONS: usize = 12;
 use crate::batch::{self, Problem};
 use crate::controller::Gains;
 
@@ -25,8 +33,8 @@ impl Default for RefineOptions {
     fn default() -> Self {
         RefineOptions {
             initial_step: 1e-2,
-            min_step: 1e-10,
-            max_evaluations: 5000,
+            min_step: 1e-9,
+            max_evaluations: 20_000,
         }
     }
 }
@@ -59,17 +67,34 @@ pub fn pattern_search(
     let start_cost = fx;
     let mut evals = 1usize;
     let mut step: Vec<f64> = width.iter().map(|w| w * opt.initial_step).collect();
-    let mut polls: Vec<[f64; DIM]> = Vec::with_capacity(2 * DIM);
+    let stencil: Vec<[f64; DIM]> = (0..27)
+        .filter(|&c| c != 13)
+        .map(|c| {
+            [
+                (c / 9) as f64 - 1.0,
+                ((c / 3) % 3) as f64 - 1.0,
+                (c % 3) as f64 - 1.0,
+            ]
+        })
+        .collect();
+    let mut rng = Draws::new(0x5eed);
+    let mut fails = 0;
+    let mut dirs = stencil.clone();
+    let mut polls: Vec<[f64; DIM]> = Vec::with_capacity(stencil.len() + RANDOM_DIRECTIONS);
     while evals < opt.max_evaluations && (0..DIM).any(|j| step[j] > opt.min_step * width[j]) {
         polls.clear();
-        for j in 0..DIM {
-            for s in [1.0, -1.0] {
-                let mut y = x;
-                y[j] += s * step[j];
-                let y = bounds.clamp(y);
-                if y != x {
-                    polls.push(y);
-                }
+        dirs.truncate(stencil.len());
+        for _ in 0..RANDOM_DIRECTIONS {
+            dirs.push(std::array::from_fn(|_| 2.0 * rng.unit_f64() - 1.0));
+        }
+        for d in &dirs {
+            let mut y = x;
+            for j in 0..DIM {
+                y[j] += d[j] * step[j];
+            }
+            let y = bounds.clamp(y);
+            if y != x && !polls.contains(&y) {
+                polls.push(y);
             }
         }
         if polls.is_empty() {
@@ -81,7 +106,10 @@ pub fn pattern_search(
             .iter()
             .copied()
             .enumerate()
-            .fold((0, f64::INFINITY), |a, (i, v)| if v < a.1 { (i, v) } else { a });
+            .fold(
+                (0, f64::INFINITY),
+                |a, (i, v)| if v < a.1 { (i, v) } else { a },
+            );
         if fb < fx {
             let y = polls[bi];
             // Pattern move: keep going in the direction that just paid off.
@@ -98,9 +126,14 @@ pub fn pattern_search(
                     (x, fx) = (z, fz);
                 }
             }
+            fails = 0;
         } else {
-            for s in step.iter_mut() {
-                *s *= 0.5;
+            fails += 1;
+            if fails == 3 {
+                fails = 0;
+                for s in step.iter_mut() {
+                    *s *= 0.5;
+                }
             }
         }
     }

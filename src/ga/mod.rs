@@ -67,14 +67,11 @@ impl Bounds {
     }
 
     pub fn validate(&self) -> Result<()> {
-        for j in 0..DIM {
+        for (j, gene) in GENES.iter().enumerate() {
             let [lo, hi] = self.range(j);
-            let name = format!("{} range", GENES[j]);
+            let name = format!("{gene} range");
             if !lo.is_finite() || !hi.is_finite() {
-                return Err(Error::invalid(
-                    name,
-                    format!("[{lo}, {hi}] must be finite"),
-                ));
+                return Err(Error::invalid(name, format!("[{lo}, {hi}] must be finite")));
             }
             if lo > hi {
                 return Err(Error::invalid(
@@ -190,25 +187,24 @@ impl Box32 {
     /// Brings gene `j` back into the box; NaN goes to the lower bound.
     #[inline(always)]
     pub fn repair(&self, j: usize, x: f32, how: BoundHandling) -> f32 {
-        let (lo, hi) = (self.lo[j], self.hi[j]);
-        let x = match how {
-            BoundHandling::Clamp => x,
-            BoundHandling::Reflect => {
-                if x < lo {
-                    lo + (lo - x)
-                } else if x > hi {
-                    hi - (x - hi)
-                } else {
-                    x
-                }
-            }
-        };
-        if x >= lo {
-            if x <= hi { x } else { hi }
-        } else {
-            lo
-        }
+        repair(self.lo[j], self.hi[j], x, how)
     }
+}
+
+/// `x` brought into [lo, hi], without branches (children land outside often and
+/// unpredictably). NaN goes to `lo`: `f32::max` returns the number when one side is NaN.
+#[inline(always)]
+pub fn repair(lo: f32, hi: f32, x: f32, how: BoundHandling) -> f32 {
+    let x = match how {
+        BoundHandling::Clamp => x,
+        BoundHandling::Reflect => {
+            let below = lo + (lo - x);
+            let above = hi - (x - hi);
+            let x = if x < lo { below } else { x };
+            if x > hi { above } else { x }
+        }
+    };
+    x.max(lo).min(hi)
 }
 
 /// Gene `j` of the whole population.
@@ -238,9 +234,33 @@ pub fn resize(pop: &mut Population, n: usize) {
     }
 }
 
-/// The random stream of a run. All draws come from here, on the GA's thread.
+/// The random stream of a run: a `rand_pcg::Pcg64` seeded from the run's seed. All draws
+/// happen on the GA's thread in a fixed order, so the stream depends on the seed alone.
+///
+/// Bulk draws ([`Draws::fill`]) spend one Pcg64 word as the starting state of a SplitMix64
+/// sequence (Steele, Lea and Flood 2014) and expand it: a 128-bit LCG step costs about 2.5 ns
+/// here whatever the interleaving, while SplitMix64 words are independent of each other and
+/// fill a vector register at a time.
 pub struct Draws {
     rng: Pcg64,
+}
+
+/// SplitMix64's increment (the golden ratio in 64 bits).
+const GOLDEN: u64 = 0x9e37_79b9_7f4a_7c15;
+
+/// `out[i]` = SplitMix64 output number i + 1 from state `key`.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn splitmix_fill(key: u64, out: &mut [u64]) {
+    for (i, w) in out.iter_mut().enumerate() {
+        let mut z = key.wrapping_add((i as u64).wrapping_add(1).wrapping_mul(GOLDEN));
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        *w = z ^ (z >> 31);
+    }
 }
 
 impl Draws {
@@ -250,22 +270,34 @@ impl Draws {
         }
     }
 
+    /// Fills `out` with random words (one Pcg64 draw, expanded by SplitMix64).
+    pub fn fill(&mut self, out: &mut [u64]) {
+        let key = self.bits();
+        splitmix_fill(key, out);
+    }
+
+    /// 64 raw random bits.
+    #[inline(always)]
+    pub fn bits(&mut self) -> u64 {
+        self.rng.next_u64()
+    }
+
     /// Uniform in [0, 1) with 24 random bits (every value exactly representable).
     #[inline(always)]
     pub fn unit(&mut self) -> f32 {
-        (self.rng.next_u64() >> 40) as f32 * (1.0 / (1u32 << 24) as f32)
+        (self.bits() >> 40) as f32 * (1.0 / (1u32 << 24) as f32)
     }
 
     /// Uniform in [0, 1) with 53 random bits.
     #[inline(always)]
     pub fn unit_f64(&mut self) -> f64 {
-        (self.rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        (self.bits() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
     /// Two independent uniforms in [0, 1) from one 64-bit draw.
     #[inline(always)]
     pub fn unit2(&mut self) -> (f32, f32) {
-        let r = self.rng.next_u64();
+        let r = self.bits();
         let s = 1.0 / (1u32 << 24) as f32;
         ((r >> 40) as f32 * s, ((r >> 8) & 0xff_ffff) as f32 * s)
     }
@@ -273,27 +305,16 @@ impl Draws {
     /// Uniform index in 0..n (n <= 2^32; bias below n / 2^32, irrelevant for selection).
     #[inline(always)]
     pub fn index(&mut self, n: usize) -> usize {
-        (((self.rng.next_u64() >> 32) * n as u64) >> 32) as usize
+        (((self.bits() >> 32) * n as u64) >> 32) as usize
     }
 
     /// Two independent indices in 0..n from one 64-bit draw.
     #[inline(always)]
     pub fn index2(&mut self, n: usize) -> (usize, usize) {
-        let r = self.rng.next_u64();
+        let r = self.bits();
         let a = ((r >> 32) * n as u64) >> 32;
         let b = ((r & 0xffff_ffff) * n as u64) >> 32;
         (a as usize, b as usize)
-    }
-
-    /// Standard normal (Box-Muller; both values of a pair are used, the second is kept).
-    #[inline(always)]
-    pub fn normal_pair(&mut self) -> (f32, f32) {
-        // (0, 1]: ln never sees 0.
-        let u1 = 1.0 - self.unit_f64();
-        let u2 = self.unit_f64();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-        ((r * c) as f32, (r * s) as f32)
     }
 }
 
@@ -315,7 +336,9 @@ pub trait Strategy {
         for j in 0..DIM {
             let (lo, w) = (ctx.bounds.lo[j], ctx.bounds.width[j]);
             for x in gene_mut(pop, j).iter_mut() {
-                *x = ctx.bounds.repair(j, lo + w * rng.unit(), BoundHandling::Clamp);
+                *x = ctx
+                    .bounds
+                    .repair(j, lo + w * rng.unit(), BoundHandling::Clamp);
             }
         }
     }
@@ -361,17 +384,13 @@ impl Stopping {
         if self.generations == 0 {
             return Err(Error::invalid("generations", "must be at least 1"));
         }
-        if let Some(t) = self.target
-            && !t.is_finite()
-        {
+        if let Some(t) = self.target.filter(|t| !t.is_finite()) {
             return Err(Error::invalid("target", format!("{t} is not finite")));
         }
         if self.stall == Some(0) {
             return Err(Error::invalid("stall", "must be at least 1 generation"));
         }
-        if let Some(t) = self.time_s
-            && !(t.is_finite() && t > 0.0)
-        {
+        if let Some(t) = self.time_s.filter(|t| !(t.is_finite() && *t > 0.0)) {
             return Err(Error::invalid("time", format!("{t} s must be > 0")));
         }
         Ok(())
@@ -480,20 +499,35 @@ impl Outcome {
     }
 }
 
-/// Runs `strategy` with `n` individuals until a rule in `stop` ends it.
+/// Everything a run is given besides the strategy, the evaluator and the observer.
+#[derive(Debug, Clone, Copy)]
+pub struct Setup<'a> {
+    /// Individuals per generation.
+    pub population: usize,
+    pub bounds: &'a Bounds,
+    pub handling: BoundHandling,
+    pub stopping: Stopping,
+    pub seed: u64,
+}
+
+/// Runs `strategy` until a stopping rule ends it.
 ///
-/// Fails if an argument is out of range (n < 2, no generations, a bad box) or the evaluator
-/// fails; the GA itself never fails.
+/// Fails if an argument is out of range (fewer than 2 individuals, no generations, a bad box)
+/// or the evaluator fails; the GA itself never fails.
 pub fn run(
     strategy: &mut dyn Strategy,
-    n: usize,
-    bounds: &Bounds,
-    handling: BoundHandling,
-    stop: &Stopping,
-    seed: u64,
+    setup: &Setup,
     evaluator: &mut dyn BatchEvaluator,
     observer: &mut dyn Observer,
 ) -> Result<Outcome> {
+    let Setup {
+        population: n,
+        bounds,
+        handling,
+        seed,
+        ..
+    } = *setup;
+    let stop = &setup.stopping;
     if n < 2 {
         return Err(Error::invalid(
             "population",
@@ -543,7 +577,11 @@ pub fn run(
                 finite += 1;
             }
         }
-        let gen_best = if bc.is_finite() { bc as f64 } else { f64::INFINITY };
+        let gen_best = if bc.is_finite() {
+            bc as f64
+        } else {
+            f64::INFINITY
+        };
         if gen_best < best.0 || best.1.kp.is_nan() {
             if gen_best < best.0 {
                 since_best = 0;
@@ -705,9 +743,7 @@ impl Default for GaConfig {
 /// Parses "2s", "500ms", "1.5", "1m", "1h" (a bare number is seconds).
 pub fn parse_duration(s: &str) -> Result<f64> {
     let t = s.trim();
-    let split = t
-        .find(|c: char| c.is_ascii_alphabetic())
-        .unwrap_or(t.len());
+    let split = t.find(|c: char| c.is_ascii_alphabetic()).unwrap_or(t.len());
     let (num, unit) = t.split_at(split);
     let v: f64 = num.trim().parse().map_err(|_| {
         Error::invalid(
@@ -891,15 +927,13 @@ impl GaConfig {
         observer: &mut dyn Observer,
     ) -> Result<Outcome> {
         let mut s = self.strategy()?;
-        run(
-            s.as_mut(),
-            self.pop,
+        let setup = Setup {
+            population: self.pop,
             bounds,
-            self.bound_handling,
-            &self.stopping(),
-            self.seed,
-            evaluator,
-            observer,
-        )
+            handling: self.bound_handling,
+            stopping: self.stopping(),
+            seed: self.seed,
+        };
+        run(s.as_mut(), &setup, evaluator, observer)
     }
 }

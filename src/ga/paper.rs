@@ -74,11 +74,13 @@ pub fn reproduce(costs: &[f32], s: &mut Scratch) -> usize {
         // A non-finite cost gets no share (1/inf is 0 already; this also catches J < -eps).
         if f.is_finite() && f > 0.0 { f } else { 0.0 }
     }));
-    // Ascending by fitness and stable, like MATLAB's sort: equal fitness keeps index order.
+    // Ascending by fitness, equal fitness in index order: MATLAB's stable sort (without the
+    // buffer a stable sort allocates).
     let fitness = &s.fitness;
     s.order.clear();
     s.order.extend(0..n);
-    s.order.sort_by(|&a, &b| fitness[a].total_cmp(&fitness[b]));
+    s.order
+        .sort_unstable_by(|&a, &b| fitness[a].total_cmp(&fitness[b]).then(a.cmp(&b)));
     let best = s.order[n - 1];
     let sum: f64 = fitness.iter().sum();
     s.slots.clear();
@@ -102,7 +104,8 @@ pub fn reproduce(costs: &[f32], s: &mut Scratch) -> usize {
     let left = n.saturating_sub(assigned);
     // Stable ascending sort; the last `left` get one more (MATLAB loops from the end), so among
     // equal remainders the better rank wins.
-    s.remainders.sort_by(|a, b| a.0.total_cmp(&b.0));
+    s.remainders
+        .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     for &(_, k) in s.remainders.iter().rev().take(left) {
         s.copies[k] += 1;
     }
@@ -185,8 +188,8 @@ impl Strategy for PaperGa {
             }
             i += 2;
         }
-        for j in 0..DIM {
-            gene_mut(next, j)[n - 1] = best_x[j];
+        for (j, &x) in best_x.iter().enumerate() {
+            gene_mut(next, j)[n - 1] = x;
         }
 
         for i in 0..n {
@@ -198,8 +201,8 @@ impl Strategy for PaperGa {
                 }
             }
         }
-        for j in 0..DIM {
-            gene_mut(next, j)[n - 1] = best_x[j];
+        for (j, &x) in best_x.iter().enumerate() {
+            gene_mut(next, j)[n - 1] = x;
         }
     }
 }

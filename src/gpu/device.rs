@@ -1,7 +1,7 @@
 //! Getting a wgpu device: adapter discovery, the adapter choice and opening the device. Kept apart
 //! from using a device ([`super::evaluator`]) so that tests and callers can inject their own.
 //!
-//! `WGPU_BACKEND` (e.g. `vulkan`, `gl`) limits the backends and `WGPU_ADAPTER_NAME` picks an
+//! `WGPU_BACKEND` (e.g. `vulkan`, `gl`) names the backends and `WGPU_ADAPTER_NAME` picks an
 //! adapter by case-insensitive substring, as `wgpu::util` does; an explicit name wins over it.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -11,9 +11,19 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 
-/// An instance over the backends `WGPU_BACKEND` allows (all by default).
-pub fn instance() -> wgpu::Instance {
-    wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle().with_env())
+/// An instance over `backends`, with wgpu's other environment settings (WGPU_VALIDATION, ...).
+pub fn instance(backends: wgpu::Backends) -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle().with_env();
+    desc.backends = backends;
+    wgpu::Instance::new(desc)
+}
+
+/// wgpu's error texts span several lines; reports and warnings want one.
+pub(crate) fn one_line(e: impl std::fmt::Display) -> String {
+    e.to_string()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// True for software rasterisers (llvmpipe/lavapipe, SwiftShader, WARP): correct, but slower
@@ -21,9 +31,15 @@ pub fn instance() -> wgpu::Instance {
 pub fn is_software(info: &wgpu::AdapterInfo) -> bool {
     let name = info.name.to_lowercase();
     info.device_type == wgpu::DeviceType::Cpu
-        || ["llvmpipe", "lavapipe", "softpipe", "swiftshader", "basic render"]
-            .iter()
-            .any(|s| name.contains(s))
+        || [
+            "llvmpipe",
+            "lavapipe",
+            "softpipe",
+            "swiftshader",
+            "basic render",
+        ]
+        .iter()
+        .any(|s| name.contains(s))
 }
 
 fn type_rank(t: wgpu::DeviceType) -> u8 {
@@ -43,14 +59,29 @@ fn backend_rank(b: wgpu::Backend) -> u8 {
     }
 }
 
-/// Every adapter the instance sees, best first: discrete before integrated before software, and
-/// Vulkan/Metal/DX12 before GL.
-pub fn adapters(instance: &wgpu::Instance) -> Vec<wgpu::Adapter> {
-    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
-    let mut list = pollster::block_on(instance.enumerate_adapters(backends));
+/// Every adapter of the backends `WGPU_BACKEND` names, best first: discrete before integrated
+/// before software, Vulkan/Metal/DX12 before GL. Without `WGPU_BACKEND`, GL is only probed when
+/// no other backend has an adapter: on a headless machine its EGL probe only adds noise.
+pub fn adapters() -> Vec<wgpu::Adapter> {
+    let enumerate = |b: wgpu::Backends| pollster::block_on(instance(b).enumerate_adapters(b));
+    let mut list = match wgpu::Backends::from_env() {
+        Some(b) => enumerate(b),
+        None => {
+            let primary = enumerate(wgpu::Backends::PRIMARY);
+            if primary.is_empty() {
+                enumerate(wgpu::Backends::SECONDARY)
+            } else {
+                primary
+            }
+        }
+    };
     list.sort_by_key(|a| {
         let i = a.get_info();
-        (is_software(&i), type_rank(i.device_type), backend_rank(i.backend))
+        (
+            is_software(&i),
+            type_rank(i.device_type),
+            backend_rank(i.backend),
+        )
     });
     list
 }
@@ -74,12 +105,13 @@ impl AdapterQuery {
     }
 
     /// The best adapter that matches, or an error that lists what exists.
-    pub fn find(&self, instance: &wgpu::Instance) -> Result<wgpu::Adapter> {
-        let all = adapters(instance);
+    pub fn find(&self) -> Result<wgpu::Adapter> {
+        let all = adapters();
         let name = self.wanted_name();
         let found = all.iter().find(|a| {
             let i = a.get_info();
-            name.as_ref().is_none_or(|n| i.name.to_lowercase().contains(n))
+            name.as_ref()
+                .is_none_or(|n| i.name.to_lowercase().contains(n))
                 && !(self.hardware_only && is_software(&i))
         });
         if let Some(a) = found {
@@ -98,7 +130,11 @@ impl AdapterQuery {
             (None, true) => "no hardware GPU adapter".to_string(),
             (None, false) => "no GPU adapter".to_string(),
         };
-        let seen = if seen.is_empty() { "none".to_string() } else { seen.join(", ") };
+        let seen = if seen.is_empty() {
+            "none".to_string()
+        } else {
+            seen.join(", ")
+        };
         Err(Error::Gpu(format!("{what} (adapters seen: {seen})")))
     }
 }
@@ -176,8 +212,13 @@ impl GpuContext {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         };
-        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
-            .map_err(|e| Error::Gpu(format!("{}: cannot open the device: {e}", adapter.get_info().name)))?;
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc)).map_err(|e| {
+            Error::Gpu(format!(
+                "{}: cannot open the device: {}",
+                adapter.get_info().name,
+                one_line(e)
+            ))
+        })?;
         Ok(GpuContext::from_device(device, queue, adapter.get_info()))
     }
 
@@ -191,14 +232,14 @@ impl GpuContext {
             device.set_device_lost_callback(move |reason, msg| {
                 lost.store(true, Ordering::SeqCst);
                 let mut slot = error.lock().unwrap_or_else(|p| p.into_inner());
-                slot.get_or_insert(format!("device lost ({reason:?}): {msg}"));
+                slot.get_or_insert(one_line(format!("device lost ({reason:?}): {msg}")));
             });
         }
         {
             let error = error.clone();
             device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
                 let mut slot = error.lock().unwrap_or_else(|p| p.into_inner());
-                slot.get_or_insert(e.to_string());
+                slot.get_or_insert(one_line(e));
             }));
         }
         GpuContext {
@@ -212,8 +253,7 @@ impl GpuContext {
 
     /// Finds an adapter for `query` and opens it.
     pub fn request(query: &AdapterQuery) -> Result<Self> {
-        let instance = instance();
-        GpuContext::open(&query.find(&instance)?)
+        GpuContext::open(&query.find()?)
     }
 
     pub fn is_lost(&self) -> bool {

@@ -14,7 +14,7 @@ use std::sync::mpsc;
 
 use bytemuck::{Pod, Zeroable};
 
-use super::device::GpuContext;
+use super::device::{GpuContext, one_line};
 use crate::batch::{BatchEvaluator, Population, Problem, Reduction};
 use crate::error::{Error, Result};
 use crate::kernel::StepMetrics;
@@ -65,7 +65,11 @@ impl Shape {
 
     /// Slots per invocation of the storage ring: it holds u[k-d] ..= u[k].
     fn ring_len(self) -> u32 {
-        if self.long() { (self.delay + 1).next_power_of_two() } else { 0 }
+        if self.long() {
+            (self.delay + 1).next_power_of_two()
+        } else {
+            0
+        }
     }
 }
 
@@ -111,6 +115,8 @@ pub struct GpuEvaluator {
     bufs: Option<Buffers>,
     max_chunk: u32,
     device_chunk: u32,
+    /// Metrics are 16 times the size of a cost: fewer individuals per dispatch.
+    metrics_chunk: u32,
 }
 
 /// Runs `f` inside validation, out-of-memory and internal error scopes and turns what they catch
@@ -126,7 +132,7 @@ fn scoped<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() -> T) -> Result
         pollster::block_on(internal.pop()),
     ];
     match errors.into_iter().flatten().next() {
-        Some(e) => Err(Error::Gpu(format!("{what}: {e}"))),
+        Some(e) => Err(Error::Gpu(format!("{what}: {}", one_line(e)))),
         None => Ok(value),
     }
 }
@@ -144,7 +150,12 @@ fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
-fn buffer(device: &wgpu::Device, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+fn buffer(
+    device: &wgpu::Device,
+    label: &str,
+    size: u64,
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
     device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
         size: size.max(4).next_multiple_of(4),
@@ -153,7 +164,12 @@ fn buffer(device: &wgpu::Device, label: &str, size: u64, usage: wgpu::BufferUsag
     })
 }
 
-fn storage_with(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, data: &[u8]) -> wgpu::Buffer {
+fn storage_with(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    label: &str,
+    data: &[u8],
+) -> wgpu::Buffer {
     let b = buffer(
         device,
         label,
@@ -189,7 +205,10 @@ impl GpuEvaluator {
             };
             by_shape.entry(shape).or_default().push(s as u32);
         }
-        if by_shape.values().any(|v| v.len() as u32 > limits.max_compute_workgroups_per_dimension) {
+        if by_shape
+            .values()
+            .any(|v| v.len() as u32 > limits.max_compute_workgroups_per_dimension)
+        {
             return Err(Error::Gpu(format!(
                 "more scenarios of one shape than the device's {} workgroups per dimension",
                 limits.max_compute_workgroups_per_dimension
@@ -229,11 +248,13 @@ impl GpuEvaluator {
                 entries: &entries,
             })
         })?;
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("evaluate"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
+        let pipeline_layout = scoped(device, "pipeline layout", || {
+            device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("evaluate"),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            })
+        })?;
 
         let mut groups = Vec::new();
         let mut list = Vec::new();
@@ -282,13 +303,12 @@ impl GpuEvaluator {
         );
 
         // One chunk must fit one dispatch row and every per-individual binding.
-        let binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
-        let per_individual = [
-            12u64,
-            4 * n_scenarios as u64,
-            std::mem::size_of::<StepMetrics>() as u64 * n_scenarios as u64,
-        ];
-        let mut device_chunk = (limits.max_compute_workgroups_per_dimension as u64) * WORKGROUP as u64;
+        let binding = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        let per_individual = [12u64, 4 * n_scenarios as u64];
+        let mut device_chunk =
+            (limits.max_compute_workgroups_per_dimension as u64) * WORKGROUP as u64;
         for b in per_individual {
             device_chunk = device_chunk.min(binding / b);
         }
@@ -299,6 +319,13 @@ impl GpuEvaluator {
         if device_chunk == 0 {
             return Err(Error::Gpu(format!(
                 "one individual needs more memory than one binding allows ({binding} bytes)"
+            )));
+        }
+        let metrics_bytes = std::mem::size_of::<StepMetrics>() as u64 * n_scenarios as u64;
+        let metrics_chunk = (binding / metrics_bytes).min(device_chunk as u64) as u32;
+        if metrics_chunk == 0 {
+            return Err(Error::Gpu(format!(
+                "one individual's metrics need more memory than one binding allows ({binding} bytes)"
             )));
         }
         let reduction = reduction_code(problem.reduction);
@@ -320,6 +347,7 @@ impl GpuEvaluator {
             bufs: None,
             max_chunk: device_chunk,
             device_chunk,
+            metrics_chunk,
         })
     }
 
@@ -342,17 +370,18 @@ impl GpuEvaluator {
         ];
         let label = format!("evaluate order {} delay {}", shape.order, shape.delay);
         scoped(&ctx.device, &label, || {
-            ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(&label),
-                layout: Some(layout),
-                module,
-                entry_point: Some("evaluate"),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants: &constants,
-                    zero_initialize_workgroup_memory: false,
-                },
-                cache: None,
-            })
+            ctx.device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(&label),
+                    layout: Some(layout),
+                    module,
+                    entry_point: Some("evaluate"),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants: &constants,
+                        zero_initialize_workgroup_memory: false,
+                    },
+                    cache: None,
+                })
         })
     }
 
@@ -387,16 +416,33 @@ impl GpuEvaluator {
             return;
         }
         // Keep the larger capacity so alternating sizes do not reallocate.
-        let cap = cap.max(self.bufs.as_ref().map_or(0, |b| b.cap)).min(self.max_chunk);
+        let cap = cap
+            .max(self.bufs.as_ref().map_or(0, |b| b.cap))
+            .min(self.max_chunk);
         let with_metrics = with_metrics || self.bufs.as_ref().is_some_and(|b| b.metrics.is_some());
         let device = &self.ctx.device;
         let n = cap as u64;
         let s = self.n_scenarios as u64;
         let storage = wgpu::BufferUsages::STORAGE;
-        let gains = buffer(device, "gains", 12 * n, storage | wgpu::BufferUsages::COPY_DST);
-        let costs = buffer(device, "costs", 4 * s * n, storage | wgpu::BufferUsages::COPY_SRC);
+        let gains = buffer(
+            device,
+            "gains",
+            12 * n,
+            storage | wgpu::BufferUsages::COPY_DST,
+        );
+        let costs = buffer(
+            device,
+            "costs",
+            4 * s * n,
+            storage | wgpu::BufferUsages::COPY_SRC,
+        );
         let ring = buffer(device, "delay ring", 4 * self.ring_words * n, storage);
-        let reduced = buffer(device, "reduced", 4 * n, storage | wgpu::BufferUsages::COPY_SRC);
+        let reduced = buffer(
+            device,
+            "reduced",
+            4 * n,
+            storage | wgpu::BufferUsages::COPY_SRC,
+        );
         let staging = buffer(
             device,
             "staging",
@@ -404,9 +450,16 @@ impl GpuEvaluator {
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         );
         let metrics = with_metrics.then(|| {
-            let bytes = std::mem::size_of::<StepMetrics>() as u64 * s * n;
+            // Indexed by the chunk's own count, so sized for the metrics chunk only.
+            let bytes =
+                std::mem::size_of::<StepMetrics>() as u64 * s * n.min(self.metrics_chunk as u64);
             (
-                buffer(device, "metrics", bytes, storage | wgpu::BufferUsages::COPY_SRC),
+                buffer(
+                    device,
+                    "metrics",
+                    bytes,
+                    storage | wgpu::BufferUsages::COPY_SRC,
+                ),
                 buffer(
                     device,
                     "metrics staging",
@@ -473,7 +526,9 @@ impl GpuEvaluator {
     fn check_device(&self) -> Result<()> {
         if self.ctx.is_lost() {
             return Err(Error::Gpu(
-                self.ctx.take_error().unwrap_or_else(|| "the device is lost".into()),
+                self.ctx
+                    .take_error()
+                    .unwrap_or_else(|| "the device is lost".into()),
             ));
         }
         if let Some(e) = self.ctx.take_error() {
@@ -483,8 +538,17 @@ impl GpuEvaluator {
     }
 
     /// Writes one chunk's gains and parameters and records its dispatches.
-    fn record(&self, pop: &Population, start: usize, len: usize, metrics: bool) -> wgpu::CommandEncoder {
-        let b = self.bufs.as_ref().expect("buffers are made before recording");
+    fn record(
+        &self,
+        pop: &Population,
+        start: usize,
+        len: usize,
+        metrics: bool,
+    ) -> wgpu::CommandEncoder {
+        let b = self
+            .bufs
+            .as_ref()
+            .expect("buffers are made before recording");
         let q = &self.ctx.queue;
         let cap = b.cap as u64;
         let end = start + len;
@@ -498,9 +562,12 @@ impl GpuEvaluator {
             reduction: self.reduction,
         };
         q.write_buffer(&self.params, 0, bytemuck::bytes_of(&p));
-        let mut enc = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("evaluate"),
-        });
+        let mut enc = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("evaluate"),
+            });
         let x_groups = (len as u32).div_ceil(WORKGROUP);
         {
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -510,7 +577,9 @@ impl GpuEvaluator {
             pass.set_bind_group(0, &b.bind_group, &[]);
             for g in &self.groups {
                 let pipeline = if metrics {
-                    g.metrics_pipeline.as_ref().expect("metrics pipelines are made first")
+                    g.metrics_pipeline
+                        .as_ref()
+                        .expect("metrics pipelines are made first")
                 } else {
                     &g.pipeline
                 };
@@ -526,7 +595,13 @@ impl GpuEvaluator {
     }
 
     /// Submits, waits and copies the first `bytes` of `staging` out.
-    fn read_back(&self, enc: wgpu::CommandEncoder, staging: &wgpu::Buffer, bytes: u64, dst: &mut [u8]) -> Result<()> {
+    fn read_back(
+        &self,
+        enc: wgpu::CommandEncoder,
+        staging: &wgpu::Buffer,
+        bytes: u64,
+        dst: &mut [u8],
+    ) -> Result<()> {
         let device = &self.ctx.device;
         scoped(device, "submit", || {
             self.ctx.queue.submit([enc.finish()]);
@@ -538,16 +613,16 @@ impl GpuEvaluator {
         });
         device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::Gpu(format!("waiting for the device: {e}")))?;
+            .map_err(|e| Error::Gpu(format!("waiting for the device: {}", one_line(e))))?;
         match rx.try_recv() {
             Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(Error::Gpu(format!("reading results back: {e}"))),
+            Ok(Err(e)) => return Err(Error::Gpu(format!("reading results back: {}", one_line(e)))),
             Err(_) => return Err(Error::Gpu("the results never arrived".into())),
         }
         {
             let view = slice
                 .get_mapped_range()
-                .map_err(|e| Error::Gpu(format!("reading results back: {e}")))?;
+                .map_err(|e| Error::Gpu(format!("reading results back: {}", one_line(e))))?;
             dst.copy_from_slice(&view);
         }
         staging.unmap();
@@ -568,12 +643,19 @@ impl GpuEvaluator {
         for gi in 0..self.groups.len() {
             if self.groups[gi].metrics_pipeline.is_none() {
                 let g = &self.groups[gi];
-                let p = Self::pipeline(&self.ctx, &self.module, &self.pipeline_layout, g.shape, g.base, true)?;
+                let p = Self::pipeline(
+                    &self.ctx,
+                    &self.module,
+                    &self.pipeline_layout,
+                    g.shape,
+                    g.base,
+                    true,
+                )?;
                 self.groups[gi].metrics_pipeline = Some(p);
             }
         }
         self.ensure((n as u32).min(self.max_chunk), true);
-        let chunk = self.max_chunk as usize;
+        let chunk = self.max_chunk.min(self.metrics_chunk) as usize;
         let size = std::mem::size_of::<StepMetrics>();
         let mut start = 0;
         while start < n {
@@ -581,20 +663,13 @@ impl GpuEvaluator {
             let mut enc = self.record(pop, start, len, true);
             let b = self.bufs.as_ref().expect("made above");
             let (mbuf, mstaging) = b.metrics.as_ref().expect("made above");
-            let cap = b.cap as u64;
-            for sc in 0..s as u64 {
-                enc.copy_buffer_to_buffer(
-                    mbuf,
-                    sc * cap * size as u64,
-                    mstaging,
-                    sc * len as u64 * size as u64,
-                    len as u64 * size as u64,
-                );
-            }
+            let bytes = (s * len * size) as u64;
+            enc.copy_buffer_to_buffer(mbuf, 0, mstaging, 0, bytes);
             let mut tmp = vec![StepMetrics::zeroed(); s * len];
-            self.read_back(enc, mstaging, (s * len * size) as u64, bytemuck::cast_slice_mut(&mut tmp))?;
+            self.read_back(enc, mstaging, bytes, bytemuck::cast_slice_mut(&mut tmp))?;
             for sc in 0..s {
-                out[sc * n + start..sc * n + start + len].copy_from_slice(&tmp[sc * len..(sc + 1) * len]);
+                out[sc * n + start..sc * n + start + len]
+                    .copy_from_slice(&tmp[sc * len..(sc + 1) * len]);
             }
             start += len;
         }
@@ -605,7 +680,10 @@ impl GpuEvaluator {
 fn check_population(pop: &Population) -> Result<()> {
     let n = pop.kp.len();
     if pop.kd.len() != n || pop.ki.len() != n {
-        return Err(Error::invalid("population", "kp, kd and ki differ in length"));
+        return Err(Error::invalid(
+            "population",
+            "kp, kd and ki differ in length",
+        ));
     }
     Ok(())
 }
@@ -620,7 +698,10 @@ impl BatchEvaluator for GpuEvaluator {
         check_population(pop)?;
         let n = pop.len();
         if out.len() != n {
-            return Err(Error::invalid("output", "length differs from the population"));
+            return Err(Error::invalid(
+                "output",
+                "length differs from the population",
+            ));
         }
         if n == 0 {
             return Ok(());
@@ -632,10 +713,19 @@ impl BatchEvaluator for GpuEvaluator {
             let len = chunk.min(n - start);
             let mut enc = self.record(pop, start, len, false);
             let b = self.bufs.as_ref().expect("made above");
-            let src = if self.n_scenarios > 1 { &b.reduced } else { &b.costs };
+            let src = if self.n_scenarios > 1 {
+                &b.reduced
+            } else {
+                &b.costs
+            };
             let bytes = 4 * len as u64;
             enc.copy_buffer_to_buffer(src, 0, &b.staging, 0, bytes);
-            self.read_back(enc, &b.staging, bytes, bytemuck::cast_slice_mut(&mut out[start..start + len]))?;
+            self.read_back(
+                enc,
+                &b.staging,
+                bytes,
+                bytemuck::cast_slice_mut(&mut out[start..start + len]),
+            )?;
             start += len;
         }
         Ok(())

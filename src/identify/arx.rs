@@ -221,8 +221,9 @@ pub struct ArxCandidate {
     pub aic: f64,
 }
 
-/// Tries every order in `search` on the same rows and returns the model with the lowest AIC
-/// (N ln V + 2 np) and every candidate tried.
+/// Tries every order in `search` that the record can support (at least twice as many rows as
+/// parameters) on the same rows and returns the model with the lowest AIC (N ln V + 2 np) and
+/// every candidate tried.
 pub fn search(
     u: &[f64],
     y: &[f64],
@@ -240,7 +241,26 @@ pub fn search(
                 .flat_map(move |nb| search.nk.clone().map(move |nk| ArxOrders { na, nb, nk }))
         })
         .collect();
+    let n_par = |o: &ArxOrders| o.na + o.nb + usize::from(constant);
+    let supported = |o: &ArxOrders, first: usize| y.len() >= first + 2 * n_par(o);
+    let all: Vec<ArxOrders> = all
+        .into_iter()
+        .filter(|o| supported(o, o.first_row()))
+        .collect();
     let first = all.iter().map(|o| o.first_row()).max().unwrap_or(0);
+    let all: Vec<ArxOrders> = all.into_iter().filter(|o| supported(o, first)).collect();
+    if all.is_empty() {
+        return Err(Error::invalid(
+            "--arx",
+            format!(
+                "the record's {} samples are too few for any ARX order in na {:?}, nb {:?}, nk {:?}",
+                y.len(),
+                search.na,
+                search.nb,
+                search.nk
+            ),
+        ));
+    }
     let fits: Vec<(Arx, f64)> = all
         .par_iter()
         .map(|&o| estimate(u, y, o, constant, first, ts))

@@ -152,7 +152,8 @@ struct Bounds {
 }
 
 const ZETA_LO: f64 = 0.05;
-const ZETA_HI: f64 = 1.5;
+/// P2DU is the underdamped pair: with Zeta > 1 it would duplicate P2D.
+const ZETA_HI: f64 = 1.0;
 
 /// The fitting problem: a structure on a record.
 struct Fitter<'a> {
@@ -375,7 +376,7 @@ impl<'a> Fitter<'a> {
         let lags = (0..nl)
             .map(|j| {
                 if self.s == Structure::P2DU && j == 1 {
-                    theta[j].exp().clamp(1e-3, 1e3)
+                    theta[j].exp().clamp(1e-3, ZETA_HI)
                 } else {
                     theta[j].exp().clamp(b.t_min, b.t_max)
                 }

@@ -94,9 +94,24 @@ impl Criterion {
             Criterion::Fpe => s.fpe,
             Criterion::Fit => -s.fit_percent,
         };
-        (0..stats.len())
-            .filter(|&i| key(&stats[i]).is_finite())
-            .min_by(|&a, &b| key(&stats[a]).total_cmp(&key(&stats[b])))
+        // Equal scores (nested models at the same optimum) go to the one with fewer parameters.
+        let same = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0);
+        let mut best: Option<usize> = None;
+        for i in (0..stats.len()).filter(|&i| key(&stats[i]).is_finite()) {
+            best = match best {
+                None => Some(i),
+                Some(b) => {
+                    let (ki, kb) = (key(&stats[i]), key(&stats[b]));
+                    let better = if same(ki, kb) {
+                        stats[i].n_params < stats[b].n_params
+                    } else {
+                        ki < kb
+                    };
+                    Some(if better { i } else { b })
+                }
+            };
+        }
+        best
     }
 
     pub fn name(self) -> &'static str {
@@ -110,7 +125,7 @@ impl Criterion {
 
 /// Parameters as "Name=value" with units.
 pub fn parameters(m: &Fitted, data: &Prepared) -> String {
-    let gain_unit = format!("{}/{}", data.output_name, data.input_name);
+    let gain_unit = gain_unit(data);
     match &m.model {
         Model::Process { plant, level } => {
             let mut s = String::new();
@@ -141,6 +156,18 @@ pub fn parameters(m: &Fitted, data: &Prepared) -> String {
             s
         }
     }
+}
+
+/// Output unit per input unit, e.g. "deg/(N m)".
+pub fn gain_unit(data: &Prepared) -> String {
+    let wrap = |s: &str| {
+        if s.contains([' ', '/', '*']) {
+            format!("({s})")
+        } else {
+            s.to_string()
+        }
+    };
+    format!("{}/{}", data.output_name, wrap(&data.input_name))
 }
 
 /// A process model's parameters in MATLAB's order (gain, lags, zero, delay).
@@ -299,7 +326,7 @@ pub fn model_file(m: &Fitted, plant: &Plant, id: &Identification, data: &Prepare
         "mse": finite_or_null(m.stats.mse),
         "fpe": finite_or_null(m.stats.fpe),
         "aic": finite_or_null(m.stats.aic),
-        "gain_unit": format!("{}/{}", data.output_name, data.input_name),
+        "gain_unit": gain_unit(data),
         "data": data_json(data),
     })
 }

@@ -38,7 +38,10 @@ fn bits(p: &Population) -> Vec<[u32; 3]> {
 
 fn same_run(a: &Outcome, b: &Outcome) -> bool {
     bits(&a.population) == bits(&b.population)
-        && a.costs.iter().map(|c| c.to_bits()).eq(b.costs.iter().map(|c| c.to_bits()))
+        && a.costs
+            .iter()
+            .map(|c| c.to_bits())
+            .eq(b.costs.iter().map(|c| c.to_bits()))
         && a.history == b.history
         && a.best == b.best
 }
@@ -65,7 +68,13 @@ fn same_seed_gives_a_bit_identical_run() {
     for cfg in [modern(512, 30, 7), paper_ga(7)] {
         let (x, y) = (run(&cfg, &b), run(&cfg, &b));
         assert!(same_run(&x, &y), "{:?} differs between two runs", cfg.kind);
-        let z = run(&GaConfig { seed: 8, ..cfg.clone() }, &b);
+        let z = run(
+            &GaConfig {
+                seed: 8,
+                ..cfg.clone()
+            },
+            &b,
+        );
         assert!(!same_run(&x, &z), "{:?}: seed has no effect", cfg.kind);
     }
 }
@@ -159,9 +168,14 @@ fn elitism_never_loses_the_best() {
     for cfg in [modern(256, 40, 2), paper_ga(2)] {
         let out = run(&cfg, &Bounds::PAPER);
         let h = &out.history;
-        assert_eq!(h.best.len(), 40.min(cfg.generations));
+        assert_eq!(h.best.len(), cfg.generations);
         for g in 1..h.best.len() {
-            assert!(h.best[g] <= h.best[g - 1], "{:?} gen {g}: {:?}", cfg.kind, h.best);
+            assert!(
+                h.best[g] <= h.best[g - 1],
+                "{:?} gen {g}: {:?}",
+                cfg.kind,
+                h.best
+            );
             assert_eq!(h.best_so_far[g], h.best[g]);
         }
         assert_eq!(out.best_cost, *h.best.last().unwrap());
@@ -179,8 +193,8 @@ fn proportional_reproduction_follows_spec_section_5() {
     assert_eq!(s.slots.len(), n);
     let f: Vec<f64> = costs.iter().map(|&j| 1.0 / (j as f64 + 1e-10)).collect();
     let sum: f64 = f.iter().sum();
-    for i in 0..n {
-        let share = f[i] / sum * n as f64;
+    for (i, fi) in f.iter().enumerate() {
+        let share = fi / sum * n as f64;
         let copies = s.slots.iter().filter(|&&p| p == i).count();
         assert!(
             copies == share.floor() as usize || copies == share.floor() as usize + 1,
@@ -193,8 +207,8 @@ fn proportional_reproduction_follows_spec_section_5() {
         assert!(f[w[0]] >= f[w[1]], "{:?}", s.slots);
     }
     // The MATLAB program's graded Pm_i = 0.10 - i 0.01 / N, i = 1..N.
-    assert_eq!(paper::pm_at(PmSchedule::Graded, 0.5, 0, 30), 0.10 - 0.01 / 30.0);
-    assert_eq!(paper::pm_at(PmSchedule::Graded, 0.5, 29, 30), 0.09);
+    assert!((paper::pm_at(PmSchedule::Graded, 0.5, 0, 30) - (0.10 - 0.01 / 30.0)).abs() < 1e-15);
+    assert!((paper::pm_at(PmSchedule::Graded, 0.5, 29, 30) - 0.09).abs() < 1e-15);
     assert_eq!(paper::pm_at(PmSchedule::Constant, 0.033, 29, 30), 0.033);
 }
 
@@ -239,13 +253,34 @@ fn bad_settings_are_refused() {
         modern(0, 10, 1),
         modern(1, 10, 1),
         modern(10, 0, 1),
-        GaConfig { pc: 1.5, ..modern(10, 10, 1) },
-        GaConfig { pm: Some(-0.1), ..modern(10, 10, 1) },
-        GaConfig { pm: Some(f64::NAN), ..paper_ga(1) },
-        GaConfig { tournament: 0, ..modern(10, 10, 1) },
-        GaConfig { elite: Some(10), ..modern(10, 10, 1) },
-        GaConfig { stall: Some(0), ..modern(10, 10, 1) },
-        GaConfig { time_s: Some(0.0), ..modern(10, 10, 1) },
+        GaConfig {
+            pc: 1.5,
+            ..modern(10, 10, 1)
+        },
+        GaConfig {
+            pm: Some(-0.1),
+            ..modern(10, 10, 1)
+        },
+        GaConfig {
+            pm: Some(f64::NAN),
+            ..paper_ga(1)
+        },
+        GaConfig {
+            tournament: 0,
+            ..modern(10, 10, 1)
+        },
+        GaConfig {
+            elite: Some(10),
+            ..modern(10, 10, 1)
+        },
+        GaConfig {
+            stall: Some(0),
+            ..modern(10, 10, 1)
+        },
+        GaConfig {
+            time_s: Some(0.0),
+            ..modern(10, 10, 1)
+        },
     ];
     let problem = paper_problem();
     for cfg in bad {
@@ -268,7 +303,10 @@ fn pattern_search_finds_a_bowl_minimum_and_stays_in_the_box() {
     let b = Bounds::PAPER;
     // Minimum inside the box at (3, 0.25, 0.5); a second bowl centred outside (ki = 1.5) ends on
     // the face ki = 1.
-    for (centre, expect) in [([3.0, 0.25, 0.5], [3.0, 0.25, 0.5]), ([3.0, 0.25, 1.5], [3.0, 0.25, 1.0])] {
+    for (centre, expect) in [
+        ([3.0, 0.25, 0.5], [3.0, 0.25, 0.5]),
+        ([3.0, 0.25, 1.5], [3.0, 0.25, 1.0]),
+    ] {
         let mut f = |pts: &[[f64; 3]]| {
             pts.iter()
                 .map(|p| {
@@ -301,14 +339,14 @@ fn tune_reports_the_f64_best_of_the_rescored() {
     assert_eq!(r.ga.pm, Some(0.1));
 }
 
-/// min J of the paper's problem (exact delay): a 41^3 grid of the box (f32 kernel), its 64
+/// min J of the paper's problem (exact delay): a 64^3 grid of the box (f32 kernel), its 64
 /// lowest points re-scored in f64, the best 8 refined by f64 pattern search.
 fn reference_minimum() -> (Gains, f64) {
     static M: OnceLock<(Gains, f64)> = OnceLock::new();
     *M.get_or_init(|| {
         let problem = paper_problem();
         let mut ev = CpuEvaluator::new(&problem);
-        let grid = Grid::new([41; 3], Bounds::PAPER).unwrap();
+        let grid = Grid::new([64; 3], Bounds::PAPER).unwrap();
         let sc = scan(&grid, &mut ev, 1 << 16, &mut |_, _| {}).unwrap();
         let (_, r) = minimum(&problem, &sc, 64, 8, &RefineOptions::default()).unwrap();
         (r.gains, r.cost)
@@ -320,12 +358,21 @@ fn large_ga_reaches_the_grid_minimum_for_10_of_10_seeds() {
     let (g_ref, j_ref) = reference_minimum();
     let problem = paper_problem();
     assert_eq!(problem.scenarios[0].plant.d, 1);
-    assert_eq!(DelayMode::Exact, ibl_gpu::config::Settings::default().simulation.delay_mode);
+    assert_eq!(
+        DelayMode::Exact,
+        ibl_gpu::config::Settings::default().simulation.delay_mode
+    );
     let mut ev = CpuEvaluator::new(&problem);
     let mut js = Vec::new();
     for seed in 1..=10 {
-        let (r, _) =
-            tune::tune(&problem, &mut ev, &modern(4096, 100, seed), &Bounds::PAPER, &mut ()).unwrap();
+        let (r, _) = tune::tune(
+            &problem,
+            &mut ev,
+            &modern(4096, 100, seed),
+            &Bounds::PAPER,
+            &mut (),
+        )
+        .unwrap();
         js.push(r.best.j);
     }
     eprintln!("reference minimum J = {j_ref:.6} at {g_ref:?}; 4096 x 100 over 10 seeds: {js:.6?}");
@@ -346,11 +393,75 @@ fn paper_preset_beats_the_papers_gains_on_most_of_20_seeds() {
     let mut ev = CpuEvaluator::new(&problem);
     let mut js = Vec::new();
     for seed in 1..=20 {
-        let (r, _) = tune::tune(&problem, &mut ev, &paper_ga(seed), &Bounds::PAPER, &mut ()).unwrap();
-        assert_eq!((r.ga.kind, r.ga.pop, r.generations), (GaKind::Paper, 30, 100));
+        let (r, _) =
+            tune::tune(&problem, &mut ev, &paper_ga(seed), &Bounds::PAPER, &mut ()).unwrap();
+        assert_eq!(
+            (r.ga.kind, r.ga.pop, r.generations),
+            (GaKind::Paper, 30, 100)
+        );
         js.push(r.best.j);
     }
     let wins = js.iter().filter(|&&j| j < j_paper).count();
-    eprintln!("paper-preset 30 x 100 beats J(paper gains) = {j_paper:.4} on {wins} of 20 seeds: {js:.4?}");
+    eprintln!(
+        "paper-preset 30 x 100 beats J(paper gains) = {j_paper:.4} on {wins} of 20 seeds: {js:.4?}"
+    );
     assert!(wins > 10, "only {wins} of 20 seeds beat the paper's gains");
+}
+
+#[test]
+fn gaussian_mutation_table_is_the_normal_quantile() {
+    use ibl_gpu::ga::modern::normal_quantile;
+    // Standard normal quantiles (Abramowitz and Stegun, table 26.5).
+    for (p, z) in [
+        (0.5, 0.0),
+        (0.975, 1.959_963_985),
+        (0.995, 2.575_829_304),
+        (0.001, -3.090_232_306),
+    ] {
+        assert!(
+            (normal_quantile(p) - z).abs() < 1e-8,
+            "{p}: {}",
+            normal_quantile(p)
+        );
+    }
+}
+
+fn require_adapter() -> bool {
+    std::env::var("IBL_GPU_REQUIRE_ADAPTER").is_ok_and(|v| v == "1")
+}
+
+#[test]
+fn gpu_path_finds_the_same_best_gains() {
+    use ibl_gpu::gpu::{AdapterQuery, GpuContext, GpuEvaluator};
+    let problem = paper_problem();
+    let ctx = match GpuContext::request(&AdapterQuery::default()) {
+        Ok(c) => c,
+        Err(e) if require_adapter() => panic!("IBL_GPU_REQUIRE_ADAPTER=1 but no GPU device: {e}"),
+        Err(e) => {
+            eprintln!("skipping GPU test: {e} (set IBL_GPU_REQUIRE_ADAPTER=1 to fail instead)");
+            return;
+        }
+    };
+    // No CPU fallback here: a GPU failure fails the test.
+    let mut gpu = GpuEvaluator::new(&ctx, &problem).unwrap();
+    let mut cpu = CpuEvaluator::new(&problem);
+    let cfg = modern(1024, 60, 11);
+    let (g, _) = tune::tune(&problem, &mut gpu, &cfg, &Bounds::PAPER, &mut ()).unwrap();
+    let (c, _) = tune::tune(&problem, &mut cpu, &cfg, &Bounds::PAPER, &mut ()).unwrap();
+    eprintln!(
+        "GPU ({}) best {:?} J {}; CPU best {:?} J {}",
+        g.evaluator,
+        g.best.gains(),
+        g.best.j,
+        c.best.gains(),
+        c.best.j
+    );
+    let (a, b) = (g.best.gains().as_array(), c.best.gains().as_array());
+    for j in 0..3 {
+        assert!(
+            (a[j] - b[j]).abs() <= 1e-4,
+            "gene {j}: GPU {a:?} vs CPU {b:?}"
+        );
+    }
+    assert!((g.best.j - c.best.j).abs() <= 1e-4 * c.best.j);
 }

@@ -20,11 +20,11 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
 use ibl_gpu::batch::{self, BatchEvaluator, CpuEvaluator, Population, Problem, Reduction};
-use ibl_gpu::controller::{AntiWindup, Controller, DerivativeOn, Gains, LoopOrder};
+use ibl_gpu::controller::{Actuator, AntiWindup, Controller, DerivativeOn, Gains, LoopOrder};
 use ibl_gpu::device::{self, DeviceChoice, Fallback};
 use ibl_gpu::discretise::DelayMode;
 use ibl_gpu::gpu::{AdapterQuery, GpuContext, GpuEvaluator};
-use ibl_gpu::kernel::{self, NEVER, Scratch, StepMetrics};
+use ibl_gpu::kernel::{NEVER, StepMetrics};
 use ibl_gpu::model::Plant;
 use ibl_gpu::objective::{Objective, ObjectiveKind, Penalty};
 use ibl_gpu::scenario::{Scenario, Setpoint};
@@ -39,7 +39,8 @@ fn require_adapter() -> bool {
 /// The shared device, or None (with a notice) where there is no adapter.
 fn gpu() -> Option<&'static GpuContext> {
     static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
-    let ctx = CTX.get_or_init(|| GpuContext::request(&AdapterQuery::default()).map_err(|e| e.to_string()));
+    let ctx = CTX
+        .get_or_init(|| GpuContext::request(&AdapterQuery::default()).map_err(|e| e.to_string()));
     match ctx {
         Ok(c) => Some(c),
         Err(e) if require_adapter() => panic!("IBL_GPU_REQUIRE_ADAPTER=1 but no GPU device: {e}"),
@@ -91,11 +92,19 @@ fn population(n: usize, seed: u64) -> Population {
         p.ki.push(ki);
     };
     for _ in 0..n {
-        push(rng.random_range(0.0..20.0), rng.random_range(0.0..1.0), rng.random_range(0.0..1.0));
+        push(
+            rng.random_range(0.0..20.0),
+            rng.random_range(0.0..1.0),
+            rng.random_range(0.0..1.0),
+        );
     }
     // Strongly unstable loops outside the box.
     for _ in 0..32 {
-        push(rng.random_range(20.0..500.0), rng.random_range(0.0..50.0), rng.random_range(0.0..50.0));
+        push(
+            rng.random_range(20.0..500.0),
+            rng.random_range(0.0..50.0),
+            rng.random_range(0.0..50.0),
+        );
     }
     let nan = f32::NAN;
     let inf = f32::INFINITY;
@@ -156,7 +165,15 @@ fn fail(case: &str, pop: &Population, cpu: &[f32], gpu: &[f32], f64s: &[f64], wh
     ibl_gpu::output::write_csv(
         &path,
         &["i", "kp", "kd", "ki", "cpu", "gpu", "f64"],
-        &[&i, &col(&pop.kp), &col(&pop.kd), &col(&pop.ki), &col(cpu), &col(gpu), f64s],
+        &[
+            &i,
+            &col(&pop.kp),
+            &col(&pop.kd),
+            &col(&pop.ki),
+            &col(cpu),
+            &col(gpu),
+            f64s,
+        ],
     )
     .unwrap();
     panic!("{case}: {why}; both cost vectors are in {}", path.display());
@@ -176,14 +193,35 @@ fn compare(case: &str, problem: &Problem, pop: &Population, cpu: &[f32], gpu: &[
     for i in 0..n {
         let (c, g) = (cpu[i] as f64, gpu[i] as f64);
         if c.is_nan() || g.is_nan() {
-            fail(case, pop, cpu, gpu, &f64s, format!("NaN cost at {i} (cpu {c}, gpu {g})"));
+            fail(
+                case,
+                pop,
+                cpu,
+                gpu,
+                &f64s,
+                format!("NaN cost at {i} (cpu {c}, gpu {g})"),
+            );
         }
         let finite_gains = pop.kp[i].is_finite() && pop.kd[i].is_finite() && pop.ki[i].is_finite();
         if !finite_gains && !(c == f64::INFINITY && g == f64::INFINITY) {
-            fail(case, pop, cpu, gpu, &f64s, format!("non-finite gains at {i}: cpu {c}, gpu {g}, want +inf"));
+            fail(
+                case,
+                pop,
+                cpu,
+                gpu,
+                &f64s,
+                format!("non-finite gains at {i}: cpu {c}, gpu {g}, want +inf"),
+            );
         }
         if c.is_infinite() != g.is_infinite() {
-            fail(case, pop, cpu, gpu, &f64s, format!("cost at {i}: cpu {c}, gpu {g}"));
+            fail(
+                case,
+                pop,
+                cpu,
+                gpu,
+                &f64s,
+                format!("cost at {i}: cpu {c}, gpu {g}"),
+            );
         }
         if c.is_infinite() || rel(c, g) <= REL_TOL {
             continue;
@@ -199,13 +237,23 @@ fn compare(case: &str, problem: &Problem, pop: &Population, cpu: &[f32], gpu: &[
                 cpu,
                 gpu,
                 &f64s,
-                format!("cost at {i} ({:?}): cpu {c}, gpu {g}, f64 {truth}", pop.gains(i)),
+                format!(
+                    "cost at {i} ({:?}): cpu {c}, gpu {g}, f64 {truth}",
+                    pop.gains(i)
+                ),
             );
         }
         loose += 1;
     }
     if loose * 50 > n {
-        fail(case, pop, cpu, gpu, &f64s, format!("{loose} of {n} individuals only compared as both large"));
+        fail(
+            case,
+            pop,
+            cpu,
+            gpu,
+            &f64s,
+            format!("{loose} of {n} individuals only compared as both large"),
+        );
     }
     let (bc, bg) = (best(cpu, 32), best(gpu, 32));
     let mut sc = bc.clone();
@@ -213,13 +261,25 @@ fn compare(case: &str, problem: &Problem, pop: &Population, cpu: &[f32], gpu: &[
     sc.sort();
     sg.sort();
     if sc != sg {
-        fail(case, pop, cpu, gpu, &f64s, format!("32 best differ: cpu {bc:?}, gpu {bg:?}"));
+        fail(
+            case,
+            pop,
+            cpu,
+            gpu,
+            &f64s,
+            format!("32 best differ: cpu {bc:?}, gpu {bg:?}"),
+        );
     }
     loose
 }
 
 /// Evaluates `problem` both ways and compares; returns the GPU costs.
-fn parity(case: &str, problem: &Problem, pop: &Population, chunk: Option<usize>) -> Option<Vec<f32>> {
+fn parity(
+    case: &str,
+    problem: &Problem,
+    pop: &Population,
+    chunk: Option<usize>,
+) -> Option<Vec<f32>> {
     let ctx = gpu()?;
     let t = Instant::now();
     let mut ev = GpuEvaluator::new(ctx, problem).unwrap();
@@ -232,8 +292,13 @@ fn parity(case: &str, problem: &Problem, pop: &Population, chunk: Option<usize>)
     let ran = t.elapsed() - built;
     let c = cpu_costs(problem, pop);
     let loose = compare(case, problem, pop, &c, &g);
+    let identical = c
+        .iter()
+        .zip(&g)
+        .filter(|(a, b)| a.to_bits() == b.to_bits())
+        .count();
     eprintln!(
-        "{case}: {} individuals agree ({loose} as both large) on {}; build {:.0} ms, run {:.0} ms",
+        "{case}: {} individuals agree ({identical} bit for bit, {loose} only as both large) on {}; build {:.0} ms, run {:.0} ms",
         pop.len(),
         ev.name(),
         built.as_secs_f64() * 1e3,
@@ -271,30 +336,54 @@ fn paper_box_integer_delay_both_loop_orders() {
 }
 
 #[test]
-fn anti_windup_and_derivative_variants() {
+fn anti_windup_derivative_and_actuator_variants() {
     let pop = population(4096, 3);
     let variants = [
-        ("clamping", Controller {
-            anti_windup: AntiWindup::Clamping,
-            ..Controller::default()
-        }),
-        ("back_calculation", Controller {
-            anti_windup: AntiWindup::BackCalculation,
-            back_calc_gain: 2.0,
-            ..Controller::default()
-        }),
-        ("filtered_on_measurement_liu", Controller {
-            derivative_on: DerivativeOn::Measurement,
-            filter_tf: 0.05,
-            loop_order: LoopOrder::Liu,
-            anti_windup: AntiWindup::Clamping,
-            u_min: -3.0,
-            u_max: 8.0,
-            ..Controller::default()
-        }),
+        (
+            "clamping",
+            Controller {
+                anti_windup: AntiWindup::Clamping,
+                ..Controller::default()
+            },
+        ),
+        (
+            "back_calculation",
+            Controller {
+                anti_windup: AntiWindup::BackCalculation,
+                back_calc_gain: 2.0,
+                ..Controller::default()
+            },
+        ),
+        (
+            "mr_damper",
+            Controller {
+                actuator: Actuator::MrDamper {
+                    damper_max: 6.0,
+                    damper_off: 0.5,
+                },
+                ..Controller::default()
+            },
+        ),
+        (
+            "filtered_on_measurement_liu",
+            Controller {
+                derivative_on: DerivativeOn::Measurement,
+                filter_tf: 0.05,
+                loop_order: LoopOrder::Liu,
+                anti_windup: AntiWindup::Clamping,
+                u_min: -3.0,
+                u_max: 8.0,
+                ..Controller::default()
+            },
+        ),
     ];
     for (name, c) in variants {
-        parity(&format!("aw_{name}"), &Problem::single(paper(0.1, 300, c)), &pop, None);
+        parity(
+            &format!("aw_{name}"),
+            &Problem::single(paper(0.1, 300, c)),
+            &pop,
+            None,
+        );
     }
 }
 
@@ -302,25 +391,37 @@ fn anti_windup_and_derivative_variants() {
 fn objective_variants() {
     let pop = population(1024, 4);
     let kinds = [
-        ("iae", Objective {
-            kind: ObjectiveKind::Iae,
-            ..Objective::default()
-        }),
-        ("ise", Objective {
-            kind: ObjectiveKind::Ise,
-            ..Objective::default()
-        }),
-        ("itae", Objective {
-            kind: ObjectiveKind::Itae,
-            window_start: 20,
-            ..Objective::default()
-        }),
-        ("neg_error_integral_one_based", Objective {
-            penalty: Penalty::NegativeError,
-            integral: true,
-            tu_one_based: true,
-            ..Objective::default()
-        }),
+        (
+            "iae",
+            Objective {
+                kind: ObjectiveKind::Iae,
+                ..Objective::default()
+            },
+        ),
+        (
+            "ise",
+            Objective {
+                kind: ObjectiveKind::Ise,
+                ..Objective::default()
+            },
+        ),
+        (
+            "itae",
+            Objective {
+                kind: ObjectiveKind::Itae,
+                window_start: 20,
+                ..Objective::default()
+            },
+        ),
+        (
+            "neg_error_integral_one_based",
+            Objective {
+                penalty: Penalty::NegativeError,
+                integral: true,
+                tu_one_based: true,
+                ..Objective::default()
+            },
+        ),
     ];
     for (name, o) in kinds {
         let sc = scenario(
@@ -332,7 +433,12 @@ fn objective_variants() {
             Setpoint::Step { amplitude: -2.0 },
             o,
         );
-        parity(&format!("objective_{name}"), &Problem::single(sc), &pop, None);
+        parity(
+            &format!("objective_{name}"),
+            &Problem::single(sc),
+            &pop,
+            None,
+        );
     }
 }
 
@@ -350,7 +456,9 @@ fn gait_tracking(strides: usize) -> Scenario {
     let one = gait_samples();
     let samples: Vec<f64> = (0..strides).flat_map(|_| one.iter().copied()).collect();
     let horizon = samples.len();
-    let ff: Vec<f64> = (0..horizon / 2).map(|k| 0.3 * (k as f64 * 0.1).sin()).collect();
+    let ff: Vec<f64> = (0..horizon / 2)
+        .map(|k| 0.3 * (k as f64 * 0.1).sin())
+        .collect();
     scenario(
         &Plant::paper(),
         0.0103,
@@ -394,10 +502,27 @@ fn trajectory_setpoint_and_multi_scenario_reductions() {
             Setpoint::Step { amplitude: 2.0 },
             Objective::default(),
         ),
-        scenario(&p3, 0.1, DelayMode::Exact, 150, Controller::default(), Setpoint::Step { amplitude: 1.0 }, Objective::default()),
+        scenario(
+            &p3,
+            0.1,
+            DelayMode::Exact,
+            150,
+            Controller::default(),
+            Setpoint::Step { amplitude: 1.0 },
+            Objective::default(),
+        ),
     ];
-    parity("gait_tracking", &Problem::single(gait_tracking(3)), &pop, None);
-    for (name, r) in [("mean", Reduction::Mean), ("max", Reduction::Max), ("weighted", Reduction::WeightedSum)] {
+    parity(
+        "gait_tracking",
+        &Problem::single(gait_tracking(3)),
+        &pop,
+        None,
+    );
+    for (name, r) in [
+        ("mean", Reduction::Mean),
+        ("max", Reduction::Max),
+        ("weighted", Reduction::WeightedSum),
+    ] {
         let problem = Problem::new(scenarios.clone(), vec![0.5, 2.0, 1.0, 0.25, 3.0], r).unwrap();
         parity(&format!("multi_{name}"), &problem, &pop, None);
     }
@@ -416,13 +541,42 @@ fn long_delays_are_exact() {
         td,
     };
     let step = Setpoint::Step { amplitude: 1.0 };
-    let cases = [("d15", 0.015, 0.001, 200), ("d16", 0.016, 0.001, 200), ("d1000", 1.0, 0.001, 2500), ("d1000_frac", 1.0004, 0.001, 2500)];
+    let cases = [
+        ("d15", 0.015, 0.001, 200),
+        ("d16", 0.016, 0.001, 200),
+        ("d1000", 1.0, 0.001, 2500),
+        ("d1000_frac", 1.0004, 0.001, 2500),
+    ];
     for (name, td, ts, horizon) in cases {
-        let sc = scenario(&plant(td), ts, DelayMode::Exact, horizon, Controller::default(), step.clone(), Objective::default());
+        let sc = scenario(
+            &plant(td),
+            ts,
+            DelayMode::Exact,
+            horizon,
+            Controller::default(),
+            step.clone(),
+            Objective::default(),
+        );
         parity(&format!("delay_{name}"), &Problem::single(sc), &pop, None);
     }
-    let a = scenario(&plant(1.0), 0.001, DelayMode::Exact, 2000, Controller::default(), step.clone(), Objective::default());
-    let b = scenario(&plant(1.0), 0.001, DelayMode::Exact, 2000, with_loop(LoopOrder::Liu), Setpoint::Step { amplitude: 0.5 }, Objective::default());
+    let a = scenario(
+        &plant(1.0),
+        0.001,
+        DelayMode::Exact,
+        2000,
+        Controller::default(),
+        step.clone(),
+        Objective::default(),
+    );
+    let b = scenario(
+        &plant(1.0),
+        0.001,
+        DelayMode::Exact,
+        2000,
+        with_loop(LoopOrder::Liu),
+        Setpoint::Step { amplitude: 0.5 },
+        Objective::default(),
+    );
     let problem = Problem::new(vec![a, b], vec![1.0, 1.0], Reduction::Max).unwrap();
     parity("delay_d1000_shared", &problem, &pop, Some(200));
 }
@@ -432,12 +586,17 @@ fn long_delays_are_exact() {
 fn forced_small_chunks_and_reuse() {
     let Some(ctx) = gpu() else { return };
     let problem = Problem::new(
-        vec![paper(0.1, 100, Controller::default()), paper(0.05, 100, Controller::default())],
+        vec![
+            paper(0.1, 100, Controller::default()),
+            paper(0.05, 100, Controller::default()),
+        ],
         vec![1.0, 1.0],
         Reduction::Mean,
     )
     .unwrap();
-    let mut ev = GpuEvaluator::new(ctx, &problem).unwrap().with_max_chunk(1000);
+    let mut ev = GpuEvaluator::new(ctx, &problem)
+        .unwrap()
+        .with_max_chunk(1000);
     assert_eq!(ev.max_chunk(), 1000);
     for (n, seed) in [(4100usize, 7u64), (100, 8), (5000, 9), (7, 10)] {
         let pop = population(n.saturating_sub(46), seed);
@@ -449,26 +608,41 @@ fn forced_small_chunks_and_reuse() {
         let mut g = vec![0.0; n];
         ev.evaluate(&pop, &mut g).unwrap();
         let c = cpu_costs(&problem, &pop);
-        let same = g.iter().zip(&c).all(|(a, b)| a == b || rel(*a as f64, *b as f64) <= REL_TOL);
+        let same = g
+            .iter()
+            .zip(&c)
+            .all(|(a, b)| a == b || rel(*a as f64, *b as f64) <= REL_TOL);
         if !same {
-            fail(&format!("chunks_{n}"), &pop, &c, &g, &vec![f64::NAN; n], "chunked costs differ".into());
+            fail(
+                &format!("chunks_{n}"),
+                &pop,
+                &c,
+                &g,
+                &vec![f64::NAN; n],
+                "chunked costs differ".into(),
+            );
         }
     }
     ev.set_max_chunk(1);
     let pop = population(0, 11);
     let mut g = vec![0.0; pop.len()];
     ev.evaluate(&pop, &mut g).unwrap();
-    compare("chunks_of_one", &problem, &pop, &cpu_costs(&problem, &pop), &g);
+    compare(
+        "chunks_of_one",
+        &problem,
+        &pop,
+        &cpu_costs(&problem, &pop),
+        &g,
+    );
     // A wrong output length is an error, not a panic.
-    assert!(matches!(ev.evaluate(&pop, &mut vec![0.0; 3]), Err(Error::Invalid { .. })));
+    assert!(matches!(
+        ev.evaluate(&pop, &mut vec![0.0; 3]),
+        Err(Error::Invalid { .. })
+    ));
 }
 
 fn cpu_metrics(sc: &Scenario, pop: &Population) -> Vec<StepMetrics> {
-    let problem = Problem::single(sc.clone());
-    let (params, refs) = problem.kernel_inputs();
-    let mut out = vec![bytemuck::Zeroable::zeroed(); pop.len()];
-    kernel::metrics(&params[0], &refs, &pop.kp, &pop.kd, &pop.ki, &mut out, &mut Scratch::default());
-    out
+    device::cpu_metrics(&Problem::single(sc.clone()), pop)
 }
 
 /// Metrics of the CPU twin: the cost is the kernel's bit for bit, the sums are f64's to f32
@@ -500,7 +674,13 @@ fn cpu_metrics_twin_agrees_with_kernel_and_reference() {
         assert!(rel(a as f64, b) < 1e-4, "{name}: f32 {a}, f64 {b}");
     }
     assert_eq!(m[i].tu_sample as usize, ev.sums.tu_sample.unwrap());
-    let info = stepinfo::step_info(&ev.trace.t, &ev.trace.y, 1.0, stepinfo::StepInfoOptions::default()).unwrap();
+    let info = stepinfo::step_info(
+        &ev.trace.t,
+        &ev.trace.y,
+        1.0,
+        stepinfo::StepInfoOptions::default(),
+    )
+    .unwrap();
     let ts = sc.ts();
     assert!(((m[i].rise_end - m[i].rise_start) as f64 * ts - info.rise_time).abs() < 1e-9);
     if m[i].settling_sample == NEVER {
@@ -508,7 +688,12 @@ fn cpu_metrics_twin_agrees_with_kernel_and_reference() {
     } else {
         assert!((m[i].settling_sample as f64 * ts - info.settling_time).abs() < 1e-9);
     }
-    assert!(rel(m[i].overshoot as f64, info.overshoot) < 1e-3, "overshoot {} vs {}", m[i].overshoot, info.overshoot);
+    assert!(
+        rel(m[i].overshoot as f64, info.overshoot) < 1e-3,
+        "overshoot {} vs {}",
+        m[i].overshoot,
+        info.overshoot
+    );
     assert!(rel(m[i].peak as f64, info.peak) < 1e-5);
     // Non-finite gains: everything +inf / NEVER.
     let nan_i = pop.len() - 14;
@@ -522,17 +707,42 @@ fn cpu_metrics_twin_agrees_with_kernel_and_reference() {
 fn gpu_metrics_match_cpu_twin() {
     let Some(ctx) = gpu() else { return };
     let pop = population(2048, 13);
-    let scenarios = vec![paper(0.1, 200, Controller::default()), gait_tracking(2), paper(0.001, 1500, Controller::default())];
-    let problem = Problem::new(scenarios.clone(), vec![1.0; 3], Reduction::Mean).unwrap();
-    let mut ev = GpuEvaluator::new(ctx, &problem).unwrap().with_max_chunk(1500);
+    let scenarios = vec![
+        paper(0.1, 200, Controller::default()),
+        gait_tracking(2),
+        paper(0.001, 1500, Controller::default()),
+        paper(
+            0.05,
+            300,
+            Controller {
+                actuator: Actuator::MrDamper {
+                    damper_max: 4.0,
+                    damper_off: 0.2,
+                },
+                loop_order: LoopOrder::Liu,
+                ..Controller::default()
+            },
+        ),
+    ];
+    let problem = Problem::new(scenarios.clone(), vec![1.0; 4], Reduction::Mean).unwrap();
+    let mut ev = GpuEvaluator::new(ctx, &problem)
+        .unwrap()
+        .with_max_chunk(1500);
     let gm = ev.metrics(&pop).unwrap();
     let n = pop.len();
+    let all = device::cpu_metrics(&problem, &pop);
     for (s, sc) in scenarios.iter().enumerate() {
-        let cm = cpu_metrics(sc, &pop);
+        let cm = &all[s * n..(s + 1) * n];
         let g = &gm[s * n..(s + 1) * n];
         let gc: Vec<f32> = g.iter().map(|m| m.cost).collect();
         let cc: Vec<f32> = cm.iter().map(|m| m.cost).collect();
-        compare(&format!("metrics_cost_s{s}"), &Problem::single(sc.clone()), &pop, &cc, &gc);
+        compare(
+            &format!("metrics_cost_s{s}"),
+            &Problem::single(sc.clone()),
+            &pop,
+            &cc,
+            &gc,
+        );
         let mut off = 0;
         for i in 0..n {
             let (a, b) = (&cm[i], &g[i]);
@@ -553,15 +763,23 @@ fn gpu_metrics_match_cpu_twin() {
                 (a.rise_end, b.rise_end),
                 (a.settling_sample, b.settling_sample),
             ];
-            let exact = floats.iter().all(|(_, x, y)| x == y || rel(*x as f64, *y as f64) <= REL_TOL)
+            let exact = floats
+                .iter()
+                .all(|(_, x, y)| x == y || rel(*x as f64, *y as f64) <= REL_TOL)
                 && samples.iter().all(|(x, y)| x == y);
             if !exact {
                 // Only where the cost itself is not resolved by f32 (see `compare`).
-                assert!(rel(a.cost as f64, b.cost as f64) > REL_TOL, "scenario {s}, individual {i}: cpu {a:?}, gpu {b:?}");
+                assert!(
+                    rel(a.cost as f64, b.cost as f64) > REL_TOL,
+                    "scenario {s}, individual {i}: cpu {a:?}, gpu {b:?}"
+                );
                 off += 1;
             }
         }
-        assert!(off * 50 <= n, "scenario {s}: {off} individuals' metrics differ");
+        assert!(
+            off * 50 <= n,
+            "scenario {s}: {off} individuals' metrics differ"
+        );
     }
 }
 
@@ -576,7 +794,10 @@ fn lost_device_falls_back_to_cpu() {
     let problem = Problem::single(paper(0.1, 100, Controller::default()));
     let pop = population(500, 14);
     let want = cpu_costs(&problem, &pop);
-    let mut fb = Fallback::new(Box::new(GpuEvaluator::new(&ctx, &problem).unwrap()), &problem);
+    let mut fb = Fallback::new(
+        Box::new(GpuEvaluator::new(&ctx, &problem).unwrap()),
+        &problem,
+    );
     let mut out = vec![0.0; pop.len()];
     fb.evaluate(&pop, &mut out).unwrap();
     assert!(!fb.fell_back());
@@ -584,7 +805,10 @@ fn lost_device_falls_back_to_cpu() {
 
     let mut direct = GpuEvaluator::new(&ctx, &problem).unwrap();
     ctx.device.destroy();
-    assert!(matches!(direct.evaluate(&pop, &mut out), Err(Error::Gpu(_))));
+    assert!(matches!(
+        direct.evaluate(&pop, &mut out),
+        Err(Error::Gpu(_))
+    ));
     let mut out = vec![0.0; pop.len()];
     fb.evaluate(&pop, &mut out).unwrap();
     assert!(fb.fell_back(), "{}", fb.name());
@@ -598,8 +822,7 @@ fn validation_failure_is_an_error() {
     if gpu().is_none() {
         return;
     }
-    let instance = ibl_gpu::gpu::device::instance();
-    let adapter = AdapterQuery::default().find(&instance).unwrap();
+    let adapter = AdapterQuery::default().find().unwrap();
     let limits = wgpu::Limits {
         max_storage_buffers_per_shader_stage: 4,
         ..wgpu::Limits::downlevel_defaults()
@@ -638,14 +861,17 @@ fn device_choice() {
         name: None,
         hardware_only: true,
     }
-    .find(&ibl_gpu::gpu::device::instance())
+    .find()
     .is_ok();
     let (_, info) = device::make_evaluator(&problem, DeviceChoice::Auto, None).unwrap();
     assert_eq!(info.kind == "gpu", hardware, "{info:?}");
     assert_eq!(info.note.is_some(), !hardware);
 
     let missing = "no adapter is called this";
-    assert!(matches!(device::make_evaluator(&problem, DeviceChoice::Gpu, Some(missing)), Err(Error::Gpu(_))));
+    assert!(matches!(
+        device::make_evaluator(&problem, DeviceChoice::Gpu, Some(missing)),
+        Err(Error::Gpu(_))
+    ));
     let (_, info) = device::make_evaluator(&problem, DeviceChoice::Auto, Some(missing)).unwrap();
     assert_eq!(info.kind, "cpu");
 

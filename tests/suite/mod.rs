@@ -8,3 +8,7 @@ mod kernel_parity;
 mod cli_simulate;
 mod gpu_parity;
 mod identify;
+mod track;
+mod robust;
+mod ga;
+mod cli_tune;

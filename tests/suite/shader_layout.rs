@@ -10,9 +10,12 @@ use ibl_gpu::layout::ScenarioParams;
 fn parse(src: &str, name: &str) -> naga::Module {
     let module = naga::front::wgsl::parse_str(src)
         .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
-        .validate(&module)
-        .unwrap_or_else(|e| panic!("{name} does not validate: {e:?}"));
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::empty(),
+    )
+    .validate(&module)
+    .unwrap_or_else(|e| panic!("{name} does not validate: {e:?}"));
     module
 }
 
@@ -35,7 +38,11 @@ fn layout(module: &naga::Module, name: &str) -> (u32, Vec<(String, u32)>) {
 fn check(module: &naga::Module, wgsl: &str, size: usize, rust: &[(&str, usize)]) {
     let (span, members) = layout(module, wgsl);
     assert_eq!(span as usize, size, "size of {wgsl}");
-    assert_eq!(members.len(), rust.len(), "member count of {wgsl}: {members:?}");
+    assert_eq!(
+        members.len(),
+        rust.len(),
+        "member count of {wgsl}: {members:?}"
+    );
     for ((wname, woff), (rname, roff)) in members.iter().zip(rust) {
         assert_eq!(wname, rname, "member order of {wgsl}");
         assert_eq!(*woff as usize, *roff, "offset of {wgsl}.{wname}");
@@ -168,6 +175,7 @@ fn shared_constants_agree() {
         }
     };
     assert_eq!(value("FLAG_LIU"), layout::FLAG_LIU);
+    assert_eq!(value("ACTUATOR_MR_DAMPER"), layout::ACTUATOR_MR_DAMPER);
     assert_eq!(value("AW_NONE"), layout::AW_NONE);
     assert_eq!(value("AW_CLAMPING"), layout::AW_CLAMPING);
     assert_eq!(value("COST_PAPER"), layout::COST_PAPER);
