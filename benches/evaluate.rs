@@ -13,7 +13,13 @@ use rand::{Rng, SeedableRng};
 fn population(n: usize) -> Population {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
     let g: Vec<Gains> = (0..n)
-        .map(|_| Gains::new(rng.random_range(0.0..20.0), rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)))
+        .map(|_| {
+            Gains::new(
+                rng.random_range(0.0..20.0),
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..1.0),
+            )
+        })
         .collect();
     Population::from_gains(&g)
 }
@@ -21,7 +27,10 @@ fn population(n: usize) -> Population {
 fn cpu(c: &mut Criterion) {
     let mut group = c.benchmark_group("cpu_kernel");
     group.sample_size(10);
-    eprintln!("CPU evaluator on {} rayon threads", rayon::current_num_threads());
+    eprintln!(
+        "CPU evaluator on {} rayon threads",
+        rayon::current_num_threads()
+    );
     for &horizon in &[100usize, 1000] {
         let sc = Scenario::new(
             &Plant::paper(),
@@ -38,9 +47,11 @@ fn cpu(c: &mut Criterion) {
             let p = population(pop);
             let mut out = vec![0.0f32; pop];
             group.throughput(Throughput::Elements((pop * horizon) as u64));
-            group.bench_with_input(BenchmarkId::new(format!("P{horizon}"), pop), &pop, |b, _| {
-                b.iter(|| ev.evaluate(&p, &mut out).unwrap())
-            });
+            group.bench_with_input(
+                BenchmarkId::new(format!("P{horizon}"), pop),
+                &pop,
+                |b, _| b.iter(|| ev.evaluate(&p, &mut out).unwrap()),
+            );
         }
     }
     group.finish();

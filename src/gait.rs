@@ -235,7 +235,7 @@ pub fn parse_csv(text: &str, source: &str, axis: Axis) -> Result<Curve> {
         .flexible(true)
         .trim(csv::Trim::All)
         .comment(Some(b'#'))
-        .from_reader(text.as_bytes());
+        .from_reader(text.trim_start_matches('\u{feff}').as_bytes());
     let mut header: Option<String> = None;
     let mut rows = Vec::new();
     for (idx, rec) in rd.records().enumerate() {

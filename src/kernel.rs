@@ -62,7 +62,9 @@ fn dispatch(sc: &ScenarioParams, refs: &[f32], kp: V, kd: V, ki: V, ring: &mut [
     macro_rules! by_cost {
         ($n:literal) => {
             match sc.cost_kind {
-                layout::COST_PAPER => group::<$n, { layout::COST_PAPER }>(sc, refs, kp, kd, ki, ring),
+                layout::COST_PAPER => {
+                    group::<$n, { layout::COST_PAPER }>(sc, refs, kp, kd, ki, ring)
+                }
                 layout::COST_PAPER_NEG_ERROR => {
                     group::<$n, { layout::COST_PAPER_NEG_ERROR }>(sc, refs, kp, kd, ki, ring)
                 }
@@ -471,7 +473,9 @@ fn metrics_group<const N: usize>(
     let ise = V::splat(ts) * acc_e2;
     let itae = V::splat(ts * ts) * acc_kabs;
     let cost = match sc.cost_kind {
-        layout::COST_PAPER | layout::COST_PAPER_NEG_ERROR => j_error + j_effort + j_penalty + j_rise,
+        layout::COST_PAPER | layout::COST_PAPER_NEG_ERROR => {
+            j_error + j_effort + j_penalty + j_rise
+        }
         layout::COST_IAE => iae,
         layout::COST_ISE => ise,
         layout::COST_ITAE => itae,
@@ -490,8 +494,12 @@ fn metrics_group<const N: usize>(
     let bad = V::splat(NON_FINITE_COST);
     let checked = |v: V| V::select(bad, v, v.le(big).and(finite_gains));
     let (cost, iae, ise, itae) = (checked(cost), checked(iae), checked(ise), checked(itae));
-    let (j_error, j_effort, j_penalty, j_rise) =
-        (checked(j_error), checked(j_effort), checked(j_penalty), checked(j_rise));
+    let (j_error, j_effort, j_penalty, j_rise) = (
+        checked(j_error),
+        checked(j_effort),
+        checked(j_penalty),
+        checked(j_rise),
+    );
     let (overshoot, peak) = (checked(overshoot), checked(peak));
     let mut out = [<StepMetrics as bytemuck::Zeroable>::zeroed(); LANES];
     for l in 0..LANES {
@@ -507,10 +515,18 @@ fn metrics_group<const N: usize>(
             j_rise: j_rise.0[l],
             overshoot: overshoot.0[l],
             peak: peak.0[l],
-            tu_sample: if ok && tu.0[l] < never.0[l] { tu.0[l] as u32 } else { NEVER },
+            tu_sample: if ok && tu.0[l] < never.0[l] {
+                tu.0[l] as u32
+            } else {
+                NEVER
+            },
             rise_start: if ok { rise_start[l] } else { NEVER },
             rise_end: if ok { rise_end[l] } else { NEVER },
-            settling_sample: if ok && (last_out[l] as usize) < horizon { last_out[l] } else { NEVER },
+            settling_sample: if ok && (last_out[l] as usize) < horizon {
+                last_out[l]
+            } else {
+                NEVER
+            },
             _pad: [0; 2],
         };
     }

@@ -21,6 +21,8 @@ pub enum ObjectiveKind {
     /// Ts sum t |e|.
     Itae,
     /// RMS(e) + torque_weight RMS(u), over the samples from `window_start` on (gait tracking).
+    #[value(alias = "gait")]
+    #[serde(alias = "gait")]
     Tracking,
 }
 

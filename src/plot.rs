@@ -284,7 +284,13 @@ fn render_heatmap<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    let tr = |v: f64| if h.log { v.max(f64::MIN_POSITIVE).log10() } else { v };
+    let tr = |v: f64| {
+        if h.log {
+            v.max(f64::MIN_POSITIVE).log10()
+        } else {
+            v
+        }
+    };
     let mut finite: Vec<f64> = h
         .values
         .iter()
@@ -340,7 +346,11 @@ where
         .map_err(plot_err)?;
     if let Some((mx, my)) = h.marker {
         chart
-            .draw_series(std::iter::once(Cross::new((mx, my), 8, RED.stroke_width(3))))
+            .draw_series(std::iter::once(Cross::new(
+                (mx, my),
+                8,
+                RED.stroke_width(3),
+            )))
             .map_err(plot_err)?;
     }
 

@@ -112,7 +112,10 @@ impl Scenario {
     /// Adds a feedforward torque sequence.
     pub fn with_feedforward(mut self, ff: Vec<f64>) -> Result<Self> {
         if let Some(i) = ff.iter().position(|v| !v.is_finite()) {
-            return Err(Error::invalid("feedforward", format!("sample {i} is not finite")));
+            return Err(Error::invalid(
+                "feedforward",
+                format!("sample {i} is not finite"),
+            ));
         }
         self.feedforward = ff;
         Ok(self)

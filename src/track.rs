@@ -27,7 +27,7 @@ use crate::error::{Error, Result, non_negative, positive};
 use crate::gait::{self, Axis, GaitReference, Seam};
 use crate::model::{Plant, TransferFunction};
 use crate::objective::{Objective, ObjectiveKind};
-use crate::scenario::{Scenario, Setpoint};
+use crate::scenario::{MAX_HORIZON, Scenario, Setpoint};
 use crate::sim64::{self, Evaluation, Trace};
 
 /// Tracking's sample time unless one is given: 103 samples per 1.03 s stride (the paper's 0.1 s
@@ -333,6 +333,17 @@ impl Tracking {
             ));
         }
         non_negative("torque weight", opts.torque_weight)?;
+        // Checked before any sample is made: a huge stride count must fail, not allocate.
+        let span = n * period / ts;
+        if !(span <= MAX_HORIZON as f64) {
+            return Err(Error::invalid(
+                "strides",
+                format!(
+                    "{} strides of {period} s at Ts = {ts} s are {span:.3e} samples, above the supported {MAX_HORIZON}",
+                    opts.strides
+                ),
+            ));
+        }
         let horizon = samples_before(n * period, ts);
         let window_start = samples_before((n - 1.0) * period, ts);
         if window_start >= horizon || horizon - window_start < 2 {
@@ -344,11 +355,8 @@ impl Tracking {
         // The ramp starts when the first input can reach the output: the model's delay with
         // feedforward, else the plant's.
         let delay_of = |p: &Plant| effective_delay(p.delay(), ts, mode);
-        let start = opts
-            .feedforward
-            .as_ref()
-            .map_or(delay_of(plant), delay_of);
-        let lead_window = (opts.lead_in > 0.0).then(|| (start, opts.lead_in * period));
+        let start = opts.feedforward.as_ref().map_or(delay_of(plant), delay_of);
+        let lead_window = (opts.lead_in > 0.0).then_some((start, opts.lead_in * period));
         if let Some((s, e)) = lead_window
             && e <= s
         {
@@ -728,13 +736,29 @@ impl GaitSetup {
                 t.period
             ));
         }
+        let c = &t.scenario.controller;
+        if self.feedforward_plant.is_some() && c.actuator != crate::controller::Actuator::Ideal {
+            w.push(format!(
+                "the feedforward inverts the plant as if the torque were applied as commanded, \
+                 but the actuator is {} (it can only brake)",
+                c.actuator.name()
+            ));
+        }
         w
     }
 }
 
+/// Tracking's sample time: `flag` (the command line's `--ts`), else `[track] ts`, else
+/// [`DEFAULT_TS`]. (`[simulation] ts` is the step problem's.)
+pub fn gait_ts(settings: &Settings, flag: Option<f64>) -> Result<f64> {
+    Ok(flag
+        .or(TrackSection::from_settings(settings)?.ts)
+        .unwrap_or(DEFAULT_TS))
+}
+
 /// What `tune --objective gait` minimises: the tracking cost (RMS error over the last stride plus
 /// the torque weight times RMS torque) of the gait experiment the settings' `[track]` section
-/// describes. `ts` as in [`GaitSetup::new`].
+/// describes, on the settings' plant, controller and delay mode. `ts` as in [`GaitSetup::new`].
 pub fn gait_problem(settings: &Settings, ts: Option<f64>) -> Result<Problem> {
     let section = TrackSection::from_settings(settings)?;
     Ok(GaitSetup::new(settings, section, ts)?.tracking.problem())

@@ -14,6 +14,10 @@ use crate::ga::{Bounds, GaConfig, History, Observer, Outcome, StopReason};
 /// settings' objective. Objectives over several scenarios (gait tracking, robust tuning) build
 /// their problem here, from their own sections of the settings.
 pub fn build_problem(settings: &Settings) -> Result<Problem> {
+    // Gait tracking (`--objective gait`, issue 6): the `[track]` experiment, see crate::track.
+    if settings.objective.kind == crate::objective::ObjectiveKind::Tracking {
+        return crate::track::gait_problem(settings, Some(settings.simulation.ts));
+    }
     Ok(Problem::single(settings.scenario()?))
 }
 
@@ -85,9 +89,7 @@ pub struct TuneReport {
 /// final population, without duplicates.
 pub fn candidates(out: &Outcome, k: usize) -> Vec<(Gains, f64)> {
     let mut v: Vec<(Gains, f64)> = Vec::with_capacity(k + 1);
-    if out.best_cost.is_finite() || !out.best.kp.is_nan() {
-        v.push((out.best, out.best_cost));
-    }
+    v.push((out.best, out.best_cost));
     for i in out.lowest(k) {
         let g = out.population.gains(i);
         if !v.iter().any(|(h, _)| *h == g) {

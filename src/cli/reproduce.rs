@@ -373,16 +373,19 @@ fn verdict(cases: &[Case]) -> Vec<String> {
             100.0 * closest.distance
         ));
     } else {
+        // Drop + liu and truncate + textbook differ only in whether the last sample's torque
+        // enters the sum: the same problem to 1e-4.
         let same = consistent.len() > 1
-            && consistent
-                .windows(2)
-                .all(|w| w[0].j_paper == w[1].j_paper && w[0].best.j == w[1].best.j);
+            && consistent.windows(2).all(|w| {
+                (w[0].j_paper - w[1].j_paper).abs() <= 1e-4 * w[1].j_paper
+                    && (w[0].best.j - w[1].best.j).abs() <= 1e-4 * w[1].best.j
+            });
         let c = consistent[0];
         lines.push(format!(
             "The paper's numbers are consistent with {}{}: there its gains are {:.1} % from the best gains and J(paper) = {:.4} is {:.2} % above the best J = {:.4}.",
             consistent.iter().map(|c| name(c)).collect::<Vec<_>>().join(" and "),
             if same {
-                " (the same discrete problem: a delay of one whole sample)"
+                " (the same problem to 1e-4: a delay of one whole sample)"
             } else {
                 ""
             },

@@ -7,6 +7,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 use serde_json::json;
 
+use ibl_gpu::config::Settings;
 use ibl_gpu::controller::Gains;
 use ibl_gpu::error::non_negative;
 use ibl_gpu::gait::{self, Axis, Seam};
@@ -185,11 +186,18 @@ pub fn run(a: TrackArgs) -> Result<()> {
         )?;
     }
     if let Some(path) = &a.plot {
-        draw(path, &panels(tr, g, t, &m, pid_only.as_ref().map(|p| &p.1.trace)))?;
+        draw(
+            path,
+            &panels(tr, g, t, &m, pid_only.as_ref().map(|p| &p.1.trace)),
+        )?;
     }
 
     let r = &setup.reference;
     let embedded = r.source == "embedded";
+    // The report's settings say what ran: tracking's Ts and horizon, not the step problem's.
+    let mut settings = settings;
+    settings.simulation.ts = tr.ts();
+    settings.simulation.horizon = tr.horizon();
     let p = &tr.scenario.plant;
     if a.json {
         let report = json!({
@@ -260,6 +268,14 @@ pub fn run(a: TrackArgs) -> Result<()> {
         "  periodic cubic spline through {} knots, {seam}",
         r.spline().knots().0.len()
     );
+    if let Some(d) = r.data_stride_time
+        && (d - tr.period).abs() > 1e-12 * d
+    {
+        println!(
+            "  the file's time axis ({d} s per cycle) is rescaled to {} s",
+            tr.period
+        );
+    }
     println!(
         "  stride {} s x {} strides from rest, {}; Ts = {} s ({:.1} samples per stride), {} samples",
         tr.period,
@@ -283,11 +299,12 @@ pub fn run(a: TrackArgs) -> Result<()> {
         c.u_max
     );
     println!(
-        "gains kp = {}, kd = {}, ki = {}   loop {}",
+        "gains kp = {}, kd = {}, ki = {}   loop {}, actuator {}",
         g.kp,
         g.kd,
         g.ki,
-        c.loop_order.name()
+        c.loop_order.name(),
+        c.actuator.name()
     );
     if let (Some(fp), Some(pv)) = (&setup.feedforward_plant, tr.preview) {
         println!(
@@ -328,7 +345,9 @@ fn print_table(cols: &[(&str, &TrackMetrics)]) {
     println!("{head}");
     row("tracking cost", &|m| format!("{:.4}", m.cost));
     row("RMS error / deg", &|m| format!("{:.4}", m.last_stride.rms));
-    row("max |error| / deg", &|m| format!("{:.4}", m.last_stride.max_abs));
+    row("max |error| / deg", &|m| {
+        format!("{:.4}", m.last_stride.max_abs)
+    });
     row("stance 0-60 % RMS / max, deg", &|m| {
         format!("{:.3} / {:.3}", m.stance.rms, m.stance.max_abs)
     });
@@ -338,7 +357,9 @@ fn print_table(cols: &[(&str, &TrackMetrics)]) {
     row("peak flexion ref / knee, deg", &|m| {
         format!("{:.2} / {:.2}", m.peak.reference, m.peak.angle)
     });
-    row("peak flexion error / deg", &|m| format!("{:+.3}", m.peak.error));
+    row("peak flexion error / deg", &|m| {
+        format!("{:+.3}", m.peak.error)
+    });
     row("peak timing error / s (%)", &|m| {
         format!(
             "{:+.4} ({:+.1})",
@@ -429,4 +450,55 @@ fn panels(
         });
     }
     out
+}
+
+/// For `tune --objective gait`: the tuned gains against the paper's on the gait experiment the
+/// settings describe (their Ts already resolved by tune).
+pub struct GaitComparison {
+    pub setup: GaitSetup,
+    pub paper: TrackMetrics,
+    pub tuned: TrackMetrics,
+}
+
+impl GaitComparison {
+    pub fn new(settings: &Settings, tuned: Gains) -> Result<Self> {
+        let section = TrackSection::from_settings(settings)?;
+        let setup = GaitSetup::new(settings, section, Some(settings.simulation.ts))?;
+        let paper = setup.tracking.run(Gains::PAPER).1;
+        let tuned = setup.tracking.run(tuned).1;
+        Ok(GaitComparison {
+            setup,
+            paper,
+            tuned,
+        })
+    }
+
+    pub fn json(&self) -> serde_json::Value {
+        let t = &self.setup.tracking;
+        json!({
+            "paper_gains": self.paper,
+            "tuned_gains": self.tuned,
+            "stride_time": t.period,
+            "strides": t.strides,
+            "ts": t.ts(),
+            "feedforward": self.setup.feedforward_plant.is_some(),
+            "torque_weight": t.scenario.objective.torque_weight,
+        })
+    }
+
+    pub fn print(&self) {
+        let t = &self.setup.tracking;
+        println!(
+            "gait tracking, last of {} strides of {} s at Ts = {} s{}:",
+            t.strides,
+            t.period,
+            t.ts(),
+            if self.setup.feedforward_plant.is_some() {
+                ", PID + feedforward"
+            } else {
+                ""
+            }
+        );
+        print_table(&[("paper gains", &self.paper), ("tuned", &self.tuned)]);
+    }
 }

@@ -215,6 +215,10 @@ pub struct Resolved {
 /// Layers the sources (see the module doc) and checks the result.
 pub fn resolve(sim: &SimArgs, ga: &GaArgs, boxa: &BoxArgs) -> Result<Resolved> {
     let mut settings = sim.settings()?;
+    // Gait tracking samples at [track] ts or 0.01 s unless --ts is given (issue 6).
+    if settings.objective.kind == ObjectiveKind::Tracking {
+        settings.simulation.ts = ibl_gpu::track::gait_ts(&settings, sim.ts)?;
+    }
     let mut cfg = tune::ga_from_settings(&settings)?;
     let mut bounds = tune::bounds_from_settings(&settings, Bounds::PAPER)?;
     if ga.preset == Some(Preset::Paper) {
@@ -280,7 +284,7 @@ impl Progress {
             }
             let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
             let template = format!(
-                "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {}  {{msg}}",
+                "{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {} {{msg}}",
                 self.label
             );
             if let Ok(style) = ProgressStyle::with_template(&template) {
@@ -526,7 +530,14 @@ pub fn run(a: TuneArgs) -> Result<()> {
     progress.finish();
     let (report, outcome) = result?;
     let detail = details(&problem, &r.settings, report.best.gains())?;
-    let json_report = report_json(&report, &detail, &device, &r.settings);
+    let mut json_report = report_json(&report, &detail, &device, &r.settings);
+    // Gait tracking (issue 6): the tuned gains against the paper's on the gait experiment.
+    let gait = (r.settings.objective.kind == ObjectiveKind::Tracking)
+        .then(|| super::track::GaitComparison::new(&r.settings, report.best.gains()))
+        .transpose()?;
+    if let Some(g) = &gait {
+        json_report["gait"] = g.json();
+    }
     if let Some(dir) = &a.out {
         write_outputs(dir, a.image, &report, &outcome, &detail.ev, &json_report)?;
     }
@@ -535,7 +546,10 @@ pub fn run(a: TuneArgs) -> Result<()> {
         return Ok(());
     }
     print_summary(&report, &r, &detail.ev)?;
-    print_step_info(&detail.info);
+    match &gait {
+        Some(g) => g.print(),
+        None => print_step_info(&detail.info),
+    }
     if let Some(dir) = &a.out {
         println!("wrote {}", dir.display());
     }

@@ -294,27 +294,10 @@ impl Draws {
         (self.bits() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
-    /// Two independent uniforms in [0, 1) from one 64-bit draw.
-    #[inline(always)]
-    pub fn unit2(&mut self) -> (f32, f32) {
-        let r = self.bits();
-        let s = 1.0 / (1u32 << 24) as f32;
-        ((r >> 40) as f32 * s, ((r >> 8) & 0xff_ffff) as f32 * s)
-    }
-
     /// Uniform index in 0..n (n <= 2^32; bias below n / 2^32, irrelevant for selection).
     #[inline(always)]
     pub fn index(&mut self, n: usize) -> usize {
         (((self.bits() >> 32) * n as u64) >> 32) as usize
-    }
-
-    /// Two independent indices in 0..n from one 64-bit draw.
-    #[inline(always)]
-    pub fn index2(&mut self, n: usize) -> (usize, usize) {
-        let r = self.bits();
-        let a = ((r >> 32) * n as u64) >> 32;
-        let b = ((r & 0xffff_ffff) * n as u64) >> 32;
-        (a as usize, b as usize)
     }
 }
 
@@ -567,16 +550,22 @@ pub fn run(
         g += 1;
 
         let (mut bi, mut bc) = (0usize, f32::INFINITY);
-        let (mut sum, mut finite) = (0.0f64, 0usize);
         for (i, &c) in costs.iter().enumerate() {
             if c < bc {
                 (bi, bc) = (i, c);
             }
-            if c.is_finite() {
-                sum += c as f64;
-                finite += 1;
+        }
+        // Eight partial sums in a fixed order: the same mean every run, without one long
+        // chain of dependent additions.
+        let (mut part, mut finite) = ([0.0f64; 8], 0usize);
+        for chunk in costs.chunks(8) {
+            for (acc, &c) in part.iter_mut().zip(chunk) {
+                let ok = c.is_finite();
+                *acc += if ok { c as f64 } else { 0.0 };
+                finite += ok as usize;
             }
         }
+        let sum: f64 = part.iter().sum();
         let gen_best = if bc.is_finite() {
             bc as f64
         } else {

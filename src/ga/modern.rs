@@ -82,6 +82,8 @@ pub struct Scratch {
     best: Vec<(f32, u32)>,
     idx: Vec<u32>,
     words: [Vec<u64>; WORDS],
+    /// Tournament keys: cost order above index.
+    keys: Vec<u64>,
     p1: Vec<u32>,
     p2: Vec<u32>,
     a: Vec<f32>,
@@ -321,11 +323,11 @@ impl ModernGa {
         }
         if e <= 128 {
             // One pass with a sorted buffer. Indices rise during the scan, so a cost equal to
-            // the buffer's worst never displaces it (ties by index): a strict `<` suffices.
+            // the buffer's worst never displaces it (ties by index).
             s.best.clear();
             for (i, &c) in costs.iter().enumerate() {
                 if s.best.len() == e {
-                    if !(c < s.best[e - 1].0) {
+                    if c.total_cmp(&s.best[e - 1].0).is_ge() {
                         continue;
                     }
                     s.best.pop();
@@ -353,13 +355,21 @@ impl ModernGa {
         let s = &mut self.scratch;
         s.p1.clear();
         s.p2.clear();
-        let pick = |w: u64| {
-            let (i, j) = (((w >> 32) * n) >> 32, ((w & 0xffff_ffff) * n) >> 32);
-            // Branch-free: the outcome is a coin flip the predictor cannot learn.
-            let take_j = (costs[j as usize] < costs[i as usize]) as u64;
-            (i ^ ((i ^ j) & take_j.wrapping_neg())) as u32
-        };
         if self.tournament == 2 {
+            // Each individual as one integer, cost key above index: the better of two is the
+            // smaller integer (ties: the lower index), and `min` has no branch to mispredict.
+            s.keys.clear();
+            s.keys.extend(
+                costs
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &c)| ((order_key(c) as u64) << 32) | i as u64),
+            );
+            let keys = &s.keys;
+            let pick = |w: u64| {
+                let (i, j) = (((w >> 32) * n) >> 32, ((w & 0xffff_ffff) * n) >> 32);
+                keys[i as usize].min(keys[j as usize]) as u32
+            };
             s.p1.extend(s.words[0][..pairs].iter().map(|&w| pick(w)));
             s.p2.extend(s.words[1][..pairs].iter().map(|&w| pick(w)));
             return;
@@ -381,6 +391,13 @@ impl ModernGa {
             s.p2.push(y);
         }
     }
+}
+
+/// `f32::total_cmp` order as an unsigned integer.
+#[inline(always)]
+fn order_key(c: f32) -> u32 {
+    let b = c.to_bits();
+    if b >> 31 == 1 { !b } else { b | 0x8000_0000 }
 }
 
 impl Strategy for ModernGa {
@@ -425,9 +442,13 @@ impl Strategy for ModernGa {
         }
         for j in 0..DIM {
             let src = gene(pop, j);
-            for (p, (x, y)) in s.a.iter_mut().zip(s.b.iter_mut()).enumerate() {
-                *x = src[s.p1[p] as usize];
-                *y = src[s.p2[p] as usize];
+            for ((x, y), (&i, &k)) in
+                s.a.iter_mut()
+                    .zip(s.b.iter_mut())
+                    .zip(s.p1.iter().zip(&s.p2))
+            {
+                *x = src[i as usize];
+                *y = src[k as usize];
             }
             let op = GeneOp {
                 lo: b.lo[j],
@@ -461,11 +482,14 @@ impl Strategy for ModernGa {
                 );
             }
             let dst = &mut gene_mut(next, j)[e..];
-            for (p, pair) in dst.chunks_mut(2).enumerate() {
-                pair[0] = s.c1[p];
-                if let Some(second) = pair.get_mut(1) {
-                    *second = s.c2[p];
-                }
+            let mut slots = dst.chunks_exact_mut(2);
+            for (pair, (&x, &y)) in (&mut slots).zip(s.c1.iter().zip(&s.c2)) {
+                pair[0] = x;
+                pair[1] = y;
+            }
+            // An odd number of offspring slots: the last pair's first child fills the last.
+            if let [last] = slots.into_remainder() {
+                *last = s.c1[pairs - 1];
             }
         }
     }

@@ -221,16 +221,9 @@ pub struct ArxCandidate {
     pub aic: f64,
 }
 
-/// Tries every order in `search` that the record can support (at least twice as many rows as
-/// parameters) on the same rows and returns the model with the lowest AIC (N ln V + 2 np) and
-/// every candidate tried.
-pub fn search(
-    u: &[f64],
-    y: &[f64],
-    search: &ArxSearch,
-    constant: bool,
-    ts: f64,
-) -> Result<(Arx, Vec<ArxCandidate>)> {
+/// The orders in `search` that a record of `len` samples supports with at least twice as many
+/// rows as parameters, all counted from the same first row.
+pub fn supported_orders(len: usize, search: &ArxSearch, constant: bool) -> Vec<ArxOrders> {
     let all: Vec<ArxOrders> = search
         .na
         .clone()
@@ -242,13 +235,27 @@ pub fn search(
         })
         .collect();
     let n_par = |o: &ArxOrders| o.na + o.nb + usize::from(constant);
-    let supported = |o: &ArxOrders, first: usize| y.len() >= first + 2 * n_par(o);
+    let supported = |o: &ArxOrders, first: usize| len >= first + 2 * n_par(o);
     let all: Vec<ArxOrders> = all
         .into_iter()
         .filter(|o| supported(o, o.first_row()))
         .collect();
     let first = all.iter().map(|o| o.first_row()).max().unwrap_or(0);
-    let all: Vec<ArxOrders> = all.into_iter().filter(|o| supported(o, first)).collect();
+    all.into_iter().filter(|o| supported(o, first)).collect()
+}
+
+/// Tries every order in `search` that the record can support (at least twice as many rows as
+/// parameters) on the same rows and returns the model with the lowest AIC (N ln V + 2 np) and
+/// every candidate tried.
+pub fn search(
+    u: &[f64],
+    y: &[f64],
+    search: &ArxSearch,
+    constant: bool,
+    ts: f64,
+) -> Result<(Arx, Vec<ArxCandidate>)> {
+    let all = supported_orders(y.len(), search, constant);
+    let first = all.iter().map(|o| o.first_row()).max().unwrap_or(0);
     if all.is_empty() {
         return Err(Error::invalid(
             "--arx",

@@ -136,6 +136,8 @@ pub struct Identification {
     pub select: Criterion,
     /// Orders the ARX search tried, with their prediction loss and AIC.
     pub arx_tried: Vec<arx::ArxCandidate>,
+    /// Models left out and why.
+    pub notes: Vec<String>,
 }
 
 impl Identification {
@@ -166,6 +168,7 @@ pub fn identify(data: &Prepared, opts: &Options) -> Result<Identification> {
     }
     let mut models = Vec::new();
     let mut arx_tried = Vec::new();
+    let mut notes = Vec::new();
     for &choice in &opts.models {
         match choice {
             ModelChoice::Process(s) => {
@@ -182,6 +185,15 @@ pub fn identify(data: &Prepared, opts: &Options) -> Result<Identification> {
                 });
             }
             ModelChoice::Arx => {
+                let supported =
+                    !arx::supported_orders(data.len(), &opts.arx, data.fit_level).is_empty();
+                if !supported && opts.models.len() > 1 {
+                    notes.push(format!(
+                        "ARX skipped: {} samples are too few for its orders",
+                        data.len()
+                    ));
+                    continue;
+                }
                 let (m, tried) = arx::search(&data.u, &data.y, &opts.arx, data.fit_level, data.ts)?;
                 let yhat = m.simulate(&data.u, data.u_init);
                 let o = m.orders;
@@ -208,5 +220,6 @@ pub fn identify(data: &Prepared, opts: &Options) -> Result<Identification> {
         winner,
         select: opts.select,
         arx_tried,
+        notes,
     })
 }

@@ -249,6 +249,9 @@ pub fn table(id: &Identification, data: &Prepared) -> String {
             parameters(m, data)
         );
     }
+    for n in &id.notes {
+        let _ = writeln!(out, "note: {n}");
+    }
     let _ = writeln!(
         out,
         "* winner by {} (fit, MSE, FPE and AIC from the simulated output)",
@@ -313,6 +316,7 @@ pub fn to_json(id: &Identification, data: &Prepared) -> Value {
         "winner": id.models[id.winner].name,
         "models": id.models.iter().enumerate().map(|(i, m)| model_json(m, i == id.winner)).collect::<Vec<_>>(),
         "arx_orders_tried": id.arx_tried,
+        "notes": id.notes,
     })
 }
 

@@ -17,7 +17,9 @@ fn run(args: &[&str]) -> (i32, String, String) {
 
 #[test]
 fn paper_gains_print_the_specified_j() {
-    let (code, out, _) = run(&["simulate", "--kp", "0.6733", "--kd", "0.7145", "--ki", "0.0952"]);
+    let (code, out, _) = run(&[
+        "simulate", "--kp", "0.6733", "--kd", "0.7145", "--ki", "0.0952",
+    ]);
     assert_eq!(code, 0);
     let j: f64 = out
         .lines()
@@ -73,12 +75,23 @@ fn config_file_and_flags() {
     assert_eq!(v["discretisation"]["d"], 3);
     assert_eq!(v["settings"]["simulation"]["horizon"], 200);
     // A flag overrides the file.
-    let (_, out, _) = run(&["simulate", "--config", cfg.to_str().unwrap(), "--horizon", "50", "--json"]);
+    let (_, out, _) = run(&[
+        "simulate",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--horizon",
+        "50",
+        "--json",
+    ]);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["settings"]["simulation"]["horizon"], 50);
     // A plant file in the wrapped form identify writes.
     let plant = dir.path().join("model.json");
-    std::fs::write(&plant, r#"{"plant": {"type": "P1D", "Kp": 2.0, "Tp1": 1.0, "Td": 0.05}, "fit_percent": 99}"#).unwrap();
+    std::fs::write(
+        &plant,
+        r#"{"plant": {"type": "P1D", "Kp": 2.0, "Tp1": 1.0, "Td": 0.05}, "fit_percent": 99}"#,
+    )
+    .unwrap();
     let (code, out, err) = run(&["simulate", "--plant", plant.to_str().unwrap(), "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();

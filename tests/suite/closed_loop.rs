@@ -26,7 +26,16 @@ fn wide_limits() -> Controller {
 }
 
 fn scenario(plant: &Plant, controller: Controller, setpoint: Setpoint) -> Scenario {
-    Scenario::new(plant, 0.1, DelayMode::Exact, 100, controller, setpoint, Objective::default()).unwrap()
+    Scenario::new(
+        plant,
+        0.1,
+        DelayMode::Exact,
+        100,
+        controller,
+        setpoint,
+        Objective::default(),
+    )
+    .unwrap()
 }
 
 /// Liu's order computes u[k] from the state after sample k-1: the same loop as the textbook
@@ -37,9 +46,16 @@ fn liu_order_is_one_more_sample_of_delay() {
         loop_order: LoopOrder::Liu,
         ..Controller::default()
     };
-    let a = sim64::simulate(&scenario(&Plant::paper(), liu, Setpoint::Step { amplitude: 1.0 }), Gains::PAPER);
+    let a = sim64::simulate(
+        &scenario(&Plant::paper(), liu, Setpoint::Step { amplitude: 1.0 }),
+        Gains::PAPER,
+    );
     let b = sim64::simulate(
-        &scenario(&Plant::paper().with_delay(0.25), Controller::default(), Setpoint::Step { amplitude: 1.0 }),
+        &scenario(
+            &Plant::paper().with_delay(0.25),
+            Controller::default(),
+            Setpoint::Step { amplitude: 1.0 },
+        ),
         Gains::PAPER,
     );
     for k in 0..100 {
@@ -58,8 +74,18 @@ fn derivative_on_measurement_removes_only_the_kick() {
         derivative_on: DerivativeOn::Measurement,
         ..wide_limits()
     };
-    let a = sim64::simulate(&scenario(&Plant::paper(), wide_limits(), Setpoint::Step { amplitude: 1.0 }), g);
-    let b = sim64::simulate(&scenario(&Plant::paper(), on_meas, Setpoint::Step { amplitude: 1.0 }), g);
+    let a = sim64::simulate(
+        &scenario(
+            &Plant::paper(),
+            wide_limits(),
+            Setpoint::Step { amplitude: 1.0 },
+        ),
+        g,
+    );
+    let b = sim64::simulate(
+        &scenario(&Plant::paper(), on_meas, Setpoint::Step { amplitude: 1.0 }),
+        g,
+    );
     assert!((a.u[0] - b.u[0] - g.kd / 0.1).abs() < 1e-12);
     // Before the kick reaches the output (delay 0.15 s: samples 0 and 1 see no input), y agrees.
     assert_eq!(a.y[1], b.y[1]);
@@ -69,8 +95,22 @@ fn derivative_on_measurement_removes_only_the_kick() {
 #[test]
 fn unsaturated_loop_is_linear_in_the_step() {
     let g = Gains::PAPER;
-    let a = sim64::evaluate(&scenario(&Plant::paper(), wide_limits(), Setpoint::Step { amplitude: 1.0 }), g);
-    let b = sim64::evaluate(&scenario(&Plant::paper(), wide_limits(), Setpoint::Step { amplitude: 2.5 }), g);
+    let a = sim64::evaluate(
+        &scenario(
+            &Plant::paper(),
+            wide_limits(),
+            Setpoint::Step { amplitude: 1.0 },
+        ),
+        g,
+    );
+    let b = sim64::evaluate(
+        &scenario(
+            &Plant::paper(),
+            wide_limits(),
+            Setpoint::Step { amplitude: 2.5 },
+        ),
+        g,
+    );
     for k in 0..100 {
         assert!((b.trace.y[k] - 2.5 * a.trace.y[k]).abs() < 1e-12);
     }
@@ -84,7 +124,11 @@ fn unsaturated_loop_is_linear_in_the_step() {
 #[test]
 fn anti_windup_modes() {
     let g = Gains::new(2.0, 0.2, 1.0);
-    let modes = [AntiWindup::None, AntiWindup::Clamping, AntiWindup::BackCalculation];
+    let modes = [
+        AntiWindup::None,
+        AntiWindup::Clamping,
+        AntiWindup::BackCalculation,
+    ];
     let far: Vec<_> = modes
         .iter()
         .map(|&m| {
@@ -92,7 +136,11 @@ fn anti_windup_modes() {
                 anti_windup: m,
                 ..wide_limits()
             };
-            sim64::simulate(&scenario(&Plant::paper(), c, Setpoint::Step { amplitude: 1.0 }), g).y
+            sim64::simulate(
+                &scenario(&Plant::paper(), c, Setpoint::Step { amplitude: 1.0 }),
+                g,
+            )
+            .y
         })
         .collect();
     assert_eq!(far[0], far[1]);
@@ -106,12 +154,23 @@ fn anti_windup_modes() {
                 u_max: 0.08,
                 ..Controller::default()
             };
-            sim64::simulate(&scenario(&Plant::paper(), c, Setpoint::Step { amplitude: 1.0 }), g)
+            sim64::simulate(
+                &scenario(&Plant::paper(), c, Setpoint::Step { amplitude: 1.0 }),
+                g,
+            )
         })
         .collect();
     let peak = |y: &[f64]| y.iter().copied().fold(f64::MIN, f64::max);
-    assert!(tight[0].u.iter().any(|&u| u == 0.08), "the test must saturate");
-    assert!(peak(&tight[1].y) < peak(&tight[0].y), "clamping {} vs none {}", peak(&tight[1].y), peak(&tight[0].y));
+    assert!(
+        tight[0].u.iter().any(|&u| u == 0.08),
+        "the test must saturate"
+    );
+    assert!(
+        peak(&tight[1].y) < peak(&tight[0].y),
+        "clamping {} vs none {}",
+        peak(&tight[1].y),
+        peak(&tight[0].y)
+    );
     assert!(peak(&tight[2].y) < peak(&tight[0].y));
     for tr in &tight {
         assert!(tr.u.iter().all(|&u| (-0.08..=0.08).contains(&u)));
@@ -123,12 +182,22 @@ fn anti_windup_modes() {
 #[test]
 fn derivative_filter_limits() {
     let g = Gains::new(0.6, 0.7, 0.1);
-    let base = sim64::simulate(&scenario(&Plant::paper(), wide_limits(), Setpoint::Step { amplitude: 1.0 }), g);
+    let base = sim64::simulate(
+        &scenario(
+            &Plant::paper(),
+            wide_limits(),
+            Setpoint::Step { amplitude: 1.0 },
+        ),
+        g,
+    );
     let tiny = Controller {
         filter_tf: 1e-12,
         ..wide_limits()
     };
-    let f = sim64::simulate(&scenario(&Plant::paper(), tiny, Setpoint::Step { amplitude: 1.0 }), g);
+    let f = sim64::simulate(
+        &scenario(&Plant::paper(), tiny, Setpoint::Step { amplitude: 1.0 }),
+        g,
+    );
     for k in 0..100 {
         assert!((f.y[k] - base.y[k]).abs() < 1e-9);
     }
@@ -137,7 +206,10 @@ fn derivative_filter_limits() {
         filter_tf: tf,
         ..wide_limits()
     };
-    let f = sim64::simulate(&scenario(&Plant::paper(), filt, Setpoint::Step { amplitude: 1.0 }), g);
+    let f = sim64::simulate(
+        &scenario(&Plant::paper(), filt, Setpoint::Step { amplitude: 1.0 }),
+        g,
+    );
     let expect_u0 = g.kp + g.ki * 0.1 + g.kd / (tf + 0.1);
     assert!((f.u[0] - expect_u0).abs() < 1e-12);
 }
@@ -146,8 +218,22 @@ fn derivative_filter_limits() {
 #[test]
 fn constant_samples_equal_the_step() {
     let g = Gains::PAPER;
-    let a = sim64::evaluate(&scenario(&Plant::paper(), Controller::default(), Setpoint::Step { amplitude: 1.0 }), g);
-    let b = sim64::evaluate(&scenario(&Plant::paper(), Controller::default(), Setpoint::Samples(vec![1.0; 7])), g);
+    let a = sim64::evaluate(
+        &scenario(
+            &Plant::paper(),
+            Controller::default(),
+            Setpoint::Step { amplitude: 1.0 },
+        ),
+        g,
+    );
+    let b = sim64::evaluate(
+        &scenario(
+            &Plant::paper(),
+            Controller::default(),
+            Setpoint::Samples(vec![1.0; 7]),
+        ),
+        g,
+    );
     assert_eq!(a.trace.y, b.trace.y);
     assert_eq!(a.cost, b.cost);
 }
@@ -168,16 +254,30 @@ fn ideal_form_maps_to_parallel() {
 fn unstable_is_finite_and_nan_is_infinite() {
     let sc = paper_scenario();
     let unstable = sim64::evaluate(&sc, Gains::new(20.0, 1.0, 1.0));
-    assert!(unstable.cost.is_finite() && unstable.cost > 100.0, "J {}", unstable.cost);
-    assert!(unstable.trace.u.iter().any(|&u| u == 10.0) && unstable.trace.u.iter().any(|&u| u == -10.0));
-    assert_eq!(sim64::cost(&sc, Gains::new(f64::NAN, 0.1, 0.1)), f64::INFINITY);
-    assert_eq!(sim64::cost(&sc, Gains::new(0.5, f64::INFINITY, 0.1)), f64::INFINITY);
+    assert!(
+        unstable.cost.is_finite() && unstable.cost > 100.0,
+        "J {}",
+        unstable.cost
+    );
+    assert!(
+        unstable.trace.u.iter().any(|&u| u == 10.0) && unstable.trace.u.iter().any(|&u| u == -10.0)
+    );
+    assert_eq!(
+        sim64::cost(&sc, Gains::new(f64::NAN, 0.1, 0.1)),
+        f64::INFINITY
+    );
+    assert_eq!(
+        sim64::cost(&sc, Gains::new(0.5, f64::INFINITY, 0.1)),
+        f64::INFINITY
+    );
 }
 
 /// The J variants: eq. 7 as an integral scales the three sums by Ts; 1-based t_u adds w3 Ts.
 #[test]
 fn objective_variants() {
-    let base = sim64::evaluate(&paper_scenario(), Gains::PAPER).terms.unwrap();
+    let base = sim64::evaluate(&paper_scenario(), Gains::PAPER)
+        .terms
+        .unwrap();
     let mut sc = paper_scenario();
     sc.objective.integral = true;
     let t = sim64::evaluate(&sc, Gains::PAPER).terms.unwrap();

@@ -77,7 +77,13 @@ fn truncate_and_drop_modes_change_only_the_delay() {
 fn first_order_matches_the_closed_form() {
     let (k, t) = (2.5, 0.7);
     for h in [0.01, 0.1, 0.5] {
-        let ss = Plant::P1D { kp: k, tp1: t, td: 0.0 }.state_space().unwrap();
+        let ss = Plant::P1D {
+            kp: k,
+            tp1: t,
+            td: 0.0,
+        }
+        .state_space()
+        .unwrap();
         assert_eq!(ss.c[0], k / t);
         let (phi, gamma) = c2d(&ss, h).unwrap();
         let e = (-h / t).exp();
@@ -87,7 +93,13 @@ fn first_order_matches_the_closed_form() {
         let p = discretise(&ss, h, DelayMode::Exact).unwrap();
         assert_eq!(p.gamma_b, gamma);
         // Fractional delay: 2.4 samples.
-        let delayed = Plant::P1D { kp: k, tp1: t, td: 2.4 * h }.state_space().unwrap();
+        let delayed = Plant::P1D {
+            kp: k,
+            tp1: t,
+            td: 2.4 * h,
+        }
+        .state_space()
+        .unwrap();
         let p = discretise(&delayed, h, DelayMode::Exact).unwrap();
         let tau = 0.4 * h;
         assert_eq!(p.d, 2);
@@ -116,13 +128,43 @@ fn bad_plants_and_sample_times_are_errors() {
         assert!(discretise(&ss, ts, DelayMode::Exact).is_err(), "Ts {ts}");
     }
     let bad = [
-        Plant::P1D { kp: f64::NAN, tp1: 1.0, td: 0.0 },
-        Plant::P1D { kp: 1.0, tp1: -1.0, td: 0.0 },
-        Plant::P2D { kp: 1.0, tp1: 1.0, tp2: 0.0, td: 0.0 },
-        Plant::P2DU { kp: 1.0, tw: 1.0, zeta: -0.5, td: 0.0 },
-        Plant::P1D { kp: 1.0, tp1: 1.0, td: -0.1 },
-        Plant::Tf { num: vec![1.0, 0.0], den: vec![1.0, 1.0], delay: 0.0 },
-        Plant::Tf { num: vec![1.0], den: vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0], delay: 0.0 },
+        Plant::P1D {
+            kp: f64::NAN,
+            tp1: 1.0,
+            td: 0.0,
+        },
+        Plant::P1D {
+            kp: 1.0,
+            tp1: -1.0,
+            td: 0.0,
+        },
+        Plant::P2D {
+            kp: 1.0,
+            tp1: 1.0,
+            tp2: 0.0,
+            td: 0.0,
+        },
+        Plant::P2DU {
+            kp: 1.0,
+            tw: 1.0,
+            zeta: -0.5,
+            td: 0.0,
+        },
+        Plant::P1D {
+            kp: 1.0,
+            tp1: 1.0,
+            td: -0.1,
+        },
+        Plant::Tf {
+            num: vec![1.0, 0.0],
+            den: vec![1.0, 1.0],
+            delay: 0.0,
+        },
+        Plant::Tf {
+            num: vec![1.0],
+            den: vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+            delay: 0.0,
+        },
     ];
     for p in bad {
         assert!(p.state_space().is_err(), "{p:?} accepted");
@@ -136,10 +178,43 @@ fn bad_plants_and_sample_times_are_errors() {
 #[test]
 fn process_models_have_their_gain_and_poles() {
     let models = [
-        (Plant::P1D { kp: 2.0, tp1: 0.5, td: 0.1 }, vec![-2.0]),
-        (Plant::P2D { kp: 3.0, tp1: 2.0, tp2: 0.25, td: 0.0 }, vec![-0.5, -4.0]),
-        (Plant::P3D { kp: -1.5, tp1: 1.0, tp2: 0.5, tp3: 0.1, td: 0.2 }, vec![-1.0, -2.0, -10.0]),
-        (Plant::P2DZ { kp: 1.2, tp1: 1.0, tp2: 0.5, tz: 0.3, td: 0.0 }, vec![-1.0, -2.0]),
+        (
+            Plant::P1D {
+                kp: 2.0,
+                tp1: 0.5,
+                td: 0.1,
+            },
+            vec![-2.0],
+        ),
+        (
+            Plant::P2D {
+                kp: 3.0,
+                tp1: 2.0,
+                tp2: 0.25,
+                td: 0.0,
+            },
+            vec![-0.5, -4.0],
+        ),
+        (
+            Plant::P3D {
+                kp: -1.5,
+                tp1: 1.0,
+                tp2: 0.5,
+                tp3: 0.1,
+                td: 0.2,
+            },
+            vec![-1.0, -2.0, -10.0],
+        ),
+        (
+            Plant::P2DZ {
+                kp: 1.2,
+                tp1: 1.0,
+                tp2: 0.5,
+                tz: 0.3,
+                td: 0.0,
+            },
+            vec![-1.0, -2.0],
+        ),
     ];
     for (m, poles) in models {
         let tf = m.transfer_function().unwrap();
@@ -158,7 +233,14 @@ fn process_models_have_their_gain_and_poles() {
     }
     // P2DU: Tw^2 s^2 + 2 zeta Tw s + 1 has poles (-zeta +- j sqrt(1 - zeta^2)) / Tw.
     let (tw, zeta) = (0.5, 0.3);
-    let ss = Plant::P2DU { kp: 1.0, tw, zeta, td: 0.0 }.state_space().unwrap();
+    let ss = Plant::P2DU {
+        kp: 1.0,
+        tw,
+        zeta,
+        td: 0.0,
+    }
+    .state_space()
+    .unwrap();
     for c in ss.a.complex_eigenvalues().iter() {
         assert!((c.re + zeta / tw).abs() < 1e-12);
         assert!((c.im.abs() - (1.0 - zeta * zeta).sqrt() / tw).abs() < 1e-12);

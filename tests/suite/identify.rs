@@ -929,6 +929,18 @@ fn search_settings_are_validated() {
         ..Options::default()
     };
     assert!(identify::identify(&data, &opts).is_err());
+    // Four samples are too few for any default ARX order: the other models still run.
+    let id = identify::identify(&data, &Options::default()).unwrap();
+    assert_eq!(id.models.len(), 6);
+    assert!(id.notes[0].contains("ARX skipped"), "{:?}", id.notes);
+    let arx_only = Options {
+        models: vec![ModelChoice::Arx],
+        ..Options::default()
+    };
+    let e = identify::identify(&data, &arx_only)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("too few"), "{e}");
     assert!("1:4,0,1".parse::<ArxSearch>().is_err());
     assert!("3:1,1,1".parse::<ArxSearch>().is_err());
     assert_eq!("2,2,1".parse::<ArxSearch>().unwrap().na, 2..=2);

@@ -14,7 +14,13 @@ use super::util::*;
 fn random_gains(n: usize, seed: u64) -> Vec<Gains> {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
     (0..n)
-        .map(|_| Gains::new(rng.random_range(0.0..20.0), rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)))
+        .map(|_| {
+            Gains::new(
+                rng.random_range(0.0..20.0),
+                rng.random_range(0.0..1.0),
+                rng.random_range(0.0..1.0),
+            )
+        })
         .collect()
 }
 
@@ -30,7 +36,9 @@ fn f32_costs(problem: &Problem, gains: &[Gains]) -> Vec<f64> {
 fn near_band_edge(sc: &Scenario, g: Gains) -> bool {
     let tr = sim64::simulate(sc, g);
     let band = sc.objective.band;
-    tr.e.iter().zip(&tr.r).any(|(e, r)| (e.abs() - band * r.abs()).abs() < 1e-4 * r.abs().max(1.0))
+    tr.e.iter()
+        .zip(&tr.r)
+        .any(|(e, r)| (e.abs() - band * r.abs()).abs() < 1e-4 * r.abs().max(1.0))
 }
 
 /// Compares one scenario over many gains; returns how many needed the edge allowance.
@@ -49,8 +57,14 @@ fn compare(sc: &Scenario, gains: &[Gains], tol: f64) -> usize {
             continue;
         }
         let jumps = ((a - b) / step).round();
-        let is_edge = jumps != 0.0 && rel(a - jumps * step, b) <= tol && near_band_edge(sc, gains[i]);
-        assert!(is_edge, "individual {i} {:?}: f32 {a} vs f64 {b} (rel {:.3e})", gains[i], rel(a, b));
+        let is_edge =
+            jumps != 0.0 && rel(a - jumps * step, b) <= tol && near_band_edge(sc, gains[i]);
+        assert!(
+            is_edge,
+            "individual {i} {:?}: f32 {a} vs f64 {b} (rel {:.3e})",
+            gains[i],
+            rel(a, b)
+        );
         edge += 1;
     }
     edge
@@ -69,25 +83,54 @@ fn paper_gains_agree_to_1e_4() {
 fn ten_thousand_random_gains_agree() {
     let gains = random_gains(10_000, 7);
     let edge = compare(&paper_scenario(), &gains, 1e-4);
-    assert!(edge < 100, "{edge} individuals needed the t_u edge allowance");
+    assert!(
+        edge < 100,
+        "{edge} individuals needed the t_u edge allowance"
+    );
 }
 
 /// Every option the kernel mirrors, on fewer gains each.
 #[test]
 fn every_scenario_option_agrees() {
     let gains = random_gains(1500, 11);
-    let stable: Vec<Gains> = gains.iter().map(|g| Gains::new(g.kp / 20.0, g.kd, g.ki * 0.3)).collect();
+    let stable: Vec<Gains> = gains
+        .iter()
+        .map(|g| Gains::new(g.kp / 20.0, g.kd, g.ki * 0.3))
+        .collect();
     let base = Controller::default();
     let controllers = [
         base,
-        Controller { loop_order: LoopOrder::Liu, ..base },
-        Controller { derivative_on: DerivativeOn::Measurement, ..base },
-        Controller { filter_tf: 0.05, ..base },
-        Controller { anti_windup: AntiWindup::Clamping, u_min: -0.2, u_max: 0.2, ..base },
-        Controller { anti_windup: AntiWindup::BackCalculation, u_min: -0.2, u_max: 0.2, ..base },
+        Controller {
+            loop_order: LoopOrder::Liu,
+            ..base
+        },
+        Controller {
+            derivative_on: DerivativeOn::Measurement,
+            ..base
+        },
+        Controller {
+            filter_tf: 0.05,
+            ..base
+        },
+        Controller {
+            anti_windup: AntiWindup::Clamping,
+            u_min: -0.2,
+            u_max: 0.2,
+            ..base
+        },
+        Controller {
+            anti_windup: AntiWindup::BackCalculation,
+            u_min: -0.2,
+            u_max: 0.2,
+            ..base
+        },
     ];
     for c in controllers {
-        for (ts, mode) in [(0.1, DelayMode::Exact), (0.05, DelayMode::Exact), (0.1, DelayMode::Drop)] {
+        for (ts, mode) in [
+            (0.1, DelayMode::Exact),
+            (0.05, DelayMode::Exact),
+            (0.1, DelayMode::Drop),
+        ] {
             let sc = scenario_with(mode, c, ts, 100);
             compare(&sc, &stable, 1e-4);
         }
@@ -109,7 +152,9 @@ fn every_scenario_option_agrees() {
 #[test]
 fn trajectory_window_and_feedforward_agree() {
     let n = 300;
-    let r: Vec<f64> = (0..n).map(|k| (k as f64 * 0.02).sin() * 0.8 + 0.3).collect();
+    let r: Vec<f64> = (0..n)
+        .map(|k| (k as f64 * 0.02).sin() * 0.8 + 0.3)
+        .collect();
     let ff: Vec<f64> = r.iter().map(|v| v / 21.635).collect();
     let obj = Objective {
         kind: ObjectiveKind::Tracking,
@@ -117,11 +162,22 @@ fn trajectory_window_and_feedforward_agree() {
         torque_weight: 0.05,
         ..Objective::default()
     };
-    let sc = Scenario::new(&Plant::paper(), 0.02, DelayMode::Exact, n, Controller::default(), Setpoint::Samples(r), obj)
-        .unwrap()
-        .with_feedforward(ff)
-        .unwrap();
-    let gains: Vec<Gains> = random_gains(500, 3).iter().map(|g| Gains::new(g.kp / 20.0, g.kd * 0.2, g.ki)).collect();
+    let sc = Scenario::new(
+        &Plant::paper(),
+        0.02,
+        DelayMode::Exact,
+        n,
+        Controller::default(),
+        Setpoint::Samples(r),
+        obj,
+    )
+    .unwrap()
+    .with_feedforward(ff)
+    .unwrap();
+    let gains: Vec<Gains> = random_gains(500, 3)
+        .iter()
+        .map(|g| Gains::new(g.kp / 20.0, g.kd * 0.2, g.ki))
+        .collect();
     compare(&sc, &gains, 1e-4);
 }
 
@@ -138,12 +194,18 @@ fn multi_scenario_reductions_agree() {
                 100,
                 Controller::default(),
                 Setpoint::Step { amplitude: 1.0 },
-                Objective { kind: ObjectiveKind::Iae, ..Objective::default() },
+                Objective {
+                    kind: ObjectiveKind::Iae,
+                    ..Objective::default()
+                },
             )
             .unwrap()
         })
         .collect();
-    let gains: Vec<Gains> = random_gains(600, 5).iter().map(|g| Gains::new(g.kp / 20.0, g.kd, g.ki)).collect();
+    let gains: Vec<Gains> = random_gains(600, 5)
+        .iter()
+        .map(|g| Gains::new(g.kp / 20.0, g.kd, g.ki))
+        .collect();
     for red in [Reduction::Mean, Reduction::Max, Reduction::WeightedSum] {
         let p = Problem::new(scs.clone(), vec![0.2, 0.5, 0.3], red).unwrap();
         let a = f32_costs(&p, &gains);

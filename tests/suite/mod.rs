@@ -1,14 +1,14 @@
 pub mod util;
 
+mod cli_simulate;
+mod cli_tune;
 mod closed_loop;
 mod discretisation;
-mod shader_layout;
-mod stepinfo;
-mod kernel_parity;
-mod cli_simulate;
+mod ga;
 mod gpu_parity;
 mod identify;
-mod track;
+mod kernel_parity;
 mod robust;
-mod ga;
-mod cli_tune;
+mod shader_layout;
+mod stepinfo;
+mod track;

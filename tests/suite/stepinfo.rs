@@ -11,8 +11,8 @@ use ibl_gpu::stepinfo::{StepInfoOptions, step_info};
 /// SettlingTime 27.9762, SettlingMin 2.0689, SettlingMax 2.6873, Overshoot 7.4915 %,
 /// Undershoot 0, Peak 2.6873, PeakTime 8.0530, SteadyStateValue 2.5.
 /// MATLAB reads the metrics off its own adaptively sampled, interpolated simulation; here the
-/// response is exact at h = 1 ms samples. Times agree to 0.1 % relative (MATLAB's own grid
-/// error: our 10-90 % crossings are exact to one sample, and give 3.843 s), values to 1e-4.
+/// response is exact at h = 1 ms samples. Rise and settling times agree to 0.1 % relative (MATLAB's
+/// own grid error: our 10-90 % crossings are exact to one sample, and give 3.843 s).
 #[test]
 fn matlab_stepinfo_example() {
     let plant = Plant::Tf {
@@ -30,13 +30,41 @@ fn matlab_stepinfo_example() {
     assert!((i.steady_state_value - 2.5).abs() < 1e-12);
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-3 * b;
     assert!(close(i.rise_time, 3.8456), "rise {}", i.rise_time);
-    assert!(close(i.settling_time, 27.9762), "settling {}", i.settling_time);
-    assert!(close(i.peak_time, 8.0530), "peak time {}", i.peak_time);
-    assert!((i.peak - 2.6873).abs() < 1e-4, "peak {}", i.peak);
-    assert!((i.overshoot - 7.4915).abs() < 5e-3, "overshoot {}", i.overshoot);
+    assert!(
+        close(i.settling_time, 27.9762),
+        "settling {}",
+        i.settling_time
+    );
+    // MATLAB reads the peak off its own coarse grid, so its (PeakTime, Peak) is a point on the
+    // true response, just below the true maximum: the exact samples put the maximum at 8.084 s.
+    let at_matlab_peak = y[(8.0530 / h).round() as usize];
+    assert!(
+        (at_matlab_peak - 2.6873).abs() < 1e-4,
+        "y(8.053) = {at_matlab_peak}"
+    );
+    assert!(
+        i.peak >= 2.6873 - 1e-4 && i.peak <= 2.6873 * 1.001,
+        "peak {}",
+        i.peak
+    );
+    assert!(
+        (i.peak_time - 8.0530).abs() < 0.05,
+        "peak time {}",
+        i.peak_time
+    );
+    assert!((i.overshoot - 100.0 * (i.peak / 2.5 - 1.0)).abs() < 1e-9);
+    assert!(
+        i.overshoot >= 7.4915 - 5e-3 && i.overshoot < 7.4915 + 0.05,
+        "overshoot {}",
+        i.overshoot
+    );
     assert_eq!(i.undershoot, 0.0);
-    assert!((i.settling_min - 2.0689).abs() < 1e-3, "settling min {}", i.settling_min);
-    assert!((i.settling_max - 2.6873).abs() < 1e-4, "settling max {}", i.settling_max);
+    assert!(
+        (i.settling_min - 2.0689).abs() < 1e-3,
+        "settling min {}",
+        i.settling_min
+    );
+    assert_eq!(i.settling_max, i.peak);
 }
 
 /// A first-order lag K/(T s + 1): rise time T ln 9, 2 % settling time T ln 50, no overshoot.
@@ -44,7 +72,13 @@ fn matlab_stepinfo_example() {
 fn first_order_closed_forms() {
     let (k, tc, h) = (3.0, 0.5, 1e-4);
     let p = discretise(
-        &Plant::P1D { kp: k, tp1: tc, td: 0.0 }.state_space().unwrap(),
+        &Plant::P1D {
+            kp: k,
+            tp1: tc,
+            td: 0.0,
+        }
+        .state_space()
+        .unwrap(),
         h,
         DelayMode::Exact,
     )
@@ -62,7 +96,10 @@ fn first_order_closed_forms() {
 fn odd_responses_do_not_panic() {
     let t: Vec<f64> = (0..50).map(|k| k as f64 * 0.1).collect();
     // Non-minimum phase: dips below zero first, then settles at 1.
-    let nmp: Vec<f64> = t.iter().map(|&t| 1.0 - (-t).exp() * (1.0 + 3.0 * t.sin())).collect();
+    let nmp: Vec<f64> = t
+        .iter()
+        .map(|&t| 1.0 - (-t).exp() * (1.0 + 3.0 * t.sin()))
+        .collect();
     let i = step_info(&t, &nmp, 1.0, StepInfoOptions::default()).unwrap();
     assert!(i.undershoot > 0.0, "undershoot {}", i.undershoot);
     // Negative final value: overshoot measured downwards.

@@ -6,15 +6,18 @@ use std::process::Command;
 
 use nalgebra::{DMatrix, DVector};
 
-use ibl_gpu::batch::{BatchEvaluator, CpuEvaluator, Population, costs_f64};
+use ibl_gpu::batch::{BatchEvaluator, CpuEvaluator, Population, cost_f64, costs_f64};
+use ibl_gpu::config::Settings;
 use ibl_gpu::controller::{Controller, Gains, LoopOrder};
 use ibl_gpu::discretise::DelayMode;
+use ibl_gpu::ga::{Bounds, GaConfig};
 use ibl_gpu::gait::{
     self, Axis, EMBEDDED_CSV, GaitReference, PeriodicSpline, Seam, solve_cyclic_tridiagonal,
 };
 use ibl_gpu::model::Plant;
 use ibl_gpu::sim64;
-use ibl_gpu::track::{Reference, Step, TrackOptions, Tracking};
+use ibl_gpu::track::{Reference, Step, TrackOptions, Tracking, gait_problem};
+use ibl_gpu::tune;
 
 use super::util::paper_scenario;
 
@@ -122,7 +125,8 @@ fn spline_is_periodic_and_smooth_at_the_seam() {
 #[test]
 fn periodic_spline_converges_at_fourth_order_on_a_smooth_periodic_function() {
     // Uneven knots on a period of 2: error of a C2 periodic cubic spline is O(h^4).
-    let f = |x: f64| (std::f64::consts::PI * x).sin() + 0.3 * (2.0 * std::f64::consts::PI * x).cos();
+    let f =
+        |x: f64| (std::f64::consts::PI * x).sin() + 0.3 * (2.0 * std::f64::consts::PI * x).cos();
     let err = |n: usize| {
         let x: Vec<f64> = (0..n)
             .map(|i| 2.0 * (i as f64 + 0.3 * (i % 2) as f64) / n as f64)
@@ -177,7 +181,8 @@ fn slow_sinusoid_is_tracked_to_the_loop_sensitivity() {
     // pole about -0.13 1/s, so 2 periods = 628 s is ~80 time constants) the error is the
     // sinusoid times |S(jw)|, S = 1/(1 + C G e^{-jwL}), C = kp + kd jw + ki/(jw). With integral
     // action |S| ~ w/(ki K) = 0.02/2.06, so the error stays below 1 % of the amplitude. The
-    // sampled loop differs from the continuous one by O(w Ts) = 0.002.
+    // sampled loop differs from the continuous one by O(w Ts) = 0.002 (measured: 0.0971258 deg
+    // against |S| A = 0.0971394 deg).
     let (a, w) = (10.0, 0.02);
     let g = Gains::PAPER;
     let (k, a2, a1, l) = (21.635, 7.733, 7.23, 0.15);
@@ -210,7 +215,7 @@ fn slow_sinusoid_is_tracked_to_the_loop_sensitivity() {
     let (_, m) = tr.run(g);
     let bound = sens * a;
     assert!(
-        (m.last_stride.max_abs - bound).abs() < 0.02 * bound,
+        (m.last_stride.max_abs - bound).abs() < 0.005 * bound,
         "max |e| {} vs |S| A = {bound}",
         m.last_stride.max_abs
     );
@@ -329,7 +334,13 @@ fn feedforward_through_a_model_with_a_zero_is_exact_too() {
         td: 0.15,
     };
     let r2 = max_curvature(&gait_ref(), T);
-    let (_, e) = ff_run(&plant, plant.clone(), 0.01, unlimited(), Gains::new(0.0, 0.0, 0.0));
+    let (_, e) = ff_run(
+        &plant,
+        plant.clone(),
+        0.01,
+        unlimited(),
+        Gains::new(0.0, 0.0, 0.0),
+    );
     assert!(max_abs(e) < 1.1e-4 / 12.0 * r2);
     // A zero in the right half-plane has an unstable inverse: refused.
     let nmp = Plant::P2DZ {
@@ -343,10 +354,21 @@ fn feedforward_through_a_model_with_a_zero_is_exact_too() {
         feedforward: Some(nmp.clone()),
         ..TrackOptions::default()
     };
-    let err = Tracking::new(&nmp, 0.01, DelayMode::Exact, unlimited(), &gait_ref(), T, &opts)
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("right half-plane") || err.contains("left half-plane"), "{err}");
+    let err = Tracking::new(
+        &nmp,
+        0.01,
+        DelayMode::Exact,
+        unlimited(),
+        &gait_ref(),
+        T,
+        &opts,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("right half-plane") || err.contains("left half-plane"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -355,7 +377,13 @@ fn feedforward_with_a_ten_percent_gain_error_stays_bounded_and_the_pid_takes_up_
     // (plus the hold residue), so e = 0.1 r, bounded by a tenth of the reference.
     let weak = paper_with_gain(0.9 * 21.635);
     let r2 = max_curvature(&gait_ref(), T);
-    let (tr, e_ff) = ff_run(&weak, Plant::paper(), 0.01, unlimited(), Gains::new(0.0, 0.0, 0.0));
+    let (tr, e_ff) = ff_run(
+        &weak,
+        Plant::paper(),
+        0.01,
+        unlimited(),
+        Gains::new(0.0, 0.0, 0.0),
+    );
     let r = match &tr.scenario.setpoint {
         ibl_gpu::scenario::Setpoint::Samples(s) => s.clone(),
         _ => unreachable!(),
@@ -366,9 +394,15 @@ fn feedforward_with_a_ten_percent_gain_error_stays_bounded_and_the_pid_takes_up_
     // The PID on top reduces what is left (its bandwidth is far below the gait's, so only
     // partly: measured 2.83 -> 2.48 deg RMS with the paper's gains).
     let w0 = tr.window_start();
-    let rms = |e: &[f64]| (e[w0..].iter().map(|v| v * v).sum::<f64>() / (e.len() - w0) as f64).sqrt();
+    let rms =
+        |e: &[f64]| (e[w0..].iter().map(|v| v * v).sum::<f64>() / (e.len() - w0) as f64).sqrt();
     let (_, e_pid) = ff_run(&weak, Plant::paper(), 0.01, unlimited(), Gains::PAPER);
-    assert!(rms(&e_pid) < 0.95 * rms(&e_ff), "{} vs {}", rms(&e_pid), rms(&e_ff));
+    assert!(
+        rms(&e_pid) < 0.95 * rms(&e_ff),
+        "{} vs {}",
+        rms(&e_pid),
+        rms(&e_ff)
+    );
     assert!(max_abs(e_pid.iter().copied()) < 0.1 * max_abs(r.iter().copied()));
     // The other way round (plant 10 % stronger than the model): bounded as well.
     let strong = paper_with_gain(1.1 * 21.635);
@@ -392,7 +426,11 @@ fn gait_problem_costs_agree_between_the_f32_kernel_and_f64() {
     )
     .unwrap();
     let problem = tr.problem();
-    let gains = [Gains::PAPER, Gains::new(10.0, 0.5, 0.2), Gains::new(0.0, 0.0, 0.0)];
+    let gains = [
+        Gains::PAPER,
+        Gains::new(10.0, 0.5, 0.2),
+        Gains::new(0.0, 0.0, 0.0),
+    ];
     let want = costs_f64(&problem, &gains);
     let mut got = vec![0.0f32; gains.len()];
     CpuEvaluator::new(&problem)
@@ -425,12 +463,65 @@ fn metrics_split_the_last_stride_into_stance_and_swing() {
     let total = ms(&m.stance) + ms(&m.swing);
     assert!((total / m.last_stride.samples as f64 - m.last_stride.rms.powi(2)).abs() < 1e-9);
     // Reference peak: the data's 61.53 deg at 73 % (spline and parabola move it a little).
-    assert!((m.peak.reference - 61.53).abs() < 0.1, "{}", m.peak.reference);
+    assert!(
+        (m.peak.reference - 61.53).abs() < 0.1,
+        "{}",
+        m.peak.reference
+    );
     assert!((m.peak.reference_time / T - 0.73).abs() < 0.01);
     // With +-10 N m the loop cannot follow (the inverse needs ~3900 N m): reported as such.
     assert!(m.saturated_last_stride > 50);
     assert!(m.torque_peak <= 10.0);
     assert_eq!(m.cost, ev.cost);
+}
+
+#[test]
+fn gait_tuned_gains_track_better_than_the_papers() {
+    // The GA (small: 64 x 15) on the gait objective, through the same problem `tune --objective
+    // gait` builds. The paper's gains were tuned for a step; on the gait they give RMS error
+    // 24.66 deg + 0.01 x 9.74 N m RMS = 24.75 at the default +-10 N m.
+    let settings = Settings::default();
+    let problem = gait_problem(&settings, None).unwrap();
+    let paper = cost_f64(&problem, Gains::PAPER);
+    assert!((paper - 24.7532).abs() < 1e-3, "paper gains: {paper}");
+    let ga = GaConfig {
+        pop: 64,
+        generations: 15,
+        ..GaConfig::default()
+    };
+    let mut eval = CpuEvaluator::new(&problem);
+    let (report, _) = tune::tune(&problem, &mut eval, &ga, &Bounds::PAPER, &mut ()).unwrap();
+    let tuned = report.best.j;
+    println!(
+        "gait objective: paper gains {paper:.4}, tuned {tuned:.4} ({:?})",
+        report.best
+    );
+    assert!(tuned < 0.85 * paper, "tuned {tuned} vs paper {paper}");
+    assert_eq!(tuned, cost_f64(&problem, report.best.gains()));
+}
+
+#[test]
+fn tune_objective_gait_reports_tuned_against_paper_gains() {
+    let (code, out, err) = run_cli(&[
+        "tune",
+        "--objective",
+        "gait",
+        "--device",
+        "cpu",
+        "--pop",
+        "64",
+        "--generations",
+        "10",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let g = &v["gait"];
+    assert_eq!(g["ts"], 0.01);
+    let paper = g["paper_gains"]["cost"].as_f64().unwrap();
+    let tuned = g["tuned_gains"]["cost"].as_f64().unwrap();
+    assert!(tuned < paper, "tuned {tuned} vs paper {paper}");
+    assert!((v["best"]["j"].as_f64().unwrap() - tuned).abs() < 1e-12);
 }
 
 // --- the `track` command ---------------------------------------------------------------
@@ -466,11 +557,18 @@ fn track_reports_json_csv_and_plot_and_compares_feedforward() {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let ff = v["metrics"]["last_stride"]["rms"].as_f64().unwrap();
-    let pid = v["metrics_pid_only"]["last_stride"]["rms"].as_f64().unwrap();
+    let pid = v["metrics_pid_only"]["last_stride"]["rms"]
+        .as_f64()
+        .unwrap();
     assert!(ff < 0.05 && pid > 20.0, "ff {ff}, pid {pid}");
     assert_eq!(v["ts"], 0.01);
     assert_eq!(v["horizon"], 515);
-    assert!(v["reference"]["citation"].as_str().unwrap().contains("10.7717/peerj.4640"));
+    assert!(
+        v["reference"]["citation"]
+            .as_str()
+            .unwrap()
+            .contains("10.7717/peerj.4640")
+    );
     let text = std::fs::read_to_string(&csv).unwrap();
     assert!(text.starts_with("t,reference,angle,error,torque,feedforward"));
     assert_eq!(text.lines().count(), 516);
@@ -480,8 +578,14 @@ fn track_reports_json_csv_and_plot_and_compares_feedforward() {
     // Text: both columns, the saturation warning at the default limits, the coarse-Ts warning.
     let (code, out, err) = run_cli(&["track", "--feedforward", "--ts", "0.05"]);
     assert_eq!(code, 0, "{err}");
-    assert!(out.contains("PID alone") && out.contains("PID + feedforward"), "{out}");
-    assert!(out.contains("warning: the torque sat at its limits"), "{out}");
+    assert!(
+        out.contains("PID alone") && out.contains("PID + feedforward"),
+        "{out}"
+    );
+    assert!(
+        out.contains("warning: the torque sat at its limits"),
+        "{out}"
+    );
     assert!(out.contains("samples per 1.03 s stride"), "{out}");
     assert!(out.contains("CC BY 4.0"));
 }
@@ -494,7 +598,10 @@ fn track_reads_a_user_reference_in_time_or_percent() {
     let mut text = String::from("time_s,angle_deg\n");
     for i in 0..=40 {
         let t = i as f64 * 0.02;
-        text += &format!("{t},{}\n", 10.0 * (2.0 * std::f64::consts::PI * t / 0.8).sin());
+        text += &format!(
+            "{t},{}\n",
+            10.0 * (2.0 * std::f64::consts::PI * t / 0.8).sin()
+        );
     }
     std::fs::write(&timed, text).unwrap();
     let (code, out, err) = run_cli(&["track", "--reference", timed.to_str().unwrap(), "--json"]);
@@ -508,7 +615,10 @@ fn track_reads_a_user_reference_in_time_or_percent() {
     let mut text = String::new();
     for i in 0..40 {
         let p = i as f64 * 2.5;
-        text += &format!("{p},{}\n", 10.0 * (2.0 * std::f64::consts::PI * p / 100.0).sin());
+        text += &format!(
+            "{p},{}\n",
+            10.0 * (2.0 * std::f64::consts::PI * p / 100.0).sin()
+        );
     }
     std::fs::write(&pct, text).unwrap();
     let (code, out2, err) = run_cli(&[
@@ -536,7 +646,10 @@ fn track_rejects_bad_input_with_one_line_and_exit_2() {
         p.to_str().unwrap().to_string()
     };
     let few = file("few.csv", "percent,angle\n0,1\n30,5\n60,20\n");
-    let unordered = file("unordered.csv", "percent,angle\n0,1\n30,5\n20,6\n60,20\n90,3\n");
+    let unordered = file(
+        "unordered.csv",
+        "percent,angle\n0,1\n30,5\n20,6\n60,20\n90,3\n",
+    );
     let nan = file("nan.csv", "percent,angle\n0,1\n30,NaN\n60,20\n90,3\n");
     let text = file("text.csv", "percent,angle\n0,1\n30,abc\n60,20\n90,3\n");
     let long = file("long.csv", "percent,angle\n0,1\n30,5\n60,20\n90,3\n130,2\n");
@@ -548,6 +661,7 @@ fn track_rejects_bad_input_with_one_line_and_exit_2() {
         (vec!["--reference", &long], "more than one gait cycle"),
         (vec!["--reference", "/nonexistent/ref.csv"], "cannot read"),
         (vec!["--strides", "0"], "strides"),
+        (vec!["--strides", "100000000000"], "above the supported"),
         (vec!["--stride-time", "0"], "stride time"),
         (vec!["--stride-time=-1"], "stride time"),
         (vec!["--stride-time", "nan"], "stride time"),
@@ -575,25 +689,4 @@ fn axis_detection_follows_header_then_span() {
     assert_eq!(p.axis, Axis::Percent);
     let s = gait::parse_csv("0,1\n0.25,2\n0.5,1\n0.75,0\n", "x", Axis::Auto).unwrap();
     assert_eq!(s.axis, Axis::Time);
-}
-
-#[test]
-fn zz_scratch() {
-    let (a, w) = (10.0, 0.02);
-    let g = Gains::PAPER;
-    let (k, a2, a1, l) = (21.635, 7.733, 7.23, 0.15);
-    let s = nalgebra::Complex::new(0.0, w);
-    let plant = k / (a2 * s * s + a1 * s + 1.0) * (-s * l).exp();
-    let c = g.kp + g.kd * s + g.ki / s;
-    let sens = (1.0 / (1.0 + c * plant)).norm();
-    let period = 2.0 * std::f64::consts::PI / w;
-    let opts = TrackOptions { strides: 3, lead_in: 0.0, feedforward: None, torque_weight: 0.0 };
-    let tr = Tracking::new(&Plant::paper(), 0.1, DelayMode::Exact, Controller::default(), &Sine { amplitude: a, omega: w }, period, &opts).unwrap();
-    let (_, m) = tr.run(g);
-    println!("sine: |S| A = {}, measured {}", sens * a, m.last_stride.max_abs);
-    let plant = Plant::P2DZ { kp: 21.635, tp1: 5.925, tp2: 1.305, tz: 0.4, td: 0.15 };
-    let (_, e) = ff_run(&plant, plant.clone(), 0.01, unlimited(), Gains::new(0.0, 0.0, 0.0));
-    println!("p2dz ff max {} bound {}", max_abs(e), 1.1e-4 / 12.0 * max_curvature(&gait_ref(), T));
-    let (_, e) = ff_run(&Plant::paper(), Plant::paper(), 0.01, Controller { loop_order: LoopOrder::Liu, ..unlimited() }, Gains::new(0.0, 0.0, 0.0));
-    println!("liu ff max {}", max_abs(e));
 }
