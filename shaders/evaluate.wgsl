@@ -1,9 +1,10 @@
 // Closed-loop batch evaluation: one invocation per (individual, scenario).
 //
 // Twin of src/kernel.rs (`group` for the cost, `metrics_group` for the metrics; both mirror
-// `evaluate_one` here): the same loop shape and the same operation order, written out so the two
-// can be read side by side. Keep them in step; tests/suite/gpu_parity.rs compares them. Only + - * /, min/max, select and a delay line
-// in the loop, and no fma on either side.
+// `evaluate_one` here): the same loop shape and the same operation order, `fma` where the CPU has
+// `mul_add`, written out so the two can be read side by side. Keep them in step;
+// tests/suite/gpu_parity.rs compares them. Only + - * /, fma, min/max, select and a delay line in
+// the loop.
 //
 // WGSL leaves min/max/clamp of NaN undefined; the CPU kernel's max/min are compare-and-pick.
 // `rmax`/`rmin` spell that rule out so both paths agree even when a loop overflows, and the final
@@ -82,6 +83,7 @@ struct Params {
 
 // Keep in sync with src/layout.rs.
 const FLAG_LIU: u32 = 1u;
+const FLAG_LEAN: u32 = 2u;
 const ACTUATOR_MR_DAMPER: u32 = 1u;
 const AW_NONE: u32 = 0u;
 const AW_CLAMPING: u32 = 1u;
@@ -158,19 +160,50 @@ fn damper(u: f32, w: f32, dmax: f32, neg_off: f32) -> f32 {
     return select(neg_off * w, rmin(rmax(u, lo), dmax), brake);
 }
 
-// p . x over the first ORDER entries, summed left to right as the CPU's `for j in 1..N`.
+// p . x over the first ORDER entries, left to right as `dot` in src/kernel.rs.
 fn dot_order(p: vec4<f32>, x: vec4<f32>) -> f32 {
     var acc = p.x * x.x;
     if (ORDER > 1u) {
-        acc = acc + p.y * x.y;
+        acc = fma(p.y, x.y, acc);
     }
     if (ORDER > 2u) {
-        acc = acc + p.z * x.z;
+        acc = fma(p.z, x.z, acc);
     }
     if (ORDER > 3u) {
-        acc = acc + p.w * x.w;
+        acc = fma(p.w, x.w, acc);
     }
     return acc;
+}
+
+// r - c . x, the last entry first: the lean loop's error (`front` in src/kernel.rs).
+fn error_order(c: vec4<f32>, x: vec4<f32>, r: f32) -> f32 {
+    var e = r;
+    if (ORDER > 3u) {
+        e = fma(-c.w, x.w, e);
+    }
+    if (ORDER > 2u) {
+        e = fma(-c.z, x.z, e);
+    }
+    if (ORDER > 1u) {
+        e = fma(-c.y, x.y, e);
+    }
+    return fma(-c.x, x.x, e);
+}
+
+// One row of the state update, p . x + ga u_a + gb u_b: the inputs first, x.x last, as
+// `step_row` in src/kernel.rs.
+fn step_row(p: vec4<f32>, x: vec4<f32>, ga: f32, gb: f32, ua: f32, ub: f32) -> f32 {
+    var acc = fma(ga, ua, gb * ub);
+    if (ORDER > 3u) {
+        acc = fma(p.w, x.w, acc);
+    }
+    if (ORDER > 2u) {
+        acc = fma(p.z, x.z, acc);
+    }
+    if (ORDER > 1u) {
+        acc = fma(p.y, x.y, acc);
+    }
+    return fma(p.x, x.x, acc);
 }
 
 struct Outcome {
@@ -191,6 +224,7 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
     let d_alpha = sc.d_alpha;
     let kb_ts = sc.kb_ts;
     let liu = (sc.flags & FLAG_LIU) != 0u;
+    let lean = (sc.flags & FLAG_LEAN) != 0u;
     let mr = sc.actuator == ACTUATOR_MR_DAMPER;
     let dmax = sc.damper_max;
     let neg_off = -sc.damper_off;
@@ -236,28 +270,48 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
         if (sc.ref_len != 0u) {
             r = refs[sc.ref_offset + min(k, sc.ref_len - 1u)];
         }
-        let y = dot_order(sc.c, x);
-        let e = r - y;
-        let sv = sc.beta * r - y;
-        deriv = d_alpha * deriv + kdg * (sv - s_prev);
-        s_prev = sv;
-        let integ_new = integ + kits * e;
-        var u_ff = 0.0;
-        if (sc.ff_len != 0u) {
-            u_ff = refs[sc.ff_offset + min(k, sc.ff_len - 1u)];
-        }
-        let v = kp * e + deriv + integ_new + u_ff;
-        let u_c = rmin(rmax(v, u_min), u_max);
-        if (aw == AW_NONE) {
-            integ = integ_new;
-        } else if (aw == AW_CLAMPING) {
-            let winding = (v > u_max && e > 0.0) || (v < u_min && e < 0.0);
-            integ = select(integ_new, integ, winding);
+        // The step's front half (`front` in src/kernel.rs): the error e, the output's fall
+        // y[k-1] - y[k] and the command u. The lean loop takes e from the state and the fall
+        // from e's change (equal for a fixed r; 0 at k = 0, where x = 0).
+        var y = 0.0;
+        var e: f32;
+        var fall: f32;
+        var u: f32;
+        if (lean) {
+            if (METRICS) {
+                y = dot_order(sc.c, x);
+            }
+            e = error_order(sc.c, x, r);
+            let de = e - s_prev;
+            s_prev = e;
+            integ = fma(kits, e, integ);
+            u = rmin(rmax(fma(kp, e, fma(kdg, de, integ)), u_min), u_max);
+            fall = select(de, 0.0, k == 0u);
         } else {
-            integ = integ_new + kb_ts * (u_c - v);
+            y = dot_order(sc.c, x);
+            e = r - y;
+            let sv = sc.beta * r - y;
+            deriv = fma(d_alpha, deriv, kdg * (sv - s_prev));
+            s_prev = sv;
+            let integ_new = fma(kits, e, integ);
+            var u_ff = 0.0;
+            if (sc.ff_len != 0u) {
+                u_ff = refs[sc.ff_offset + min(k, sc.ff_len - 1u)];
+            }
+            let v = fma(kp, e, deriv) + integ_new + u_ff;
+            let u_c = rmin(rmax(v, u_min), u_max);
+            if (aw == AW_NONE) {
+                integ = integ_new;
+            } else if (aw == AW_CLAMPING) {
+                let winding = (v > u_max && e > 0.0) || (v < u_min && e < 0.0);
+                integ = select(integ_new, integ, winding);
+            } else {
+                integ = fma(kb_ts, u_c - v, integ_new);
+            }
+            u = select(u_c, u_prev, liu);
+            u_prev = u_c;
+            fall = y_prev - y;
         }
-        let u = select(u_c, u_prev, liu);
-        u_prev = u_c;
 
         let ae = abs(e);
         if (paper || METRICS) {
@@ -267,31 +321,31 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
         if (k >= window_start) {
             if (METRICS) {
                 acc_abs = acc_abs + ae;
-                acc_u2 = acc_u2 + u * u;
+                acc_u2 = fma(u, u, acc_u2);
                 if (cost_kind == COST_PAPER_NEG_ERROR) {
-                    acc_pen = acc_pen + rmax(-e, 0.0);
+                    acc_pen = acc_pen + rmax(0.0 - e, 0.0);
                 } else {
-                    acc_pen = acc_pen + rmax(y_prev - y, 0.0);
+                    acc_pen = acc_pen + rmax(fall, 0.0);
                 }
-                acc_e2 = acc_e2 + e * e;
-                acc_kabs = acc_kabs + kf * ae;
+                acc_e2 = fma(e, e, acc_e2);
+                acc_kabs = fma(kf, ae, acc_kabs);
             } else if (cost_kind == COST_PAPER) {
                 acc_abs = acc_abs + ae;
-                acc_u2 = acc_u2 + u * u;
-                acc_pen = acc_pen + rmax(y_prev - y, 0.0);
+                acc_u2 = fma(u, u, acc_u2);
+                acc_pen = acc_pen + rmax(fall, 0.0);
             } else if (cost_kind == COST_PAPER_NEG_ERROR) {
                 acc_abs = acc_abs + ae;
-                acc_u2 = acc_u2 + u * u;
-                acc_pen = acc_pen + rmax(-e, 0.0);
+                acc_u2 = fma(u, u, acc_u2);
+                acc_pen = acc_pen + rmax(0.0 - e, 0.0);
             } else if (cost_kind == COST_IAE) {
                 acc_abs = acc_abs + ae;
             } else if (cost_kind == COST_ISE) {
-                acc_e2 = acc_e2 + e * e;
+                acc_e2 = fma(e, e, acc_e2);
             } else if (cost_kind == COST_ITAE) {
-                acc_kabs = acc_kabs + kf * ae;
+                acc_kabs = fma(kf, ae, acc_kabs);
             } else {
-                acc_e2 = acc_e2 + e * e;
-                acc_u2 = acc_u2 + u * u;
+                acc_e2 = fma(e, e, acc_e2);
+                acc_u2 = fma(u, u, acc_u2);
             }
         }
         if (METRICS) {
@@ -339,15 +393,15 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
         }
 
         var xn = vec4<f32>(0.0);
-        xn.x = dot_order(sc.phi[0], x) + sc.gamma_a.x * u_a + sc.gamma_b.x * u_b;
+        xn.x = step_row(sc.phi[0], x, sc.gamma_a.x, sc.gamma_b.x, u_a, u_b);
         if (ORDER > 1u) {
-            xn.y = dot_order(sc.phi[1], x) + sc.gamma_a.y * u_a + sc.gamma_b.y * u_b;
+            xn.y = step_row(sc.phi[1], x, sc.gamma_a.y, sc.gamma_b.y, u_a, u_b);
         }
         if (ORDER > 2u) {
-            xn.z = dot_order(sc.phi[2], x) + sc.gamma_a.z * u_a + sc.gamma_b.z * u_b;
+            xn.z = step_row(sc.phi[2], x, sc.gamma_a.z, sc.gamma_b.z, u_a, u_b);
         }
         if (ORDER > 3u) {
-            xn.w = dot_order(sc.phi[3], x) + sc.gamma_a.w * u_a + sc.gamma_b.w * u_b;
+            xn.w = step_row(sc.phi[3], x, sc.gamma_a.w, sc.gamma_b.w, u_a, u_b);
         }
         x = xn;
         kf = kf + 1.0;

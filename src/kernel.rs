@@ -1,33 +1,100 @@
 //! The f32 closed-loop kernel: twin of `shaders/evaluate.wgsl`, written in shader style on purpose
-//! (same loop shape, same operation order), with a group of [`LANES`] individuals in place of one
-//! invocation. Keep the two in step; the parity tests compare them.
+//! (same loop shape, same operation order, `mul_add` where the shader has `fma`), with a group of
+//! lanes in place of one invocation. Keep the two in step; the parity tests compare them.
 //!
-//! The inner loop uses only + - * /, min/max, select and a ring buffer of past inputs, so the
-//! shader can mirror it exactly. No fused multiply-add on either side.
+//! The inner loop uses only + - * / and fused multiply-adds, min/max, select and a ring buffer
+//! of past inputs, so the shader can mirror it exactly. Which lane type runs is chosen at run
+//! time ([`Isa`]): AVX-512, AVX2 + FMA, or portable lane loops.
 #![allow(clippy::needless_range_loop)] // index loops mirror the WGSL
 
-use crate::lanes::{LANES, V};
+use crate::lanes::{Lane, MAX_WIDTH, Portable};
 use crate::layout::{self, NON_FINITE_COST, ScenarioParams};
 
-/// Ring length for delay `d`: the step reads u[k-d] and u[k-d-1].
+/// Ring length for delay `d`: the step reads u[k-d]; a power of two so the index is a mask.
 pub fn ring_len(delay: u32) -> usize {
-    (delay as usize + 2).next_power_of_two()
+    (delay as usize + 1).next_power_of_two()
 }
 
-/// Scratch a thread reuses across groups.
+/// Scratch a thread reuses across groups: the delay line, `ring_len * width` floats.
 #[derive(Default)]
 pub struct Scratch {
-    ring: Vec<V>,
+    ring: Vec<f32>,
+}
+
+/// The instruction set a kernel call runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Isa {
+    /// Plain lane loops, eight lanes; no fused multiply-add.
+    Portable,
+    /// x86-64 AVX2 + FMA: two groups of eight lanes interleaved.
+    Avx2,
+    /// x86-64 AVX-512F: two groups of sixteen lanes interleaved.
+    Avx512,
+}
+
+impl Isa {
+    /// The widest instruction set this CPU has (checked once, then cached by std).
+    pub fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Portable
+    }
+
+    /// Every instruction set this CPU can run, narrowest first.
+    pub fn available() -> Vec<Isa> {
+        let best = Isa::detect();
+        [Isa::Portable, Isa::Avx2, Isa::Avx512]
+            .into_iter()
+            .filter(|&i| i <= best)
+            .collect()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Portable => "portable",
+            Isa::Avx2 => "avx2+fma",
+            Isa::Avx512 => "avx512f",
+        }
+    }
+
+    /// Individuals stepped together.
+    pub fn width(self) -> usize {
+        match self {
+            Isa::Portable => Portable::WIDTH,
+            Isa::Avx2 => 16,
+            Isa::Avx512 => 32,
+        }
+    }
 }
 
 /// Evaluates `kp.len()` individuals on one scenario; `out[i]` is individual i's cost.
 /// Costs that are not finite (NaN gains, overflow) are `+inf`.
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
-    "x86_64+avx2+fma",
-    "aarch64+neon"
-))]
 pub fn evaluate(
+    sc: &ScenarioParams,
+    refs: &[f32],
+    kp: &[f32],
+    kd: &[f32],
+    ki: &[f32],
+    out: &mut [f32],
+    scratch: &mut Scratch,
+) {
+    evaluate_on(Isa::detect(), sc, refs, kp, kd, ki, out, scratch)
+}
+
+/// [`evaluate`] on a chosen instruction set; one this CPU lacks runs the portable kernel.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_on(
+    isa: Isa,
     sc: &ScenarioParams,
     refs: &[f32],
     kp: &[f32],
@@ -38,40 +105,180 @@ pub fn evaluate(
 ) {
     let n = kp.len();
     assert!(kd.len() == n && ki.len() == n && out.len() == n);
-    let rl = ring_len(sc.delay);
-    scratch.ring.resize(rl, V::zero());
+    let g = Gains { kp, kd, ki };
+    #[cfg(target_arch = "x86_64")]
+    if isa != Isa::Portable && isa <= Isa::detect() {
+        // SAFETY: the CPU has the features these functions are compiled for (checked above).
+        unsafe {
+            match isa {
+                Isa::Avx512 => x86::costs_avx512(sc, refs, g, out, scratch),
+                _ => x86::costs_avx2(sc, refs, g, out, scratch),
+            }
+        }
+        return;
+    }
+    let _ = isa;
+    costs::<Portable>(sc, refs, g, out, scratch);
+}
+
+/// Like [`evaluate`], with every figure of [`StepMetrics`] per individual. The metrics twin of
+/// the shader's `METRICS` specialisation; `out[i].cost` equals `evaluate`'s `out[i]` exactly on
+/// the same instruction set.
+pub fn metrics(
+    sc: &ScenarioParams,
+    refs: &[f32],
+    kp: &[f32],
+    kd: &[f32],
+    ki: &[f32],
+    out: &mut [StepMetrics],
+    scratch: &mut Scratch,
+) {
+    metrics_on(Isa::detect(), sc, refs, kp, kd, ki, out, scratch)
+}
+
+/// [`metrics`] on a chosen instruction set; one this CPU lacks runs the portable kernel.
+#[allow(clippy::too_many_arguments)]
+pub fn metrics_on(
+    isa: Isa,
+    sc: &ScenarioParams,
+    refs: &[f32],
+    kp: &[f32],
+    kd: &[f32],
+    ki: &[f32],
+    out: &mut [StepMetrics],
+    scratch: &mut Scratch,
+) {
+    let n = kp.len();
+    assert!(kd.len() == n && ki.len() == n && out.len() == n);
+    let g = Gains { kp, kd, ki };
+    #[cfg(target_arch = "x86_64")]
+    if isa != Isa::Portable && isa <= Isa::detect() {
+        // SAFETY: as in `evaluate_on`.
+        unsafe {
+            match isa {
+                Isa::Avx512 => x86::metrics_avx512(sc, refs, g, out, scratch),
+                _ => x86::metrics_avx2(sc, refs, g, out, scratch),
+            }
+        }
+        return;
+    }
+    let _ = isa;
+    all_metrics::<Portable>(sc, refs, g, out, scratch);
+}
+
+/// A population's gains, structure of arrays.
+#[derive(Clone, Copy)]
+struct Gains<'a> {
+    kp: &'a [f32],
+    kd: &'a [f32],
+    ki: &'a [f32],
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::*;
+    use crate::lanes::{F32x8, F32x16, Pair};
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn costs_avx512(
+        sc: &ScenarioParams,
+        refs: &[f32],
+        g: Gains,
+        out: &mut [f32],
+        s: &mut Scratch,
+    ) {
+        costs::<Pair<F32x16>>(sc, refs, g, out, s)
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn costs_avx2(
+        sc: &ScenarioParams,
+        refs: &[f32],
+        g: Gains,
+        out: &mut [f32],
+        s: &mut Scratch,
+    ) {
+        costs::<Pair<F32x8>>(sc, refs, g, out, s)
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn metrics_avx512(
+        sc: &ScenarioParams,
+        refs: &[f32],
+        g: Gains,
+        out: &mut [StepMetrics],
+        s: &mut Scratch,
+    ) {
+        all_metrics::<Pair<F32x16>>(sc, refs, g, out, s)
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn metrics_avx2(
+        sc: &ScenarioParams,
+        refs: &[f32],
+        g: Gains,
+        out: &mut [StepMetrics],
+        s: &mut Scratch,
+    ) {
+        all_metrics::<Pair<F32x8>>(sc, refs, g, out, s)
+    }
+}
+
+/// Every group of `L::WIDTH` individuals in turn; the last group is padded with zero gains.
+#[inline(always)]
+fn costs<L: Lane>(sc: &ScenarioParams, refs: &[f32], g: Gains, out: &mut [f32], s: &mut Scratch) {
+    let w = L::WIDTH;
+    s.ring.resize(ring_len(sc.delay) * w, 0.0);
+    let n = g.kp.len();
     let mut start = 0;
     while start < n {
-        let len = LANES.min(n - start);
-        let mut g = [V::zero(); 3];
-        for l in 0..len {
-            g[0].0[l] = kp[start + l];
-            g[1].0[l] = kd[start + l];
-            g[2].0[l] = ki[start + l];
-        }
-        let cost = dispatch(sc, refs, g[0], g[1], g[2], &mut scratch.ring);
-        out[start..start + len].copy_from_slice(&cost.0[..len]);
-        start += len;
+        let end = (start + w).min(n);
+        let (kp, kd, ki) = (
+            L::load(&g.kp[start..end], 0.0),
+            L::load(&g.kd[start..end], 0.0),
+            L::load(&g.ki[start..end], 0.0),
+        );
+        let cost = dispatch(sc, refs, kp, kd, ki, &mut s.ring);
+        cost.store(&mut out[start..end]);
+        start = end;
     }
 }
 
 #[inline(always)]
-fn dispatch(sc: &ScenarioParams, refs: &[f32], kp: V, kd: V, ki: V, ring: &mut [V]) -> V {
-    // Order and cost are compile-time so the common case carries no dead arithmetic; the loop
-    // order and anti-windup mode are loop-invariant branches.
+fn dispatch<L: Lane>(sc: &ScenarioParams, refs: &[f32], kp: L, kd: L, ki: L, ring: &mut [f32]) -> L {
+    if simple(sc) {
+        by_order::<L, true>(sc, refs, kp, kd, ki, ring)
+    } else {
+        by_order::<L, false>(sc, refs, kp, kd, ki, ring)
+    }
+}
+
+#[inline(always)]
+fn by_order<L: Lane, const S: bool>(
+    sc: &ScenarioParams,
+    refs: &[f32],
+    kp: L,
+    kd: L,
+    ki: L,
+    ring: &mut [f32],
+) -> L {
+    // Order and cost are compile-time so the common case carries no dead arithmetic; the rest
+    // of the general loop's options are loop-invariant branches.
     macro_rules! by_cost {
         ($n:literal) => {
             match sc.cost_kind {
                 layout::COST_PAPER => {
-                    group::<$n, { layout::COST_PAPER }>(sc, refs, kp, kd, ki, ring)
+                    group::<L, $n, { layout::COST_PAPER }, S>(sc, refs, kp, kd, ki, ring)
                 }
                 layout::COST_PAPER_NEG_ERROR => {
-                    group::<$n, { layout::COST_PAPER_NEG_ERROR }>(sc, refs, kp, kd, ki, ring)
+                    group::<L, $n, { layout::COST_PAPER_NEG_ERROR }, S>(sc, refs, kp, kd, ki, ring)
                 }
-                layout::COST_IAE => group::<$n, { layout::COST_IAE }>(sc, refs, kp, kd, ki, ring),
-                layout::COST_ISE => group::<$n, { layout::COST_ISE }>(sc, refs, kp, kd, ki, ring),
-                layout::COST_ITAE => group::<$n, { layout::COST_ITAE }>(sc, refs, kp, kd, ki, ring),
-                _ => group::<$n, { layout::COST_TRACKING }>(sc, refs, kp, kd, ki, ring),
+                layout::COST_IAE => group::<L, $n, { layout::COST_IAE }, S>(sc, refs, kp, kd, ki, ring),
+                layout::COST_ISE => group::<L, $n, { layout::COST_ISE }, S>(sc, refs, kp, kd, ki, ring),
+                layout::COST_ITAE => {
+                    group::<L, $n, { layout::COST_ITAE }, S>(sc, refs, kp, kd, ki, ring)
+                }
+                _ => group::<L, $n, { layout::COST_TRACKING }, S>(sc, refs, kp, kd, ki, ring),
             }
         };
     }
@@ -83,168 +290,349 @@ fn dispatch(sc: &ScenarioParams, refs: &[f32], kp: V, kd: V, ki: V, ring: &mut [
     }
 }
 
-/// One group over the whole horizon. Mirrors `evaluate_one` in the shader.
+/// `p . x` over the first N entries: `dot_order` in the shader.
 #[inline(always)]
-fn group<const N: usize, const COST: u32>(
+fn dot<L: Lane, const N: usize>(p: &[f32; 4], x: &[L; N]) -> L {
+    let mut acc = L::splat(p[0]) * x[0];
+    for i in 1..N {
+        acc = L::splat(p[i]).mul_add(x[i], acc);
+    }
+    acc
+}
+
+/// One row of the state update, phi_i . x + ga_i u_a + gb_i u_b: `step_row` in the shader.
+/// The inputs first and x[0] last, so that the chain from the state to the next state is as
+/// short as the row allows.
+#[inline(always)]
+fn step_row<L: Lane, const N: usize>(p: &[f32; 4], x: &[L; N], ga: f32, gb: f32, ua: L, ub: L) -> L {
+    let mut acc = L::splat(ga).mul_add(ua, L::splat(gb) * ub);
+    for j in (0..N).rev() {
+        acc = L::splat(p[j]).mul_add(x[j], acc);
+    }
+    acc
+}
+
+/// What a step needs from the reference: r, the derivative path's setpoint beta r, and J's
+/// t_u band |r| * band.
+#[inline(always)]
+fn reference<L: Lane>(sc: &ScenarioParams, refs: &[f32], k: usize, fixed: &(L, L, L)) -> (L, L, L) {
+    if sc.ref_len == 0 {
+        return *fixed;
+    }
+    let r = refs[sc.ref_offset as usize + k.min(sc.ref_len as usize - 1)];
+    (L::splat(r), L::splat(sc.beta * r), L::splat(sc.band * r.abs()))
+}
+
+/// The step reference's (r, beta r, band |r|), hoisted out of the loop.
+#[inline(always)]
+fn fixed_reference<L: Lane>(sc: &ScenarioParams) -> (L, L, L) {
+    let r = sc.ref_amplitude;
+    (L::splat(r), L::splat(sc.beta * r), L::splat(sc.band * r.abs()))
+}
+
+/// The loop state every variant shares, hoisted from the scenario.
+struct Setup<L: Lane> {
+    horizon: usize,
+    d: usize,
+    mask: usize,
+    u_min: L,
+    u_max: L,
+    limited: bool,
+    kdg: L,
+    kits: L,
+    d_alpha: L,
+    kb_ts: L,
+    liu: bool,
+    mr: bool,
+    dmax: L,
+    neg_off: L,
+    fixed: (L, L, L),
+    /// -c, for the lean loop's error r - c . x.
+    neg_c: [L; 4],
+}
+
+#[inline(always)]
+fn setup<L: Lane>(sc: &ScenarioParams, kd: L, ki: L, ring: &mut [f32]) -> Setup<L> {
+    ring.fill(0.0);
+    Setup {
+        horizon: sc.horizon as usize,
+        d: sc.delay as usize,
+        mask: ring.len() / L::WIDTH - 1,
+        u_min: L::splat(sc.u_min),
+        u_max: L::splat(sc.u_max),
+        // Without finite limits the clamp is the identity (a NaN command ends non-finite either
+        // way), so the common unlimited loop skips it.
+        limited: sc.u_min.is_finite() || sc.u_max.is_finite(),
+        kdg: kd * L::splat(sc.d_gain),
+        kits: ki * L::splat(sc.ts),
+        d_alpha: L::splat(sc.d_alpha),
+        kb_ts: L::splat(sc.kb_ts),
+        liu: sc.flags & layout::FLAG_LIU != 0,
+        mr: sc.actuator == layout::ACTUATOR_MR_DAMPER,
+        dmax: L::splat(sc.damper_max),
+        neg_off: L::splat(-sc.damper_off),
+        fixed: fixed_reference(sc),
+        neg_c: sc.c.map(|v| L::splat(-v)),
+    }
+}
+
+/// The controller's half of a step: from the error to the command applied this step, with the
+/// integrator's anti-windup. Shared by `group` and `metrics_group`; in the shader it is inline.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn control<L: Lane>(
+    st: &Setup<L>,
     sc: &ScenarioParams,
     refs: &[f32],
-    kp: V,
-    kd: V,
-    ki: V,
-    ring: &mut [V],
-) -> V {
-    let horizon = sc.horizon as usize;
-    let d = sc.delay as usize;
-    let mask = ring.len() - 1;
-    for slot in ring.iter_mut() {
-        *slot = V::zero();
+    k: usize,
+    kp: L,
+    e: L,
+    s: L,
+    c: &mut Controller<L>,
+) -> L {
+    c.deriv = st.d_alpha.mul_add(c.deriv, st.kdg * (s - c.s_prev));
+    c.s_prev = s;
+    let integ_new = st.kits.mul_add(e, c.integ);
+    let mut v = kp.mul_add(e, c.deriv) + integ_new;
+    if sc.ff_len != 0 {
+        v = v + L::splat(refs[sc.ff_offset as usize + k.min(sc.ff_len as usize - 1)]);
     }
-    let ts = sc.ts;
-    let u_min = V::splat(sc.u_min);
-    let u_max = V::splat(sc.u_max);
-    let zero = V::zero();
-    let kdg = kd * V::splat(sc.d_gain);
-    let kits = ki * V::splat(ts);
-    let d_alpha = V::splat(sc.d_alpha);
-    let kb_ts = V::splat(sc.kb_ts);
-    let liu = sc.flags & layout::FLAG_LIU != 0;
-    let mr = sc.actuator == layout::ACTUATOR_MR_DAMPER;
-    let dmax = V::splat(sc.damper_max);
-    let neg_off = V::splat(-sc.damper_off);
+    let u_c = if st.limited {
+        v.max(st.u_min).min(st.u_max)
+    } else {
+        v
+    };
+    c.integ = match sc.anti_windup {
+        layout::AW_NONE => integ_new,
+        layout::AW_CLAMPING => {
+            let zero = L::zero();
+            let winding = (v.gt(st.u_max) & e.gt(zero)) | (v.lt(st.u_min) & e.lt(zero));
+            L::select(integ_new, c.integ, winding)
+        }
+        _ => st.kb_ts.mul_add(u_c - v, integ_new),
+    };
+    let u = if st.liu { c.u_prev } else { u_c };
+    c.u_prev = u_c;
+    u
+}
+
+/// Whether a scenario runs the lean loop (`layout::FLAG_LEAN`, decided on the host).
+fn simple(sc: &ScenarioParams) -> bool {
+    sc.flags & layout::FLAG_LEAN != 0
+}
+
+/// The plant's half of a step: the delay line, the actuator, and the state update.
+#[inline(always)]
+fn advance<L: Lane, const N: usize, const SIMPLE: bool>(
+    st: &Setup<L>,
+    sc: &ScenarioParams,
+    k: usize,
+    u: L,
+    x: &mut [L; N],
+    u_b_prev: &mut L,
+    ring: &mut [f32],
+) {
+    let w = L::WIDTH;
+    // u_b = u[k-d], u_a = u[k-d-1] = the previous step's u_b; the ring starts zeroed, so inputs
+    // before time 0 are 0.
+    let slot = (k & st.mask) * w;
+    let old = (k.wrapping_sub(st.d) & st.mask) * w;
+    debug_assert!(slot + w <= ring.len() && old + w <= ring.len());
+    // SAFETY: both slots lie in the ring: its length is (mask + 1) * w.
+    let (dst, src) = unsafe {
+        (
+            ring.get_unchecked_mut(slot..slot + w).as_mut_ptr(),
+            ring.get_unchecked(old..old + w).as_ptr(),
+        )
+    };
+    // SAFETY: w floats at each pointer, as just sliced.
+    u.store(unsafe { std::slice::from_raw_parts_mut(dst, w) });
+    let mut u_b = L::load(unsafe { std::slice::from_raw_parts(src, w) }, 0.0);
+    let mut u_a = *u_b_prev;
+    *u_b_prev = u_b;
+    if !SIMPLE && st.mr {
+        // The delay line holds commands; the damper acts on them with the rate of now.
+        let rate = dot(&sc.cv, x);
+        u_b = damper(u_b, rate, st.dmax, st.neg_off);
+        u_a = damper(u_a, rate, st.dmax, st.neg_off);
+    }
+    let mut xn = [L::zero(); N];
+    for i in 0..N {
+        xn[i] = step_row(&sc.phi[i], x, sc.gamma_a[i], sc.gamma_b[i], u_a, u_b);
+    }
+    *x = xn;
+}
+
+/// The PID's memory.
+struct Controller<L> {
+    s_prev: L,
+    deriv: L,
+    integ: L,
+    u_prev: L,
+}
+
+impl<L: Lane> Controller<L> {
+    #[inline(always)]
+    fn new() -> Self {
+        Controller {
+            s_prev: L::zero(),
+            deriv: L::zero(),
+            integ: L::zero(),
+            u_prev: L::zero(),
+        }
+    }
+}
+
+/// The non-finite rule: `+inf` unless the value and every gain are finite.
+#[inline(always)]
+fn finite_gains<L: Lane>(kp: L, kd: L, ki: L) -> L::Mask {
+    let big = L::splat(f32::MAX);
+    kp.abs().le(big) & kd.abs().le(big) & ki.abs().le(big)
+}
+
+/// A step's front half, from the state to the command: the error e, the output's fall
+/// y[k-1] - y[k] (J's penalty) and the command u applied this step.
+///
+/// The lean loop (`simple`) takes e straight from the state, r - c . x in fused steps, and the
+/// fall from the error's change (equal for a fixed r, and 0 at k = 0 where x = 0), and folds
+/// the PID sum into two fused steps: fewer operations and a shorter chain from the state to the
+/// command, on which the loop's speed hangs. The general loop is the shader's, step for step.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn front<L: Lane, const N: usize, const SIMPLE: bool>(
+    st: &Setup<L>,
+    sc: &ScenarioParams,
+    refs: &[f32],
+    k: usize,
+    kp: L,
+    x: &[L; N],
+    c: &mut Controller<L>,
+    y_prev: &mut L,
+) -> (L, L, L) {
+    if SIMPLE {
+        let mut e = st.fixed.0;
+        for i in (0..N).rev() {
+            e = st.neg_c[i].mul_add(x[i], e);
+        }
+        let de = e - c.s_prev;
+        c.s_prev = e;
+        c.integ = st.kits.mul_add(e, c.integ);
+        let u = kp
+            .mul_add(e, st.kdg.mul_add(de, c.integ))
+            .max(st.u_min)
+            .min(st.u_max);
+        let fall = if k == 0 { L::zero() } else { de };
+        return (e, fall, u);
+    }
+    let (rv, sv, _) = reference(sc, refs, k, &st.fixed);
+    let y = dot(&sc.c, x);
+    let e = rv - y;
+    let u = control(st, sc, refs, k, kp, e, sv - y, c);
+    let fall = *y_prev - y;
+    *y_prev = y;
+    (e, fall, u)
+}
+
+/// One group over the whole horizon. Mirrors `evaluate_one` in the shader.
+#[inline(always)]
+fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
+    sc: &ScenarioParams,
+    refs: &[f32],
+    kp: L,
+    kd: L,
+    ki: L,
+    ring: &mut [f32],
+) -> L {
+    let st = setup(sc, kd, ki, ring);
+    let zero = L::zero();
+    let one = L::splat(1.0);
     let paper = COST == layout::COST_PAPER || COST == layout::COST_PAPER_NEG_ERROR;
 
     let mut x = [zero; N];
-    let mut s_prev = zero;
-    let mut deriv = zero;
-    let mut integ = zero;
-    let mut u_prev = zero;
+    let mut c = Controller::new();
+    let mut u_b_prev = zero;
     let mut y_prev = zero;
     let mut acc_abs = zero;
     let mut acc_u2 = zero;
     let mut acc_pen = zero;
     let mut acc_e2 = zero;
     let mut acc_kabs = zero;
-    let never = V::splat(horizon as f32);
+    let never = L::splat(st.horizon as f32);
     let mut tu = never;
+    // f32(k), counted in f32: exact below 2^24 > MAX_HORIZON, and no conversion per step.
+    let mut kf = zero;
 
-    for k in 0..horizon {
-        let r = if sc.ref_len == 0 {
-            sc.ref_amplitude
+    for k in 0..st.horizon {
+        let band = if SIMPLE {
+            st.fixed.2
         } else {
-            refs[sc.ref_offset as usize + k.min(sc.ref_len as usize - 1)]
+            reference(sc, refs, k, &st.fixed).2
         };
-        let rv = V::splat(r);
-        let mut y = V::splat(sc.c[0]) * x[0];
-        for i in 1..N {
-            y = y + V::splat(sc.c[i]) * x[i];
-        }
-        let e = rv - y;
-        let s = V::splat(sc.beta * r) - y;
-        deriv = d_alpha * deriv + kdg * (s - s_prev);
-        s_prev = s;
-        let integ_new = integ + kits * e;
-        let u_ff = if sc.ff_len == 0 {
-            0.0
-        } else {
-            refs[sc.ff_offset as usize + k.min(sc.ff_len as usize - 1)]
-        };
-        let v = kp * e + deriv + integ_new + V::splat(u_ff);
-        let u_c = v.max(u_min).min(u_max);
-        integ = match sc.anti_windup {
-            layout::AW_NONE => integ_new,
-            layout::AW_CLAMPING => {
-                let winding = v.gt(u_max).and(e.gt(zero)).or(v.lt(u_min).and(e.lt(zero)));
-                V::select(integ_new, integ, winding)
-            }
-            _ => integ_new + kb_ts * (u_c - v),
-        };
-        let u = if liu { u_prev } else { u_c };
-        u_prev = u_c;
+        let (e, fall, u) = front::<L, N, SIMPLE>(&st, sc, refs, k, kp, &x, &mut c, &mut y_prev);
 
         let ae = e.abs();
         if paper {
-            let in_band = ae.lt(V::splat(sc.band * r.abs()));
-            tu = tu.min(V::select(never, V::splat(k as f32), in_band));
+            tu = tu.min_where(kf, ae.lt(band));
         }
         if k >= sc.window_start as usize {
             match COST {
                 layout::COST_PAPER => {
                     acc_abs = acc_abs + ae;
-                    acc_u2 = acc_u2 + u * u;
-                    acc_pen = acc_pen + (y_prev - y).max(zero);
+                    acc_u2 = u.mul_add(u, acc_u2);
+                    acc_pen = acc_pen + fall.max(zero);
                 }
                 layout::COST_PAPER_NEG_ERROR => {
                     acc_abs = acc_abs + ae;
-                    acc_u2 = acc_u2 + u * u;
-                    acc_pen = acc_pen + (-e).max(zero);
+                    acc_u2 = u.mul_add(u, acc_u2);
+                    acc_pen = acc_pen + (zero - e).max(zero);
                 }
                 layout::COST_IAE => acc_abs = acc_abs + ae,
-                layout::COST_ISE => acc_e2 = acc_e2 + e * e,
-                layout::COST_ITAE => acc_kabs = acc_kabs + V::splat(k as f32) * ae,
+                layout::COST_ISE => acc_e2 = e.mul_add(e, acc_e2),
+                layout::COST_ITAE => acc_kabs = kf.mul_add(ae, acc_kabs),
                 _ => {
-                    acc_e2 = acc_e2 + e * e;
-                    acc_u2 = acc_u2 + u * u;
+                    acc_e2 = e.mul_add(e, acc_e2);
+                    acc_u2 = u.mul_add(u, acc_u2);
                 }
             }
         }
-        y_prev = y;
-
-        ring[k & mask] = u;
-        let mut u_b = ring[k.wrapping_sub(d) & mask];
-        let mut u_a = ring[k.wrapping_sub(d + 1) & mask];
-        if mr {
-            let mut w = V::splat(sc.cv[0]) * x[0];
-            for i in 1..N {
-                w = w + V::splat(sc.cv[i]) * x[i];
-            }
-            u_b = damper(u_b, w, dmax, neg_off);
-            u_a = damper(u_a, w, dmax, neg_off);
-        }
-        let mut xn = [zero; N];
-        for i in 0..N {
-            let mut acc = V::splat(sc.phi[i][0]) * x[0];
-            for j in 1..N {
-                acc = acc + V::splat(sc.phi[i][j]) * x[j];
-            }
-            xn[i] = acc + V::splat(sc.gamma_a[i]) * u_a + V::splat(sc.gamma_b[i]) * u_b;
-        }
-        x = xn;
+        advance::<L, N, SIMPLE>(&st, sc, k, u, &mut x, &mut u_b_prev, ring);
+        kf = kf + one;
     }
 
+    let ts = sc.ts;
     let cost = match COST {
         layout::COST_PAPER | layout::COST_PAPER_NEG_ERROR => {
-            let t_u = V::select(never, tu + sc.tu_offset, tu.lt(never)) * V::splat(ts);
-            V::splat(sc.w[0]) * acc_abs
-                + V::splat(sc.w[1]) * acc_u2
-                + V::splat(sc.w[3]) * acc_pen
-                + V::splat(sc.w[2]) * t_u
+            let t_u = L::select(never, tu + L::splat(sc.tu_offset), tu.lt(never)) * L::splat(ts);
+            L::splat(sc.w[0]) * acc_abs
+                + L::splat(sc.w[1]) * acc_u2
+                + L::splat(sc.w[3]) * acc_pen
+                + L::splat(sc.w[2]) * t_u
         }
-        layout::COST_IAE => V::splat(ts) * acc_abs,
-        layout::COST_ISE => V::splat(ts) * acc_e2,
-        layout::COST_ITAE => V::splat(ts * ts) * acc_kabs,
+        layout::COST_IAE => L::splat(ts) * acc_abs,
+        layout::COST_ISE => L::splat(ts) * acc_e2,
+        layout::COST_ITAE => L::splat(ts * ts) * acc_kabs,
         _ => {
-            let count = V::splat((horizon - sc.window_start as usize) as f32);
+            let count = L::splat((st.horizon - sc.window_start as usize) as f32);
             let rms_e = (acc_e2 / count).sqrt();
             let rms_u = (acc_u2 / count).sqrt();
-            rms_e + V::splat(sc.torque_weight) * rms_u
+            rms_e + L::splat(sc.torque_weight) * rms_u
         }
     };
-    let big = V::splat(f32::MAX);
-    let finite_gains = kp.abs().le(big).and(kd.abs().le(big)).and(ki.abs().le(big));
-    V::select(
-        V::splat(NON_FINITE_COST),
+    let big = L::splat(f32::MAX);
+    L::select(
+        L::splat(NON_FINITE_COST),
         cost,
-        cost.le(big).and(finite_gains),
+        cost.le(big) & finite_gains(kp, kd, ki),
     )
 }
 
 /// The MR damper (`controller::Actuator::apply`): the command within +-dmax where it opposes
 /// the output rate w, else the off-state torque (-c) w.
 #[inline(always)]
-fn damper(u: V, w: V, dmax: V, neg_off: V) -> V {
-    let brake = (u * w).lt(V::zero());
-    let lo = V::zero() - dmax;
-    V::select(neg_off * w, u.max(lo).min(dmax), brake)
+fn damper<L: Lane>(u: L, w: L, dmax: L, neg_off: L) -> L {
+    let brake = (u * w).lt(L::zero());
+    let lo = L::zero() - dmax;
+    L::select(neg_off * w, u.max(lo).min(dmax), brake)
 }
 
 /// "Never happened" for the sample fields of [`StepMetrics`].
@@ -287,191 +675,130 @@ pub struct StepMetrics {
     pub _pad: [u32; 2],
 }
 
-/// Like [`evaluate`], with every figure of [`StepMetrics`] per individual. The metrics twin of
-/// the shader's `METRICS` specialisation; `out[i].cost` equals `evaluate`'s `out[i]` exactly.
-pub fn metrics(
+/// Every group in turn, as [`costs`], with the figures of [`StepMetrics`].
+#[inline(always)]
+fn all_metrics<L: Lane>(
     sc: &ScenarioParams,
     refs: &[f32],
-    kp: &[f32],
-    kd: &[f32],
-    ki: &[f32],
+    g: Gains,
     out: &mut [StepMetrics],
-    scratch: &mut Scratch,
+    s: &mut Scratch,
 ) {
-    let n = kp.len();
-    assert!(kd.len() == n && ki.len() == n && out.len() == n);
-    let rl = ring_len(sc.delay);
-    scratch.ring.resize(rl, V::zero());
+    let w = L::WIDTH;
+    s.ring.resize(ring_len(sc.delay) * w, 0.0);
+    let n = g.kp.len();
     let mut start = 0;
     while start < n {
-        let len = LANES.min(n - start);
-        let mut g = [V::zero(); 3];
-        for l in 0..len {
-            g[0].0[l] = kp[start + l];
-            g[1].0[l] = kd[start + l];
-            g[2].0[l] = ki[start + l];
+        let end = (start + w).min(n);
+        let (kp, kd, ki) = (
+            L::load(&g.kp[start..end], 0.0),
+            L::load(&g.kd[start..end], 0.0),
+            L::load(&g.ki[start..end], 0.0),
+        );
+        let ring = &mut s.ring;
+        macro_rules! by_order {
+            ($s:literal) => {
+                match sc.order {
+                    1 => metrics_group::<L, 1, $s>(sc, refs, kp, kd, ki, ring),
+                    2 => metrics_group::<L, 2, $s>(sc, refs, kp, kd, ki, ring),
+                    3 => metrics_group::<L, 3, $s>(sc, refs, kp, kd, ki, ring),
+                    _ => metrics_group::<L, 4, $s>(sc, refs, kp, kd, ki, ring),
+                }
+            };
         }
-        let m = match sc.order {
-            1 => metrics_group::<1>(sc, refs, g[0], g[1], g[2], &mut scratch.ring),
-            2 => metrics_group::<2>(sc, refs, g[0], g[1], g[2], &mut scratch.ring),
-            3 => metrics_group::<3>(sc, refs, g[0], g[1], g[2], &mut scratch.ring),
-            _ => metrics_group::<4>(sc, refs, g[0], g[1], g[2], &mut scratch.ring),
+        // The same loop as `costs` runs, so the cost here is bit for bit the one there.
+        let m = if simple(sc) {
+            by_order!(true)
+        } else {
+            by_order!(false)
         };
-        out[start..start + len].copy_from_slice(&m[..len]);
-        start += len;
+        out[start..end].copy_from_slice(&m[..end - start]);
+        start = end;
     }
 }
 
-/// `group` with every sum accumulated and the step figures tracked. Mirrors `run` with
-/// `METRICS` in the shader; the cost arithmetic is `group`'s, operation for operation.
-fn metrics_group<const N: usize>(
+/// `group` with every sum accumulated and the step figures tracked. Mirrors `evaluate_one` with
+/// `METRICS` in the shader; the cost arithmetic is `group`'s, operation for operation (the
+/// figures read y = c . x, which the lean loop's cost never forms).
+#[inline(always)]
+fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
     sc: &ScenarioParams,
     refs: &[f32],
-    kp: V,
-    kd: V,
-    ki: V,
-    ring: &mut [V],
-) -> [StepMetrics; LANES] {
-    let horizon = sc.horizon as usize;
-    let d = sc.delay as usize;
-    let mask = ring.len() - 1;
-    for slot in ring.iter_mut() {
-        *slot = V::zero();
-    }
-    let ts = sc.ts;
-    let u_min = V::splat(sc.u_min);
-    let u_max = V::splat(sc.u_max);
-    let zero = V::zero();
-    let kdg = kd * V::splat(sc.d_gain);
-    let kits = ki * V::splat(ts);
-    let d_alpha = V::splat(sc.d_alpha);
-    let kb_ts = V::splat(sc.kb_ts);
-    let liu = sc.flags & layout::FLAG_LIU != 0;
-    let mr = sc.actuator == layout::ACTUATOR_MR_DAMPER;
-    let dmax = V::splat(sc.damper_max);
-    let neg_off = V::splat(-sc.damper_off);
+    kp: L,
+    kd: L,
+    ki: L,
+    ring: &mut [f32],
+) -> [StepMetrics; MAX_WIDTH] {
+    let st = setup(sc, kd, ki, ring);
+    let zero = L::zero();
+    let one = L::splat(1.0);
     let neg_error = sc.cost_kind == layout::COST_PAPER_NEG_ERROR;
 
+    // Step figures relative to the reference's final value (python-control's step_info rules).
     let yf = sc.ref_amplitude;
-    let sgn = V::splat(if yf >= 0.0 { 1.0 } else { -1.0 });
-    let lo = V::splat(0.1 * yf);
-    let hi = V::splat(0.9 * yf);
-    let settle_band = V::splat(0.02 * yf.abs());
-    let yfv = V::splat(yf);
+    let sgn = L::splat(if yf >= 0.0 { 1.0 } else { -1.0 });
+    let lo = L::splat(0.1 * yf);
+    let hi = L::splat(0.9 * yf);
+    let settle_band = L::splat(0.02 * yf.abs());
+    let yfv = L::splat(yf);
 
     let mut x = [zero; N];
-    let mut s_prev = zero;
-    let mut deriv = zero;
-    let mut integ = zero;
-    let mut u_prev = zero;
+    let mut c = Controller::new();
+    let mut u_b_prev = zero;
     let mut y_prev = zero;
     let mut acc_abs = zero;
     let mut acc_u2 = zero;
     let mut acc_pen = zero;
     let mut acc_e2 = zero;
     let mut acc_kabs = zero;
-    let never = V::splat(horizon as f32);
+    let never = L::splat(st.horizon as f32);
     let mut tu = never;
-    let mut rise_start = [NEVER; LANES];
-    let mut rise_end = [NEVER; LANES];
-    let mut last_out = [0u32; LANES];
+    // Sample indices as f32 (exact below 2^24); `never` stands for "not yet".
+    let mut rise_start = never;
+    let mut rise_end = never;
+    let mut last_out = zero;
     let mut peak = zero;
-    let mut y_os = V::splat(f32::NEG_INFINITY);
+    let mut y_os = L::splat(f32::NEG_INFINITY);
+    let mut kf = zero;
 
-    for k in 0..horizon {
-        let r = if sc.ref_len == 0 {
-            sc.ref_amplitude
-        } else {
-            refs[sc.ref_offset as usize + k.min(sc.ref_len as usize - 1)]
-        };
-        let rv = V::splat(r);
-        let mut y = V::splat(sc.c[0]) * x[0];
-        for i in 1..N {
-            y = y + V::splat(sc.c[i]) * x[i];
-        }
-        let e = rv - y;
-        let s = V::splat(sc.beta * r) - y;
-        deriv = d_alpha * deriv + kdg * (s - s_prev);
-        s_prev = s;
-        let integ_new = integ + kits * e;
-        let u_ff = if sc.ff_len == 0 {
-            0.0
-        } else {
-            refs[sc.ff_offset as usize + k.min(sc.ff_len as usize - 1)]
-        };
-        let v = kp * e + deriv + integ_new + V::splat(u_ff);
-        let u_c = v.max(u_min).min(u_max);
-        integ = match sc.anti_windup {
-            layout::AW_NONE => integ_new,
-            layout::AW_CLAMPING => {
-                let winding = v.gt(u_max).and(e.gt(zero)).or(v.lt(u_min).and(e.lt(zero)));
-                V::select(integ_new, integ, winding)
-            }
-            _ => integ_new + kb_ts * (u_c - v),
-        };
-        let u = if liu { u_prev } else { u_c };
-        u_prev = u_c;
+    for k in 0..st.horizon {
+        let band = reference(sc, refs, k, &st.fixed).2;
+        let y = dot(&sc.c, &x);
+        let mut y_front = y_prev;
+        let (e, fall, u) = front::<L, N, SIMPLE>(&st, sc, refs, k, kp, &x, &mut c, &mut y_front);
 
         let ae = e.abs();
-        let in_band = ae.lt(V::splat(sc.band * r.abs()));
-        tu = tu.min(V::select(never, V::splat(k as f32), in_band));
+        tu = tu.min_where(kf, ae.lt(band));
         if k >= sc.window_start as usize {
             acc_abs = acc_abs + ae;
-            acc_u2 = acc_u2 + u * u;
+            acc_u2 = u.mul_add(u, acc_u2);
             acc_pen = if neg_error {
-                acc_pen + (-e).max(zero)
+                acc_pen + (zero - e).max(zero)
             } else {
-                acc_pen + (y_prev - y).max(zero)
+                acc_pen + fall.max(zero)
             };
-            acc_e2 = acc_e2 + e * e;
-            acc_kabs = acc_kabs + V::splat(k as f32) * ae;
+            acc_e2 = e.mul_add(e, acc_e2);
+            acc_kabs = kf.mul_add(ae, acc_kabs);
         }
-        for l in 0..LANES {
-            let (yl, sl) = (y.0[l], sgn.0[l]);
-            if sl * (yl - lo.0[l]) >= 0.0 {
-                rise_start[l] = rise_start[l].min(k as u32);
-            }
-            if sl * (yl - hi.0[l]) >= 0.0 {
-                rise_end[l] = rise_end[l].min(k as u32);
-            }
-            if !((yl - yf).abs() < settle_band.0[l]) {
-                last_out[l] = k as u32 + 1;
-            }
-        }
+        rise_start = rise_start.min_where(kf, (sgn * (y - lo)).ge(zero));
+        rise_end = rise_end.min_where(kf, (sgn * (y - hi)).ge(zero));
+        last_out = L::select(kf + one, last_out, (y - yfv).abs().lt(settle_band));
         peak = peak.max(y.abs());
         y_os = y_os.max(sgn * y);
         y_prev = y;
-
-        ring[k & mask] = u;
-        let mut u_b = ring[k.wrapping_sub(d) & mask];
-        let mut u_a = ring[k.wrapping_sub(d + 1) & mask];
-        if mr {
-            let mut w = V::splat(sc.cv[0]) * x[0];
-            for i in 1..N {
-                w = w + V::splat(sc.cv[i]) * x[i];
-            }
-            u_b = damper(u_b, w, dmax, neg_off);
-            u_a = damper(u_a, w, dmax, neg_off);
-        }
-        let mut xn = [zero; N];
-        for i in 0..N {
-            let mut acc = V::splat(sc.phi[i][0]) * x[0];
-            for j in 1..N {
-                acc = acc + V::splat(sc.phi[i][j]) * x[j];
-            }
-            xn[i] = acc + V::splat(sc.gamma_a[i]) * u_a + V::splat(sc.gamma_b[i]) * u_b;
-        }
-        x = xn;
+        advance::<L, N, SIMPLE>(&st, sc, k, u, &mut x, &mut u_b_prev, ring);
+        kf = kf + one;
     }
 
-    let t_u = V::select(never, tu + sc.tu_offset, tu.lt(never)) * V::splat(ts);
-    let j_error = V::splat(sc.w[0]) * acc_abs;
-    let j_effort = V::splat(sc.w[1]) * acc_u2;
-    let j_penalty = V::splat(sc.w[3]) * acc_pen;
-    let j_rise = V::splat(sc.w[2]) * t_u;
-    let iae = V::splat(ts) * acc_abs;
-    let ise = V::splat(ts) * acc_e2;
-    let itae = V::splat(ts * ts) * acc_kabs;
+    let ts = sc.ts;
+    let t_u = L::select(never, tu + L::splat(sc.tu_offset), tu.lt(never)) * L::splat(ts);
+    let j_error = L::splat(sc.w[0]) * acc_abs;
+    let j_effort = L::splat(sc.w[1]) * acc_u2;
+    let j_penalty = L::splat(sc.w[3]) * acc_pen;
+    let j_rise = L::splat(sc.w[2]) * t_u;
+    let iae = L::splat(ts) * acc_abs;
+    let ise = L::splat(ts) * acc_e2;
+    let itae = L::splat(ts * ts) * acc_kabs;
     let cost = match sc.cost_kind {
         layout::COST_PAPER | layout::COST_PAPER_NEG_ERROR => {
             j_error + j_effort + j_penalty + j_rise
@@ -480,19 +807,20 @@ fn metrics_group<const N: usize>(
         layout::COST_ISE => ise,
         layout::COST_ITAE => itae,
         _ => {
-            let count = V::splat((horizon - sc.window_start as usize) as f32);
+            let count = L::splat((st.horizon - sc.window_start as usize) as f32);
             let rms_e = (acc_e2 / count).sqrt();
             let rms_u = (acc_u2 / count).sqrt();
-            rms_e + V::splat(sc.torque_weight) * rms_u
+            rms_e + L::splat(sc.torque_weight) * rms_u
         }
     };
-    let dy = y_os.abs() - V::splat(yf.abs());
-    let overshoot = V::select(zero, (V::splat(100.0) * dy / yfv).abs(), dy.gt(zero));
+    let dy = y_os.abs() - L::splat(yf.abs());
+    let overshoot = L::select(zero, (L::splat(100.0) * dy / yfv).abs(), dy.gt(zero));
 
-    let big = V::splat(f32::MAX);
-    let finite_gains = kp.abs().le(big).and(kd.abs().le(big)).and(ki.abs().le(big));
-    let bad = V::splat(NON_FINITE_COST);
-    let checked = |v: V| V::select(bad, v, v.le(big).and(finite_gains));
+    let big = L::splat(f32::MAX);
+    let fin = finite_gains(kp, kd, ki);
+    let bad = L::splat(NON_FINITE_COST);
+    let checked = |v: L| L::select(bad, v, v.le(big) & fin).to_array();
+    let ok = L::select(zero, one, fin).to_array();
     let (cost, iae, ise, itae) = (checked(cost), checked(iae), checked(ise), checked(itae));
     let (j_error, j_effort, j_penalty, j_rise) = (
         checked(j_error),
@@ -501,32 +829,28 @@ fn metrics_group<const N: usize>(
         checked(j_rise),
     );
     let (overshoot, peak) = (checked(overshoot), checked(peak));
-    let mut out = [<StepMetrics as bytemuck::Zeroable>::zeroed(); LANES];
-    for l in 0..LANES {
-        let ok = finite_gains.test(l);
+    let (tu, never) = (tu.to_array(), st.horizon as f32);
+    let (rise_start, rise_end, last_out) =
+        (rise_start.to_array(), rise_end.to_array(), last_out.to_array());
+    let sample = |ok: bool, v: f32| if ok && v < never { v as u32 } else { NEVER };
+    let mut out = [<StepMetrics as bytemuck::Zeroable>::zeroed(); MAX_WIDTH];
+    for l in 0..L::WIDTH {
+        let ok = ok[l] != 0.0;
         out[l] = StepMetrics {
-            cost: cost.0[l],
-            iae: iae.0[l],
-            ise: ise.0[l],
-            itae: itae.0[l],
-            j_error: j_error.0[l],
-            j_effort: j_effort.0[l],
-            j_penalty: j_penalty.0[l],
-            j_rise: j_rise.0[l],
-            overshoot: overshoot.0[l],
-            peak: peak.0[l],
-            tu_sample: if ok && tu.0[l] < never.0[l] {
-                tu.0[l] as u32
-            } else {
-                NEVER
-            },
-            rise_start: if ok { rise_start[l] } else { NEVER },
-            rise_end: if ok { rise_end[l] } else { NEVER },
-            settling_sample: if ok && (last_out[l] as usize) < horizon {
-                last_out[l]
-            } else {
-                NEVER
-            },
+            cost: cost[l],
+            iae: iae[l],
+            ise: ise[l],
+            itae: itae[l],
+            j_error: j_error[l],
+            j_effort: j_effort[l],
+            j_penalty: j_penalty[l],
+            j_rise: j_rise[l],
+            overshoot: overshoot[l],
+            peak: peak[l],
+            tu_sample: sample(ok, tu[l]),
+            rise_start: sample(ok, rise_start[l]),
+            rise_end: sample(ok, rise_end[l]),
+            settling_sample: sample(ok, last_out[l]),
             _pad: [0; 2],
         };
     }

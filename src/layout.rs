@@ -7,6 +7,8 @@
 use bytemuck::{Pod, Zeroable};
 
 pub const FLAG_LIU: u32 = 1;
+/// Set by [`ScenarioParams::with_lean_flag`]: the scenario may run the lean loop (see there).
+pub const FLAG_LEAN: u32 = 2;
 
 pub const ACTUATOR_IDEAL: u32 = 0;
 pub const ACTUATOR_MR_DAMPER: u32 = 1;
@@ -86,3 +88,26 @@ impl ScenarioParams {
 /// Cost recorded for an individual whose run is not finite (NaN gains, overflow): +inf on
 /// every path.
 pub const NON_FINITE_COST: f32 = f32::INFINITY;
+
+impl ScenarioParams {
+    /// Sets or clears [`FLAG_LEAN`] from the other fields. The lean loop (src/kernel.rs `front`,
+    /// `lean` in the shader) leaves out arithmetic that changes nothing for the scenario: the
+    /// derivative filter's `d_alpha * deriv` where d_alpha = 0, the derivative's own setpoint
+    /// error where beta = 1 (it is e), the sample lookups of a step reference without
+    /// feedforward, and anti-windup where it is off or the limits are infinite. It also takes e
+    /// straight from the state and the output's fall from e's change. The Liu order and the MR
+    /// damper keep the general loop.
+    pub fn with_lean_flag(mut self) -> ScenarioParams {
+        let windup_free = self.anti_windup == AW_NONE
+            || !(self.u_min.is_finite() || self.u_max.is_finite());
+        let lean = self.ref_len == 0
+            && self.ff_len == 0
+            && windup_free
+            && self.flags & FLAG_LIU == 0
+            && self.actuator == ACTUATOR_IDEAL
+            && self.d_alpha == 0.0
+            && self.beta == 1.0;
+        self.flags = (self.flags & !FLAG_LEAN) | if lean { FLAG_LEAN } else { 0 };
+        self
+    }
+}

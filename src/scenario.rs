@@ -226,6 +226,6 @@ impl Scenario {
         sp.tu_offset = if o.tu_one_based { 1.0 } else { 0.0 };
         sp.torque_weight = o.torque_weight as f32;
         sp.weight = weight;
-        sp
+        sp.with_lean_flag()
     }
 }

@@ -175,6 +175,7 @@ fn shared_constants_agree() {
         }
     };
     assert_eq!(value("FLAG_LIU"), layout::FLAG_LIU);
+    assert_eq!(value("FLAG_LEAN"), layout::FLAG_LEAN);
     assert_eq!(value("ACTUATOR_MR_DAMPER"), layout::ACTUATOR_MR_DAMPER);
     assert_eq!(value("AW_NONE"), layout::AW_NONE);
     assert_eq!(value("AW_CLAMPING"), layout::AW_CLAMPING);
