@@ -45,8 +45,8 @@ struct Scenario {
     weight: f32,
     damper_max: f32,
     damper_off: f32,
-    _pad0: u32,
-    _pad1: u32,
+    drive_offset: u32,
+    drive_len: u32,
 }
 
 // Keep in sync with `kernel::StepMetrics` (src/kernel.rs).
@@ -65,7 +65,9 @@ struct Metrics {
     rise_start: u32,
     rise_end: u32,
     settling_sample: u32,
-    _pad0: u32,
+    // max over samples of the actuator's torque times the output rate (both parts of the
+    // interval): never positive under the MR damper. The host reads it with `gpu::max_power`.
+    max_power: f32,
     _pad1: u32,
 }
 
@@ -228,6 +230,7 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
     var last_out = 0u;
     var peak = 0.0;
     var y_os = -inf();
+    var max_power = -inf();
 
     // f32(k), counted in f32: exact below 2^24 > MAX_HORIZON, and no conversion per step.
     var kf = 0.0;
@@ -332,10 +335,24 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
         // The delay line holds commands; the damper acts on them with the rate w of now.
         var u_a = u_b_prev;
         u_b_prev = u_b;
+        var w = 0.0;
+        if (mr || METRICS) {
+            w = dot_order(sc.cv, x);
+        }
         if (mr) {
-            let w = dot_order(sc.cv, x);
             u_b = damper(u_b, w, dmax, neg_off);
             u_a = damper(u_a, w, dmax, neg_off);
+        }
+        if (METRICS) {
+            max_power = rmax(max_power, rmax(u_a * w, u_b * w));
+        }
+        // The drive comes on top of the actuator's torque, with the commands' dead time.
+        if (sc.drive_len != 0u) {
+            let last = sc.drive_offset + sc.drive_len - 1u;
+            let db = select(0.0, refs[min(sc.drive_offset + k - DELAY, last)], k >= DELAY);
+            let da = select(0.0, refs[min(sc.drive_offset + k - DELAY - 1u, last)], k >= DELAY + 1u);
+            u_a = u_a + da;
+            u_b = u_b + db;
         }
 
         var xn = vec4<f32>(0.0);
@@ -395,6 +412,7 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
         m.rise_start = select(NEVER, rise_start, finite_gains);
         m.rise_end = select(NEVER, rise_end, finite_gains);
         m.settling_sample = select(NEVER, last_out, last_out < horizon && finite_gains);
+        m.max_power = select(bad, max_power, le_max(max_power) && finite_gains);
     }
     return Outcome(cost, m);
 }
@@ -417,6 +435,8 @@ fn evaluate(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 // Per-individual reduction over the scenarios, as `batch::reduce` (inf stays inf, NaN -> +inf).
+// CVaR is reduced on the host (src/gpu/evaluator.rs). The mean is min + mean(c - min), as
+// `batch::mean`: exactly the common cost when every scenario gives the same one.
 @compute @workgroup_size(64)
 fn reduce(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
@@ -424,11 +444,17 @@ fn reduce(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let n = params.n_scenarios;
+    var lo = inf();
+    if (params.reduction == RED_MEAN) {
+        for (var s = 0u; s < n; s++) {
+            lo = rmin(lo, costs[s * params.stride + i]);
+        }
+    }
     var acc = select(0.0, -inf(), params.reduction == RED_MAX);
     for (var s = 0u; s < n; s++) {
         let c = costs[s * params.stride + i];
         if (params.reduction == RED_MEAN) {
-            acc = acc + c;
+            acc = acc + (c - lo);
         } else if (params.reduction == RED_MAX) {
             acc = rmax(acc, c);
         } else {
@@ -436,7 +462,7 @@ fn reduce(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
     if (params.reduction == RED_MEAN) {
-        acc = acc / f32(n);
+        acc = lo + acc / f32(n);
     }
     reduced[i] = select(acc, inf(), is_nan(acc));
 }

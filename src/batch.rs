@@ -60,6 +60,10 @@ pub enum Reduction {
     Max,
     /// sum of weight_s cost_s with the scenarios' weights.
     WeightedSum,
+    /// CVaR at the problem's `cvar_alpha`: the mean of the ceil((1 - alpha) S) largest costs.
+    /// Needs a sort per individual, so the GPU evaluator reads the per-scenario costs back and
+    /// reduces them here, with the same code as the CPU path.
+    Cvar,
 }
 
 /// Everything one cost evaluation needs: one or more scenarios and how to reduce over them.
@@ -69,7 +73,12 @@ pub struct Problem {
     /// Weight per scenario (weighted sum); same length as `scenarios`.
     pub weights: Vec<f64>,
     pub reduction: Reduction,
+    /// The level of [`Reduction::Cvar`], in (0, 1); unused by the other reductions.
+    pub cvar_alpha: f64,
 }
+
+/// CVaR level of a problem that does not set one.
+pub const DEFAULT_CVAR_ALPHA: f64 = 0.9;
 
 impl Problem {
     pub fn single(sc: Scenario) -> Self {
@@ -77,6 +86,7 @@ impl Problem {
             scenarios: vec![sc],
             weights: vec![1.0],
             reduction: Reduction::Mean,
+            cvar_alpha: DEFAULT_CVAR_ALPHA,
         }
     }
 
@@ -100,7 +110,15 @@ impl Problem {
             scenarios,
             weights,
             reduction,
+            cvar_alpha: DEFAULT_CVAR_ALPHA,
         })
+    }
+
+    /// Sets the CVaR level; it must lie strictly between 0 and 1.
+    pub fn with_cvar_alpha(mut self, alpha: f64) -> Result<Self> {
+        check_cvar_alpha(alpha)?;
+        self.cvar_alpha = alpha;
+        Ok(self)
     }
 
     /// Kernel parameters of every scenario and the concatenated reference samples they index.
@@ -121,31 +139,76 @@ impl Problem {
 
     /// Combines one individual's per-scenario costs.
     pub fn reduce(&self, costs: impl Iterator<Item = f64>) -> f64 {
-        reduce(self.reduction, &self.weights, costs)
+        reduce(self.reduction, &self.weights, self.cvar_alpha, costs)
     }
 }
 
-/// Shared by every path so the reductions agree (inf stays inf).
-pub fn reduce(r: Reduction, weights: &[f64], costs: impl Iterator<Item = f64>) -> f64 {
-    let mut acc = match r {
-        Reduction::Max => f64::NEG_INFINITY,
-        _ => 0.0,
-    };
-    let mut n = 0usize;
-    for (c, &w) in costs.zip(weights) {
-        n += 1;
-        acc = match r {
-            Reduction::Mean => acc + c,
-            Reduction::Max => acc.max(c),
-            Reduction::WeightedSum => acc + w * c,
-        };
-    }
-    let v = if r == Reduction::Mean {
-        acc / n as f64
+pub fn check_cvar_alpha(alpha: f64) -> Result<()> {
+    if alpha.is_finite() && alpha > 0.0 && alpha < 1.0 {
+        Ok(())
     } else {
-        acc
+        Err(Error::invalid(
+            "cvar-alpha",
+            format!("{alpha} must lie strictly between 0 and 1"),
+        ))
+    }
+}
+
+/// Shared by every path so the reductions agree (inf stays inf, NaN becomes +inf).
+pub fn reduce(
+    r: Reduction,
+    weights: &[f64],
+    cvar_alpha: f64,
+    costs: impl Iterator<Item = f64>,
+) -> f64 {
+    let v = match r {
+        Reduction::Mean => mean(&costs.collect::<Vec<f64>>()),
+        Reduction::Cvar => cvar(&costs.collect::<Vec<f64>>(), cvar_alpha),
+        Reduction::Max => costs.fold(f64::NEG_INFINITY, f64::max),
+        Reduction::WeightedSum => costs.zip(weights).fold(0.0, |acc, (c, &w)| acc + w * c),
     };
     if v.is_nan() { f64::INFINITY } else { v }
+}
+
+/// Mean as min + mean(c - min): exact when every cost is equal (M identical plants give the
+/// nominal cost bit for bit, on the GPU's f32 reduce pass too), and with less cancellation than
+/// a plain sum. Empty or not finite: +inf.
+pub fn mean(costs: &[f64]) -> f64 {
+    if costs.is_empty() || costs.iter().any(|c| !c.is_finite()) {
+        return f64::INFINITY;
+    }
+    let lo = costs.iter().copied().fold(f64::INFINITY, f64::min);
+    lo + costs.iter().map(|c| c - lo).sum::<f64>() / costs.len() as f64
+}
+
+/// How many of `n` costs CVaR at `alpha` averages: ceil((1 - alpha) n), at least 1. The 1e-9
+/// keeps levels such as 0.75 of 4 from rounding up to one more plant than intended.
+pub fn cvar_count(n: usize, alpha: f64) -> usize {
+    (((1.0 - alpha) * n as f64) - 1e-9)
+        .ceil()
+        .clamp(1.0, n.max(1) as f64) as usize
+}
+
+/// Mean of the [`cvar_count`] largest costs: CVaR_alpha of the empirical distribution, rounded
+/// to whole scenarios. Empty or not finite: +inf.
+pub fn cvar(costs: &[f64], alpha: f64) -> f64 {
+    if costs.is_empty() || costs.iter().any(|c| !c.is_finite()) {
+        return f64::INFINITY;
+    }
+    let n = costs.len();
+    let k = cvar_count(n, alpha);
+    if k == n {
+        // The same summation as `mean`, so the level that takes every plant gives it exactly.
+        return mean(costs);
+    }
+    let mut v = costs.to_vec();
+    // Only which k are largest matters, not their order: a partial selection, not a sort.
+    v.select_nth_unstable_by(k - 1, |a, b| b.total_cmp(a));
+    v.truncate(k);
+    // A fixed order for the sum, so that equal inputs give equal results whatever the selection
+    // left behind.
+    v.sort_by(|a, b| b.total_cmp(a));
+    mean(&v)
 }
 
 /// One cost per individual for a whole population, on some device.
@@ -165,6 +228,18 @@ pub struct CpuEvaluator {
     params: Vec<ScenarioParams>,
     refs: Vec<f32>,
     problem: Problem,
+}
+
+/// The f32 kernel (src/kernel.rs) does not add an external drive yet; until it does, scenarios
+/// with one are refused rather than evaluated without it.
+fn check_no_drive(params: &[ScenarioParams]) -> Result<()> {
+    if params.iter().any(|p| p.drive_len != 0) {
+        return Err(Error::invalid(
+            "drive",
+            "the f32 CPU kernel does not apply an external drive yet; use the GPU evaluator or sim64",
+        ));
+    }
+    Ok(())
 }
 
 impl CpuEvaluator {
@@ -199,6 +274,7 @@ impl BatchEvaluator for CpuEvaluator {
     }
 
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
+        check_no_drive(&self.params)?;
         let n = pop.len();
         if out.len() != n {
             return Err(Error::invalid(

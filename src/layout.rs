@@ -74,7 +74,11 @@ pub struct ScenarioParams {
     pub damper_max: f32,
     /// MR damper: off-state viscous coefficient (torque per unit output rate).
     pub damper_off: f32,
-    pub _pad: [u32; 2],
+    /// Start of the external drive torque samples in the reference buffer.
+    pub drive_offset: u32,
+    /// 0: no drive; else the number of drive samples (held past the end). Added to the torque
+    /// after the actuator, so an MR damper does not constrain it.
+    pub drive_len: u32,
 }
 
 impl ScenarioParams {

@@ -1,6 +1,7 @@
 //! Robust tuning: plant ensembles drawn around an identified model, robust statistics of the
-//! per-plant cost (mean, worst case, CVaR), an ensemble evaluator for the GA, a compact seeded GA
-//! over it, and linear stability screening from the delay-augmented closed-loop poles.
+//! per-plant cost (mean, worst case, CVaR) as batch reductions, so that the project's GA runs
+//! them on any batch evaluator (CPU kernel or GPU), linear stability screening from the
+//! delay-augmented closed-loop poles, and per-plant reports of the winners.
 
 use std::path::Path;
 
@@ -11,16 +12,17 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::batch::{BatchEvaluator, Population, Problem, Reduction};
+use crate::batch::{Problem, Reduction};
 use crate::config::Settings;
 use crate::controller::{Gains, LoopOrder};
 use crate::error::{Error, Result, finite};
-use crate::kernel::{self, Scratch};
-use crate::layout::ScenarioParams;
 use crate::model::Plant;
 use crate::scenario::Scenario;
 use crate::sim64;
 use crate::stepinfo::{StepInfoOptions, step_info};
+
+// One definition of each statistic for the reductions, the reports and the tests.
+pub use crate::batch::{cvar, mean};
 
 /// Largest ensemble accepted (plants).
 pub const MAX_PLANTS: usize = 100_000;
@@ -439,8 +441,9 @@ pub fn load_models(path: &Path) -> Result<Vec<Plant>> {
     Ok(plants)
 }
 
-/// One scenario per plant, everything else from `settings`.
-pub fn problem(settings: &Settings, plants: &[Plant]) -> Result<Problem> {
+/// One scenario per plant, everything else from `settings`, reduced by `robust`: the problem the
+/// GA and the batch evaluators (CPU kernel or GPU) run, and the f64 re-scoring reduces.
+pub fn problem(settings: &Settings, plants: &[Plant], robust: Robust) -> Result<Problem> {
     check_count(plants.len())?;
     let mut scenarios = Vec::with_capacity(plants.len());
     for p in plants {
@@ -449,7 +452,7 @@ pub fn problem(settings: &Settings, plants: &[Plant]) -> Result<Problem> {
         scenarios.push(s.scenario()?);
     }
     let n = scenarios.len();
-    Problem::new(scenarios, vec![1.0; n], Reduction::Mean)
+    Problem::new(scenarios, vec![1.0; n], robust.reduction())?.with_cvar_alpha(robust.alpha)
 }
 
 /// What the ensemble's per-plant costs reduce to.
@@ -473,13 +476,17 @@ pub struct Robust {
 
 impl Robust {
     pub fn new(stat: Statistic, alpha: f64) -> Result<Self> {
-        if !(alpha.is_finite() && alpha > 0.0 && alpha < 1.0) {
-            return Err(Error::invalid(
-                "cvar-alpha",
-                format!("{alpha} must lie strictly between 0 and 1"),
-            ));
-        }
+        crate::batch::check_cvar_alpha(alpha)?;
         Ok(Robust { stat, alpha })
+    }
+
+    /// The batch reduction computing this statistic (with the problem's `cvar_alpha`).
+    pub fn reduction(&self) -> Reduction {
+        match self.stat {
+            Statistic::Mean => Reduction::Mean,
+            Statistic::Worst => Reduction::Max,
+            Statistic::Cvar => Reduction::Cvar,
+        }
     }
 
     pub fn of(&self, costs: &[f64]) -> f64 {
@@ -491,40 +498,12 @@ impl Robust {
     }
 }
 
-/// Mean as min + mean(c - min): exact when every cost is equal (M identical plants give the
-/// nominal cost bit for bit), and with less cancellation than a plain sum. Non-finite: +inf.
-pub fn mean(costs: &[f64]) -> f64 {
-    if costs.is_empty() || costs.iter().any(|c| !c.is_finite()) {
-        return f64::INFINITY;
-    }
-    let lo = costs.iter().copied().fold(f64::INFINITY, f64::min);
-    lo + costs.iter().map(|c| c - lo).sum::<f64>() / costs.len() as f64
-}
-
+/// The largest cost; NaN anywhere: +inf.
 pub fn worst(costs: &[f64]) -> f64 {
     if costs.is_empty() || costs.iter().any(|c| c.is_nan()) {
         return f64::INFINITY;
     }
     costs.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-}
-
-/// Mean of the ceil((1 - alpha) M) largest costs (at least one): CVaR_alpha of the empirical
-/// distribution, rounded to whole plants.
-pub fn cvar(costs: &[f64], alpha: f64) -> f64 {
-    if costs.is_empty() || costs.iter().any(|c| !c.is_finite()) {
-        return f64::INFINITY;
-    }
-    let n = costs.len();
-    let k = (((1.0 - alpha) * n as f64) - 1e-9)
-        .ceil()
-        .clamp(1.0, n as f64) as usize;
-    if k == n {
-        // Same summation order as `mean`, so the level that takes every plant gives it exactly.
-        return mean(costs);
-    }
-    let mut v = costs.to_vec();
-    v.sort_by(|a, b| b.total_cmp(a));
-    mean(&v[..k])
 }
 
 /// f64 per-plant costs of one individual (the truth).
@@ -534,169 +513,6 @@ pub fn per_plant_f64(problem: &Problem, g: Gains) -> Vec<f64> {
         .par_iter()
         .map(|sc| sim64::cost(sc, g))
         .collect()
-}
-
-/// Individuals per rayon task.
-const CHUNK: usize = 64;
-
-/// The f32 CPU kernel over every plant of an ensemble, each individual's per-plant costs reduced
-/// by a robust statistic (the batch reductions have no CVaR).
-pub struct EnsembleEvaluator {
-    params: Vec<ScenarioParams>,
-    refs: Vec<f32>,
-    robust: Robust,
-}
-
-impl EnsembleEvaluator {
-    pub fn new(problem: &Problem, robust: Robust) -> Self {
-        let (params, refs) = problem.kernel_inputs();
-        EnsembleEvaluator {
-            params,
-            refs,
-            robust,
-        }
-    }
-
-    fn chunk(&self, kp: &[f32], kd: &[f32], ki: &[f32], out: &mut [f32], scratch: &mut Scratch) {
-        let n = kp.len();
-        let mut per = vec![vec![0.0f32; n]; self.params.len()];
-        for (sp, dst) in self.params.iter().zip(per.iter_mut()) {
-            kernel::evaluate(sp, &self.refs, kp, kd, ki, dst, scratch);
-        }
-        let mut costs = vec![0.0f64; self.params.len()];
-        for (i, o) in out.iter_mut().enumerate() {
-            for (c, p) in costs.iter_mut().zip(&per) {
-                *c = p[i] as f64;
-            }
-            *o = self.robust.of(&costs) as f32;
-        }
-    }
-}
-
-impl BatchEvaluator for EnsembleEvaluator {
-    fn name(&self) -> String {
-        format!(
-            "cpu f32 kernel over {} plants, {} threads",
-            self.params.len(),
-            rayon::current_num_threads()
-        )
-    }
-
-    fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
-        if out.len() != pop.len() {
-            return Err(Error::invalid(
-                "output",
-                "length differs from the population",
-            ));
-        }
-        let this = &*self;
-        out.par_chunks_mut(CHUNK)
-            .enumerate()
-            .for_each_init(Scratch::default, |scratch, (c, o)| {
-                let r = c * CHUNK..c * CHUNK + o.len();
-                this.chunk(
-                    &pop.kp[r.clone()],
-                    &pop.kd[r.clone()],
-                    &pop.ki[r],
-                    o,
-                    scratch,
-                );
-            });
-        Ok(())
-    }
-}
-
-/// Settings of the compact GA used here.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct SearchSettings {
-    pub population: usize,
-    pub generations: usize,
-    pub seed: u64,
-    /// [lo, hi] for kp, kd, ki.
-    pub bounds: [[f64; 2]; 3],
-}
-
-impl SearchSettings {
-    /// The paper's search box.
-    pub const PAPER_BOX: [[f64; 2]; 3] = [[0.0, 20.0], [0.0, 1.0], [0.0, 1.0]];
-
-    pub fn validate(&self) -> Result<()> {
-        if self.population < 4 {
-            return Err(Error::invalid("population", "must be at least 4"));
-        }
-        if self.generations == 0 {
-            return Err(Error::invalid("generations", "must be at least 1"));
-        }
-        for b in &self.bounds {
-            if !(b[0].is_finite() && b[1].is_finite() && b[0] <= b[1]) {
-                return Err(Error::invalid("bounds", "need finite lo <= hi"));
-            }
-        }
-        Ok(())
-    }
-}
-
-/// Real-coded GA (binary tournament, arithmetic crossover, Gaussian mutation shrinking over the
-/// run, two elites) over any batch evaluator; returns the best individual seen and its cost.
-/// Self-contained so that robust tuning does not depend on the main GA's module layout.
-pub fn search(eval: &mut dyn BatchEvaluator, s: &SearchSettings) -> Result<(Gains, f64)> {
-    s.validate()?;
-    let n = s.population;
-    let mut rng = Pcg64::seed_from_u64(s.seed);
-    let b = s.bounds;
-    let rand_in = |rng: &mut Pcg64, j: usize| b[j][0] + (b[j][1] - b[j][0]) * rng.random::<f64>();
-    let mut pop: Vec<[f64; 3]> = (0..n)
-        .map(|_| {
-            [
-                rand_in(&mut rng, 0),
-                rand_in(&mut rng, 1),
-                rand_in(&mut rng, 2),
-            ]
-        })
-        .collect();
-    let mut costs = vec![0.0f32; n];
-    let mut best = (pop[0], f64::INFINITY);
-    let mut batch = Population::default();
-    for generation in 0..s.generations {
-        batch.set_from_gains(
-            &pop.iter()
-                .map(|x| Gains::new(x[0], x[1], x[2]))
-                .collect::<Vec<_>>(),
-        );
-        eval.evaluate(&batch, &mut costs)?;
-        let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]));
-        if (costs[order[0]] as f64) < best.1 {
-            best = (pop[order[0]], costs[order[0]] as f64);
-        }
-        if generation + 1 == s.generations {
-            break;
-        }
-        let sigma = 0.15 * (1.0 - generation as f64 / s.generations as f64) + 0.01;
-        let mut next = vec![pop[order[0]], pop[order[1]]];
-        let pick = |rng: &mut Pcg64| {
-            let (i, j) = (rng.random_range(0..n), rng.random_range(0..n));
-            if costs[i] <= costs[j] { i } else { j }
-        };
-        while next.len() < n {
-            let (p, q) = (pop[pick(&mut rng)], pop[pick(&mut rng)]);
-            let a: f64 = rng.random();
-            let mut child = [0.0; 3];
-            for j in 0..3 {
-                let mut v = a * p[j] + (1.0 - a) * q[j];
-                if rng.random::<f64>() < 0.3 {
-                    // Box-Muller normal draw.
-                    let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
-                    let z = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-                    v += sigma * (b[j][1] - b[j][0]) * z;
-                }
-                child[j] = v.clamp(b[j][0], b[j][1]);
-            }
-            next.push(child);
-        }
-        pop = next;
-    }
-    Ok((Gains::new(best.0[0], best.0[1], best.0[2]), best.1))
 }
 
 /// The closed loop linearised (no limits, ideal actuator, r = 0) as z[k+1] = A z[k] with

@@ -47,6 +47,11 @@ pub struct Scenario {
     /// Torque added to the PID output at each sample (two-degree-of-freedom control), held at its
     /// last value past its end. Empty: none.
     pub feedforward: Vec<f64>,
+    /// External drive: a torque on the knee from outside the controller (the body swinging the
+    /// thigh, gravity), held at its last value past its end. It enters the plant beside the
+    /// actuator's torque, with the same dead time, and does not pass the actuator: an MR damper
+    /// brakes the motion it causes but cannot stop it from acting. Empty: none.
+    pub drive: Vec<f64>,
 }
 
 impl Scenario {
@@ -106,7 +111,27 @@ impl Scenario {
             setpoint,
             objective,
             feedforward: Vec::new(),
+            drive: Vec::new(),
         })
+    }
+
+    /// Adds an external drive torque sequence (see [`Scenario::drive`]).
+    pub fn with_drive(mut self, drive: Vec<f64>) -> Result<Self> {
+        if let Some(i) = drive.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid("drive", format!("sample {i} is not finite")));
+        }
+        self.drive = drive;
+        Ok(self)
+    }
+
+    /// Drive torque of input sample j (0 before time 0, held past the end), indexed as the
+    /// commands the delay line holds.
+    pub fn drive_at(&self, j: isize) -> f64 {
+        if j < 0 || self.drive.is_empty() {
+            0.0
+        } else {
+            self.drive[(j as usize).min(self.drive.len() - 1)]
+        }
     }
 
     /// Adds a feedforward torque sequence.
@@ -135,13 +160,14 @@ impl Scenario {
     }
 
     /// Samples the kernels read from the shared buffer: the reference (empty for a step), then
-    /// the feedforward. `params` gives their offsets.
+    /// the feedforward, then the drive. `params` gives their offsets.
     pub fn reference_samples_f32(&self) -> Vec<f32> {
         let mut out: Vec<f32> = match &self.setpoint {
             Setpoint::Step { .. } => Vec::new(),
             Setpoint::Samples(s) => s.iter().map(|&v| v as f32).collect(),
         };
         out.extend(self.feedforward.iter().map(|&v| v as f32));
+        out.extend(self.drive.iter().map(|&v| v as f32));
         out
     }
 
@@ -191,6 +217,8 @@ impl Scenario {
         };
         sp.ff_offset = ref_offset + sp.ref_len;
         sp.ff_len = self.feedforward.len() as u32;
+        sp.drive_offset = sp.ff_offset + sp.ff_len;
+        sp.drive_len = self.drive.len() as u32;
         match c.actuator {
             crate::controller::Actuator::Ideal => sp.actuator = layout::ACTUATOR_IDEAL,
             crate::controller::Actuator::MrDamper {

@@ -20,8 +20,9 @@ pub struct Trace {
     pub e: Vec<f64>,
     /// Output rate w[k] = C A x[k] (what an MR damper reacts to).
     pub rate: Vec<f64>,
-    /// Torques entering the plant during sample k after the actuator: for u[k-d-1] over the
-    /// first tau of the interval and for u[k-d] over the rest (equal to those inputs when ideal).
+    /// Torques the actuator applies during sample k: for u[k-d-1] over the first tau of the
+    /// interval and for u[k-d] over the rest (equal to those inputs when ideal). The drive, if
+    /// any, comes on top.
     pub torque_a: Vec<f64>,
     pub torque_b: Vec<f64>,
 }
@@ -121,7 +122,9 @@ pub fn simulate(sc: &Scenario, g: Gains) -> Trace {
         tr.rate.push(w);
         tr.torque_a.push(u_a);
         tr.torque_b.push(u_b);
-        x = &p.phi * &x + &p.gamma_a * u_a + &p.gamma_b * u_b;
+        let t_a = u_a + sc.drive_at(kk - d - 1);
+        let t_b = u_b + sc.drive_at(kk - d);
+        x = &p.phi * &x + &p.gamma_a * t_a + &p.gamma_b * t_b;
     }
     tr
 }
@@ -183,6 +186,14 @@ pub fn evaluate(sc: &Scenario, g: Gains) -> Evaluation {
         cost,
         terms,
     }
+}
+
+/// Largest actuator power over the run: max over samples of torque x output rate, on both parts
+/// of the interval; never positive for an MR damper, which only dissipates.
+pub fn max_actuator_power(tr: &Trace) -> f64 {
+    (0..tr.rate.len())
+        .map(|k| (tr.torque_a[k] * tr.rate[k]).max(tr.torque_b[k] * tr.rate[k]))
+        .fold(f64::NEG_INFINITY, f64::max)
 }
 
 /// The cost alone.

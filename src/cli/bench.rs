@@ -1,6 +1,8 @@
 //! `ibl-gpu bench`: whole GA runs of the paper's problem at several population sizes, on the
 //! CPU kernel and (when one opens) the GPU: wall time, evaluations per second, the GA's own
-//! share of the time, and the best J reached (f64).
+//! share of the time, and the best J reached (f64). With `--plants M` the problem is robust
+//! tuning's (issue 7): every individual on M plants drawn around the paper's model, reduced by
+//! a robust statistic, pop x M closed loops per generation.
 
 use std::time::Instant;
 
@@ -13,6 +15,7 @@ use ibl_gpu::batch::BatchEvaluator;
 use ibl_gpu::config::Settings;
 use ibl_gpu::device::{DeviceArgs, DeviceChoice, DeviceInfo, make_evaluator};
 use ibl_gpu::ga::{Bounds, GaConfig, GaKind};
+use ibl_gpu::robust::{self, Robust, Sampling, Statistic};
 use ibl_gpu::tune;
 
 #[derive(Debug, Args)]
@@ -29,6 +32,19 @@ pub struct BenchArgs {
     /// Seed of every run
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Plants per individual: 1 is the paper's problem; more, a robust-tuning ensemble drawn
+    /// around it (Latin hypercube, seed 1)
+    #[arg(long, default_value_t = 1)]
+    pub plants: usize,
+    /// Ranges of the ensemble (as `ibl-gpu robust --uncertainty`)
+    #[arg(long, default_value = "K=10%,T1=20%,T2=20%,L=0.05")]
+    pub uncertainty: String,
+    /// Robust statistic of the ensemble
+    #[arg(long, value_enum, default_value_t = Statistic::Cvar)]
+    pub stat: Statistic,
+    /// CVaR level
+    #[arg(long, default_value_t = 0.9)]
+    pub cvar_alpha: f64,
     /// cpu: CPU rows only; auto: also a hardware GPU if there is one; gpu: also any adapter
     /// (lavapipe included)
     #[command(flatten)]
@@ -50,6 +66,8 @@ struct Row {
     wall_median_s: f64,
     evaluations: u64,
     evaluations_per_s: f64,
+    /// evaluations x plants per second of the fastest run.
+    closed_loops_per_s: f64,
     /// Of the fastest run: time outside the evaluator (the GA's operators and bookkeeping).
     ga_s: f64,
     evaluate_s: f64,
@@ -106,6 +124,7 @@ fn bench_device(
             wall_median_s: walls[walls.len() / 2],
             evaluations: r.evaluations,
             evaluations_per_s: r.evaluations as f64 / wall,
+            closed_loops_per_s: (r.evaluations * problem.scenarios.len() as u64) as f64 / wall,
             ga_s: r.elapsed_s - r.evaluate_s,
             evaluate_s: r.evaluate_s,
             best_j: r.best.j,
@@ -119,7 +138,21 @@ pub fn run(a: BenchArgs) -> Result<()> {
         anyhow::bail!("invalid sizes: give at least one population size");
     }
     let settings = Settings::default();
-    let problem = tune::build_problem(&settings)?;
+    let problem = if a.plants > 1 {
+        let unc = robust::Uncertainty::parse(&a.uncertainty)?;
+        let ens = robust::draw(&settings.plant, &unc, a.plants, Sampling::Lhs, 1)?;
+        robust::problem(&settings, &ens.plants, Robust::new(a.stat, a.cvar_alpha)?)?
+    } else {
+        tune::build_problem(&settings)?
+    };
+    let what = if a.plants > 1 {
+        format!(
+            "robust: {} plants ({}), {:?} (alpha {}), Ts 0.1 s, P 100",
+            a.plants, a.uncertainty, a.stat, a.cvar_alpha
+        )
+    } else {
+        "paper (exact delay, textbook loop, Ts 0.1 s, P 100)".to_string()
+    };
     let mut rows = Vec::new();
     let mut devices: Vec<DeviceInfo> = Vec::new();
     {
@@ -138,7 +171,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let report = json!({
             "version": ibl_gpu::VERSION,
             "command": "bench",
-            "problem": "paper (exact delay, textbook loop, Ts 0.1 s, P 100)",
+            "problem": what,
+            "plants": problem.scenarios.len(),
             "threads": rayon::current_num_threads(),
             "devices": devices,
             "rows": rows,
@@ -147,25 +181,26 @@ pub fn run(a: BenchArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "ibl-gpu {} bench: GA runs on the paper's problem, {} generations, fastest of {} (rayon threads: {})",
+        "ibl-gpu {} bench: GA runs on {what}, {} generations, fastest of {} (rayon threads: {})",
         ibl_gpu::VERSION,
         a.generations,
         a.repeat.max(1),
         rayon::current_num_threads()
     );
     println!(
-        "{:<5} {:<7} {:>7} {:>11} {:>11} {:>12} {:>10} {:>7} {:>10}",
-        "dev", "ga", "pop", "wall ms", "median ms", "evals/s", "GA ms", "GA %", "best J"
+        "{:<5} {:<7} {:>7} {:>11} {:>11} {:>12} {:>12} {:>10} {:>7} {:>10}",
+        "dev", "ga", "pop", "wall ms", "median ms", "evals/s", "loops/s", "GA ms", "GA %", "best J"
     );
     for r in &rows {
         println!(
-            "{:<5} {:<7} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>10.3} {:>7.1} {:>10.4}",
+            "{:<5} {:<7} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>12.3e} {:>10.3} {:>7.1} {:>10.4}",
             r.device,
             r.ga.name(),
             r.pop,
             1e3 * r.wall_s,
             1e3 * r.wall_median_s,
             r.evaluations_per_s,
+            r.closed_loops_per_s,
             1e3 * r.ga_s,
             100.0 * r.ga_s / r.wall_s,
             r.best_j

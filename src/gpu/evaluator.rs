@@ -8,6 +8,12 @@
 //!
 //! Scenarios of one shape (plant order, whole-sample delay) share a pipeline specialised by
 //! override constants and run in one dispatch, one workgroup row per scenario.
+//!
+//! Mean, max and weighted sum over the scenarios run in the shader's reduce pass. CVaR needs a
+//! sort per individual, which a one-invocation-per-individual pass does badly, so for it the
+//! per-scenario costs come back (S floats per individual, small beside the S x P steps that made
+//! them) and `batch::reduce` reduces them: the CPU path's own code, so both give the same number
+//! for the same per-scenario costs.
 
 use std::collections::BTreeMap;
 use std::sync::mpsc;
@@ -48,6 +54,8 @@ fn reduction_code(r: Reduction) -> u32 {
         Reduction::Mean => 0,
         Reduction::Max => 1,
         Reduction::WeightedSum => 2,
+        // Reduced on the host; the shader's reduce pass never runs for it.
+        Reduction::Cvar => 3,
     }
 }
 
@@ -91,6 +99,8 @@ struct Buffers {
     _ring: wgpu::Buffer,
     reduced: wgpu::Buffer,
     staging: wgpu::Buffer,
+    /// Staging for every per-scenario cost of a chunk (host-side reductions).
+    rows_staging: Option<wgpu::Buffer>,
     metrics: Option<(wgpu::Buffer, wgpu::Buffer)>,
     bind_group: wgpu::BindGroup,
 }
@@ -100,6 +110,8 @@ pub struct GpuEvaluator {
     ctx: GpuContext,
     n_scenarios: u32,
     reduction: u32,
+    /// What `evaluate` returns when the reduction runs on the host.
+    host_reduction: Option<HostReduction>,
     module: wgpu::ShaderModule,
     layout: wgpu::BindGroupLayout,
     pipeline_layout: wgpu::PipelineLayout,
@@ -117,6 +129,13 @@ pub struct GpuEvaluator {
     device_chunk: u32,
     /// Metrics are 16 times the size of a cost: fewer individuals per dispatch.
     metrics_chunk: u32,
+}
+
+/// A reduction done on the host over read-back per-scenario costs.
+struct HostReduction {
+    reduction: Reduction,
+    weights: Vec<f64>,
+    cvar_alpha: f64,
 }
 
 /// Runs `f` inside validation, out-of-memory and internal error scopes and turns what they catch
@@ -329,10 +348,17 @@ impl GpuEvaluator {
             )));
         }
         let reduction = reduction_code(problem.reduction);
+        let host_reduction =
+            (problem.reduction == Reduction::Cvar && n_scenarios > 1).then(|| HostReduction {
+                reduction: problem.reduction,
+                weights: problem.weights.clone(),
+                cvar_alpha: problem.cvar_alpha,
+            });
         Ok(GpuEvaluator {
             ctx,
             n_scenarios,
             reduction,
+            host_reduction,
             module,
             layout,
             pipeline_layout,
@@ -406,12 +432,14 @@ impl GpuEvaluator {
         &self.ctx
     }
 
-    /// Makes sure the per-individual buffers hold `cap` individuals (and metrics if asked).
-    fn ensure(&mut self, cap: u32, with_metrics: bool) {
-        let fits = self
-            .bufs
-            .as_ref()
-            .is_some_and(|b| b.cap >= cap && (!with_metrics || b.metrics.is_some()));
+    /// Makes sure the per-individual buffers hold `cap` individuals (and metrics, and staging
+    /// for every per-scenario cost, if asked).
+    fn ensure(&mut self, cap: u32, with_metrics: bool, with_rows: bool) {
+        let fits = self.bufs.as_ref().is_some_and(|b| {
+            b.cap >= cap
+                && (!with_metrics || b.metrics.is_some())
+                && (!with_rows || b.rows_staging.is_some())
+        });
         if fits {
             return;
         }
@@ -420,6 +448,7 @@ impl GpuEvaluator {
             .max(self.bufs.as_ref().map_or(0, |b| b.cap))
             .min(self.max_chunk);
         let with_metrics = with_metrics || self.bufs.as_ref().is_some_and(|b| b.metrics.is_some());
+        let with_rows = with_rows || self.bufs.as_ref().is_some_and(|b| b.rows_staging.is_some());
         let device = &self.ctx.device;
         let n = cap as u64;
         let s = self.n_scenarios as u64;
@@ -449,6 +478,14 @@ impl GpuEvaluator {
             4 * n,
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         );
+        let rows_staging = with_rows.then(|| {
+            buffer(
+                device,
+                "per-scenario staging",
+                4 * s * n,
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            )
+        });
         let metrics = with_metrics.then(|| {
             // Indexed by the chunk's own count, so sized for the metrics chunk only.
             let bytes =
@@ -518,6 +555,7 @@ impl GpuEvaluator {
             _ring: ring,
             reduced,
             staging,
+            rows_staging,
             metrics,
             bind_group,
         });
@@ -537,13 +575,15 @@ impl GpuEvaluator {
         Ok(())
     }
 
-    /// Writes one chunk's gains and parameters and records its dispatches.
+    /// Writes one chunk's gains and parameters and records its dispatches; `reduce`: with the
+    /// reduce pass (ignored for metrics and for one scenario).
     fn record(
         &self,
         pop: &Population,
         start: usize,
         len: usize,
         metrics: bool,
+        reduce: bool,
     ) -> wgpu::CommandEncoder {
         let b = self
             .bufs
@@ -586,7 +626,7 @@ impl GpuEvaluator {
                 pass.set_pipeline(pipeline);
                 pass.dispatch_workgroups(x_groups, g.len, 1);
             }
-            if !metrics && self.n_scenarios > 1 {
+            if !metrics && reduce && self.n_scenarios > 1 {
                 pass.set_pipeline(&self.reduce);
                 pass.dispatch_workgroups(x_groups, 1, 1);
             }
@@ -654,13 +694,13 @@ impl GpuEvaluator {
                 self.groups[gi].metrics_pipeline = Some(p);
             }
         }
-        self.ensure((n as u32).min(self.max_chunk), true);
+        self.ensure((n as u32).min(self.max_chunk), true, false);
         let chunk = self.max_chunk.min(self.metrics_chunk) as usize;
         let size = std::mem::size_of::<StepMetrics>();
         let mut start = 0;
         while start < n {
             let len = chunk.min(n - start);
-            let mut enc = self.record(pop, start, len, true);
+            let mut enc = self.record(pop, start, len, true, false);
             let b = self.bufs.as_ref().expect("made above");
             let (mbuf, mstaging) = b.metrics.as_ref().expect("made above");
             let bytes = (s * len * size) as u64;
@@ -675,6 +715,48 @@ impl GpuEvaluator {
         }
         Ok(out)
     }
+
+    /// Every per-scenario cost, not reduced: entry `s * n + i` is individual i on scenario s
+    /// (the layout of [`GpuEvaluator::metrics`]).
+    pub fn per_scenario_costs(&mut self, pop: &Population) -> Result<Vec<f32>> {
+        self.check_device()?;
+        check_population(pop)?;
+        let n = pop.len();
+        let s = self.n_scenarios as usize;
+        let mut out = vec![0.0f32; s * n];
+        if n == 0 {
+            return Ok(out);
+        }
+        self.ensure((n as u32).min(self.max_chunk), false, true);
+        let chunk = self.max_chunk as usize;
+        let mut start = 0;
+        while start < n {
+            let len = chunk.min(n - start);
+            let mut enc = self.record(pop, start, len, false, false);
+            let b = self.bufs.as_ref().expect("made above");
+            let staging = b.rows_staging.as_ref().expect("made above");
+            let cap = b.cap as usize;
+            // Row s of the costs buffer starts at s * cap; rows end where the chunk does.
+            let words = (s - 1) * cap + len;
+            let bytes = 4 * words as u64;
+            enc.copy_buffer_to_buffer(&b.costs, 0, staging, 0, bytes);
+            let mut tmp = vec![0.0f32; words];
+            self.read_back(enc, staging, bytes, bytemuck::cast_slice_mut(&mut tmp))?;
+            for sc in 0..s {
+                out[sc * n + start..sc * n + start + len]
+                    .copy_from_slice(&tmp[sc * cap..sc * cap + len]);
+            }
+            start += len;
+        }
+        Ok(out)
+    }
+}
+
+/// The shader's `max_power` metric: max over samples of the actuator's torque times the output
+/// rate. It sits in the first padding word of [`StepMetrics`] until the CPU kernel's twin
+/// computes it too and names the field; the CPU kernel leaves it 0.
+pub fn max_power(m: &StepMetrics) -> f32 {
+    f32::from_bits(m._pad[0])
 }
 
 fn check_population(pop: &Population) -> Result<()> {
@@ -706,12 +788,22 @@ impl BatchEvaluator for GpuEvaluator {
         if n == 0 {
             return Ok(());
         }
-        self.ensure((n as u32).min(self.max_chunk), false);
+        if self.host_reduction.is_some() {
+            let rows = self.per_scenario_costs(pop)?;
+            let h = self.host_reduction.as_ref().expect("checked above");
+            let s = self.n_scenarios as usize;
+            for (i, o) in out.iter_mut().enumerate() {
+                let costs = (0..s).map(|sc| rows[sc * n + i] as f64);
+                *o = crate::batch::reduce(h.reduction, &h.weights, h.cvar_alpha, costs) as f32;
+            }
+            return Ok(());
+        }
+        self.ensure((n as u32).min(self.max_chunk), false, false);
         let chunk = self.max_chunk as usize;
         let mut start = 0;
         while start < n {
             let len = chunk.min(n - start);
-            let mut enc = self.record(pop, start, len, false);
+            let mut enc = self.record(pop, start, len, false, true);
             let b = self.bufs.as_ref().expect("made above");
             let src = if self.n_scenarios > 1 {
                 &b.reduced

@@ -37,7 +37,7 @@ fn require_adapter() -> bool {
 }
 
 /// The shared device, or None (with a notice) where there is no adapter.
-fn gpu() -> Option<&'static GpuContext> {
+pub(super) fn gpu() -> Option<&'static GpuContext> {
     static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
     let ctx = CTX
         .get_or_init(|| GpuContext::request(&AdapterQuery::default()).map_err(|e| e.to_string()));
@@ -203,7 +203,7 @@ fn compare(case: &str, problem: &Problem, pop: &Population, cpu: &[f32], gpu: &[
             );
         }
         let finite_gains = pop.kp[i].is_finite() && pop.kd[i].is_finite() && pop.ki[i].is_finite();
-        if !finite_gains && !(c == f64::INFINITY && g == f64::INFINITY) {
+        if !(finite_gains || c == f64::INFINITY && g == f64::INFINITY) {
             fail(
                 case,
                 pop,
@@ -636,7 +636,7 @@ fn forced_small_chunks_and_reuse() {
     );
     // A wrong output length is an error, not a panic.
     assert!(matches!(
-        ev.evaluate(&pop, &mut vec![0.0; 3]),
+        ev.evaluate(&pop, &mut [0.0; 3]),
         Err(Error::Invalid { .. })
     ));
 }
@@ -883,4 +883,149 @@ fn device_choice() {
     assert!(info.adapter.is_some());
     ev.evaluate(&pop, &mut out).unwrap();
     compare("device_choice_gpu", &problem, &pop, &want, &out);
+}
+
+/// Robust tuning's reductions (issue 7) over an ensemble of 8 plants of several shapes: mean and
+/// worst case in the shader's reduce pass, CVaR on the host over the read-back per-scenario
+/// costs, each against the CPU kernel by this file's rules; chunked CVaR too. On M identical
+/// plants every statistic is the single plant's GPU cost bit for bit.
+#[test]
+fn robust_statistics_match_cpu() {
+    use ibl_gpu::config::Settings;
+    use ibl_gpu::robust::{self, Robust, Sampling, Statistic};
+    let Some(ctx) = gpu() else { return };
+    let draw = |spec: &str, m: usize| {
+        let u = robust::Uncertainty::parse(spec).unwrap();
+        robust::draw(&Plant::paper(), &u, m, Sampling::Lhs, 3)
+            .unwrap()
+            .plants
+    };
+    let plants = draw("K=20%,T1=20%,T2=20%,L=0.05", 8);
+    let pop = population(1024, 21);
+    let cases = [
+        (Statistic::Mean, 0.9),
+        (Statistic::Worst, 0.9),
+        (Statistic::Cvar, 0.5),
+        (Statistic::Cvar, 0.75),
+        (Statistic::Cvar, 0.9),
+    ];
+    for (stat, alpha) in cases {
+        let r = Robust::new(stat, alpha).unwrap();
+        let problem = robust::problem(&Settings::default(), &plants, r).unwrap();
+        let case = format!("robust_{stat:?}_{alpha}");
+        let g = parity(&case, &problem, &pop, None).unwrap();
+        if stat == Statistic::Cvar {
+            let chunked = parity(&format!("{case}_chunked"), &problem, &pop, Some(300)).unwrap();
+            assert_eq!(g, chunked, "{case}: chunking changed the result");
+        }
+    }
+    let same = draw("K=0%", 5);
+    let single = Problem::single(Settings::default().scenario().unwrap());
+    let mut one = vec![0.0; pop.len()];
+    GpuEvaluator::new(ctx, &single)
+        .unwrap()
+        .evaluate(&pop, &mut one)
+        .unwrap();
+    for (stat, alpha) in cases {
+        let r = Robust::new(stat, alpha).unwrap();
+        let problem = robust::problem(&Settings::default(), &same, r).unwrap();
+        let mut out = vec![0.0; pop.len()];
+        GpuEvaluator::new(ctx, &problem)
+            .unwrap()
+            .evaluate(&pop, &mut out)
+            .unwrap();
+        for i in 0..pop.len() {
+            assert_eq!(
+                out[i].to_bits(),
+                one[i].to_bits(),
+                "{stat:?} {alpha}, individual {i}"
+            );
+        }
+    }
+}
+
+/// A swing-like drive torque on the knee, passing the actuator (issue 7's damper study).
+fn driven(actuator: Actuator) -> Scenario {
+    let ts = 0.02;
+    let horizon = 400;
+    let drive: Vec<f64> = (0..horizon)
+        .map(|k| 2.0 * (std::f64::consts::TAU * k as f64 * ts / 1.1).sin())
+        .collect();
+    scenario(
+        &Plant::paper(),
+        ts,
+        DelayMode::Exact,
+        horizon,
+        Controller {
+            actuator,
+            ..Controller::default()
+        },
+        Setpoint::Step { amplitude: 1.0 },
+        Objective::default(),
+    )
+    .with_drive(drive)
+    .unwrap()
+}
+
+/// The MR damper on the GPU: with a drive moving the knee, the shader's max over samples of the
+/// damper torque times the output rate is never positive, for every individual of the box; the
+/// same metric with the ideal actuator is positive (it does work), so the check is not empty.
+/// Costs, peaks and the power metric agree with the f64 reference, which checks the drive path.
+#[test]
+fn mr_damper_never_gives_power_on_the_gpu() {
+    let Some(ctx) = gpu() else { return };
+    let boxed = 1024;
+    let pop = population(boxed, 31);
+    let n = pop.len();
+    let damper = Actuator::MrDamper {
+        damper_max: 4.0,
+        damper_off: 0.2,
+    };
+    let scenarios = [driven(damper), driven(Actuator::Ideal)];
+    let problem = Problem::new(scenarios.to_vec(), vec![1.0; 2], Reduction::Mean).unwrap();
+    let mut ev = GpuEvaluator::new(ctx, &problem).unwrap();
+    let m = ev.metrics(&pop).unwrap();
+    let mut ideal_positive = 0;
+    // The box; the awkward gains after it overflow f32 and are not loops a damper could run.
+    for i in 0..boxed {
+        let p = ibl_gpu::gpu::max_power(&m[i]);
+        assert!(
+            p <= 0.0,
+            "individual {i} {:?}: damper power {p}",
+            pop.gains(i)
+        );
+        assert!(
+            m[i].peak > 1e-3,
+            "individual {i}: the drive did not move the knee"
+        );
+        if ibl_gpu::gpu::max_power(&m[n + i]) > 1e-3 {
+            ideal_positive += 1;
+        }
+    }
+    assert!(ideal_positive * 2 > boxed, "{ideal_positive} of {boxed}");
+    // Against sim64 on a sample of the box.
+    for i in (0..boxed).step_by(16) {
+        let g = pop.gains(i);
+        for (s, sc) in scenarios.iter().enumerate() {
+            if s == 1 && !ibl_gpu::robust::is_stable(sc, g) {
+                continue; // an unstable ideal loop ends in a limit cycle f32 cannot follow
+            }
+            let ev64 = sim64::evaluate(sc, g);
+            let gm = &m[s * n + i];
+            let peak = ev64.trace.y.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let power = sim64::max_actuator_power(&ev64.trace);
+            assert!(
+                rel(gm.cost as f64, ev64.cost) < 1e-3 && rel(gm.peak as f64, peak) < 1e-3,
+                "scenario {s}, {g:?}: gpu {} {}, f64 {} {peak}",
+                gm.cost,
+                gm.peak,
+                ev64.cost
+            );
+            let gp = ibl_gpu::gpu::max_power(gm) as f64;
+            assert!(
+                (gp - power).abs() <= 1e-3 * power.abs().max(1e-3),
+                "scenario {s}, {g:?}: power gpu {gp}, f64 {power}"
+            );
+        }
+    }
 }

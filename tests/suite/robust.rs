@@ -3,16 +3,23 @@
 
 use std::process::Command;
 
-use ibl_gpu::batch::{BatchEvaluator, CpuEvaluator, Population, Problem};
+use ibl_gpu::batch::{self, BatchEvaluator, CpuEvaluator, Population, Problem};
 use ibl_gpu::config::Settings;
 use ibl_gpu::controller::{Actuator, Controller, Gains, LoopOrder};
 use ibl_gpu::discretise::DelayMode;
+use ibl_gpu::ga::{Bounds, GaConfig};
 use ibl_gpu::kernel::{self, Scratch};
 use ibl_gpu::model::Plant;
 use ibl_gpu::objective::Objective;
-use ibl_gpu::robust::{self, EnsembleEvaluator, Robust, Sampling, SearchSettings, Statistic};
+use ibl_gpu::robust::{self, Robust, Sampling, Statistic};
 use ibl_gpu::scenario::{Scenario, Setpoint};
-use ibl_gpu::sim64;
+use ibl_gpu::{sim64, tune};
+
+const STATS: [Statistic; 3] = [Statistic::Mean, Statistic::Worst, Statistic::Cvar];
+
+fn stat(s: Statistic, alpha: f64) -> Robust {
+    Robust::new(s, alpha).unwrap()
+}
 
 fn ensemble(spec: &str, m: usize, seed: u64) -> Vec<Plant> {
     let u = robust::Uncertainty::parse(spec).unwrap();
@@ -49,34 +56,73 @@ fn identical_plants_give_exactly_the_nominal_cost() {
     let nominal = robust::process_form(&Plant::paper()).unwrap();
     let plants = ensemble("K=0%,T1=0%", 7, 3);
     assert!(plants.iter().all(|p| *p == nominal));
-    let prob = robust::problem(&Settings::default(), &plants).unwrap();
     let sc = settings_with(nominal).scenario().unwrap();
-    for g in [Gains::PAPER, Gains::new(3.0, 0.2, 0.4)] {
-        let j = sim64::cost(&sc, g);
-        let c = robust::per_plant_f64(&prob, g);
-        assert_eq!(robust::mean(&c), j);
-        assert_eq!(robust::worst(&c), j);
-        assert_eq!(robust::cvar(&c, 0.9), j);
-    }
-    // The f32 ensemble evaluator equals the plain kernel on the nominal plant, bit for bit.
-    let pop = Population::from_gains(&[Gains::PAPER, Gains::new(3.0, 0.2, 0.4)]);
+    let gains = [Gains::PAPER, Gains::new(3.0, 0.2, 0.4)];
+    let pop = Population::from_gains(&gains);
     let mut one = vec![0.0; 2];
-    CpuEvaluator::new(&Problem::single(sc))
+    CpuEvaluator::new(&Problem::single(sc.clone()))
         .evaluate(&pop, &mut one)
         .unwrap();
-    for stat in [Statistic::Mean, Statistic::Worst, Statistic::Cvar] {
+    for s in STATS {
+        let prob = robust::problem(&Settings::default(), &plants, stat(s, 0.8)).unwrap();
+        for g in gains {
+            let j = sim64::cost(&sc, g);
+            let c = robust::per_plant_f64(&prob, g);
+            assert_eq!(stat(s, 0.8).of(&c), j, "{s:?}");
+            // The f64 re-scoring of a tuning run reduces through the problem.
+            assert_eq!(batch::cost_f64(&prob, g), j, "{s:?}");
+        }
+        // The f32 batch evaluator the GA runs on equals the kernel on the nominal plant, bit
+        // for bit.
         let mut out = vec![0.0; 2];
-        EnsembleEvaluator::new(&prob, Robust::new(stat, 0.8).unwrap())
+        CpuEvaluator::new(&prob).evaluate(&pop, &mut out).unwrap();
+        assert_eq!(out, one, "{s:?}");
+    }
+}
+
+#[test]
+fn batch_reductions_are_the_robust_statistics_of_the_per_plant_kernel_costs() {
+    // The CPU batch evaluator's reduced cost is the statistic of the per-plant f32 costs taken
+    // in f64, for every statistic and a few CVaR levels, bit for bit.
+    let plants = ensemble("K=20%,T1=20%,T2=20%,L=0.05", 10, 9);
+    let gains: Vec<Gains> = (0..40)
+        .map(|i| Gains::new(0.2 + 0.1 * i as f64, 0.02 * i as f64, 0.01 * i as f64))
+        .collect();
+    let pop = Population::from_gains(&gains);
+    let per: Vec<Vec<f32>> = plants
+        .iter()
+        .map(|p| {
+            let mut out = vec![0.0; pop.len()];
+            CpuEvaluator::new(&Problem::single(
+                settings_with(p.clone()).scenario().unwrap(),
+            ))
             .evaluate(&pop, &mut out)
             .unwrap();
-        assert_eq!(out, one, "{stat:?}");
+            out
+        })
+        .collect();
+    for (s, alpha) in [
+        (Statistic::Mean, 0.9),
+        (Statistic::Worst, 0.9),
+        (Statistic::Cvar, 0.5),
+        (Statistic::Cvar, 0.8),
+        (Statistic::Cvar, 0.95),
+    ] {
+        let r = stat(s, alpha);
+        let prob = robust::problem(&Settings::default(), &plants, r).unwrap();
+        let mut out = vec![0.0; pop.len()];
+        CpuEvaluator::new(&prob).evaluate(&pop, &mut out).unwrap();
+        for i in 0..pop.len() {
+            let c: Vec<f64> = per.iter().map(|v| v[i] as f64).collect();
+            assert_eq!(out[i], r.of(&c) as f32, "{s:?} {alpha} individual {i}");
+        }
     }
 }
 
 #[test]
 fn worst_is_above_mean_and_cvar_between() {
     let plants = ensemble("K=20%,T1=20%,T2=20%,L=0.05", 32, 5);
-    let prob = robust::problem(&Settings::default(), &plants).unwrap();
+    let prob = robust::problem(&Settings::default(), &plants, stat(Statistic::Mean, 0.9)).unwrap();
     for g in [Gains::PAPER, Gains::new(2.0, 0.5, 0.2)] {
         let c = robust::per_plant_f64(&prob, g);
         let (m, w) = (robust::mean(&c), robust::worst(&c));
@@ -148,22 +194,27 @@ fn robust_gains_beat_nominal_gains_worst_case_on_a_held_out_ensemble() {
     let spec = "K=30%,T1=30%,T2=30%,L=0.1";
     let tune_plants = ensemble(spec, 24, 1);
     let held_out = ensemble(spec, 48, 1001);
-    let tune = robust::problem(&Settings::default(), &tune_plants).unwrap();
-    let eval = robust::problem(&Settings::default(), &held_out).unwrap();
+    let worst = stat(Statistic::Worst, 0.9);
+    let tune_prob = robust::problem(&Settings::default(), &tune_plants, worst).unwrap();
+    let eval = robust::problem(&Settings::default(), &held_out, worst).unwrap();
     let nominal = Problem::single(
         settings_with(robust::process_form(&Plant::paper()).unwrap())
             .scenario()
             .unwrap(),
     );
-    let ga = SearchSettings {
-        population: 48,
+    // The project's GA, as `ibl-gpu robust` runs it (on the CPU kernel here).
+    let ga = GaConfig {
+        pop: 48,
         generations: 40,
         seed: 7,
-        bounds: SearchSettings::PAPER_BOX,
+        ..GaConfig::default()
     };
-    let worst = Robust::new(Statistic::Worst, 0.9).unwrap();
-    let (g_rob, _) = robust::search(&mut EnsembleEvaluator::new(&tune, worst), &ga).unwrap();
-    let (g_nom, _) = robust::search(&mut EnsembleEvaluator::new(&nominal, worst), &ga).unwrap();
+    let run = |p: &Problem| {
+        let (rep, _) =
+            tune::tune(p, &mut CpuEvaluator::new(p), &ga, &Bounds::PAPER, &mut ()).unwrap();
+        rep.best.gains()
+    };
+    let (g_rob, g_nom) = (run(&tune_prob), run(&nominal));
     let w_rob = robust::worst(&robust::per_plant_f64(&eval, g_rob));
     let w_nom = robust::worst(&robust::per_plant_f64(&eval, g_nom));
     assert!(
@@ -322,6 +373,71 @@ fn mr_damper_only_dissipates() {
     }
 }
 
+/// The damper study's drive (see `Scenario::drive`): a swing-like torque on the knee that
+/// passes the actuator.
+fn driven(actuator: Actuator, ts: f64, horizon: usize) -> Scenario {
+    let drive: Vec<f64> = (0..horizon)
+        .map(|k| 2.0 * (std::f64::consts::TAU * k as f64 * ts / 1.1).sin())
+        .collect();
+    Scenario::new(
+        &Plant::paper(),
+        ts,
+        DelayMode::Exact,
+        horizon,
+        Controller {
+            actuator,
+            ..Controller::default()
+        },
+        Setpoint::Step { amplitude: 1.0 },
+        Objective::default(),
+    )
+    .unwrap()
+    .with_drive(drive)
+    .unwrap()
+}
+
+#[test]
+fn driven_knee_under_the_damper_moves_and_the_damper_only_dissipates() {
+    // With the body's drive the knee moves, and the damper brakes that motion: every torque it
+    // applies times the rate is <= 0 (the CPU reference; the GPU check is in gpu_parity), while
+    // the ideal actuator under the same drive does positive work somewhere.
+    let sc = driven(DAMPER, 0.02, 400);
+    let ideal = driven(Actuator::Ideal, 0.02, 400);
+    for g in [
+        Gains::PAPER,
+        Gains::new(5.0, 0.5, 0.5),
+        Gains::new(0.0, 0.0, 0.0),
+    ] {
+        let tr = sim64::simulate(&sc, g);
+        assert!(tr.y.iter().any(|y| y.abs() > 0.01), "{g:?}: no motion");
+        for k in 0..tr.t.len() {
+            assert!(tr.torque_a[k] * tr.rate[k] <= 0.0 && tr.torque_b[k] * tr.rate[k] <= 0.0);
+        }
+        // At rest at k = 0 the power is 0, so the largest is exactly 0.
+        assert_eq!(sim64::max_actuator_power(&tr), 0.0);
+        if g.kp > 0.0 {
+            assert!(sim64::max_actuator_power(&sim64::simulate(&ideal, g)) > 0.0);
+        }
+    }
+    // Zero gains: the damper gives only its off-state torque, so it differs from no actuator
+    // (an ideal one commanded 0) by that viscous braking alone.
+    let free = sim64::simulate(&ideal, Gains::new(0.0, 0.0, 0.0));
+    let braked = sim64::simulate(&sc, Gains::new(0.0, 0.0, 0.0));
+    let amp = |y: &[f64]| y.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    assert!(
+        amp(&braked.y) < amp(&free.y),
+        "{} {}",
+        amp(&braked.y),
+        amp(&free.y)
+    );
+    // The f32 CPU kernel does not add a drive yet: it refuses rather than ignoring it.
+    let err = CpuEvaluator::new(&Problem::single(sc))
+        .evaluate(&Population::from_gains(&[Gains::PAPER]), &mut [0.0])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("drive"), "{err}");
+}
+
 #[test]
 fn damper_settings_are_validated() {
     for a in [
@@ -414,4 +530,49 @@ fn cli_robust_runs_and_reports_both_winners() {
     );
     assert!(v["nominal"]["gains"]["kp"].is_number());
     assert!(std::fs::metadata(&plot).unwrap().len() > 0);
+}
+
+/// `robust --device gpu` (lavapipe in CI) against `--device cpu`: the same GA and seeds find
+/// gains whose f64 robust statistic on the tuning ensemble agrees closely, for each statistic.
+#[test]
+fn cli_robust_on_the_gpu_matches_the_cpu() {
+    if super::gpu_parity::gpu().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for stat in ["mean", "worst", "cvar"] {
+        let mut found = Vec::new();
+        for device in ["cpu", "gpu"] {
+            let json = dir.path().join(format!("{stat}_{device}.json"));
+            let (code, _, err) = run(&[
+                "robust",
+                "--plants",
+                "8",
+                "--eval-plants",
+                "8",
+                "--pop",
+                "256",
+                "--generations",
+                "15",
+                "--stat",
+                stat,
+                "--cvar-alpha",
+                "0.75",
+                "--device",
+                device,
+                "--quiet",
+                "--out",
+                json.to_str().unwrap(),
+            ]);
+            assert_eq!(code, 0, "{stat} {device}: {err}");
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+            assert_eq!(v["device"]["kind"], device, "{stat}");
+            assert_eq!(v["seed"], 1);
+            assert!(v["version"].is_string() && v["configuration"]["ga"]["pop"] == 256);
+            found.push(v["robust"]["tuning_statistic"].as_f64().unwrap());
+        }
+        let (c, g) = (found[0], found[1]);
+        assert!((c - g).abs() <= 1e-3 * c.abs(), "{stat}: cpu {c}, gpu {g}");
+    }
 }

@@ -108,8 +108,8 @@ fn scenario_struct_matches_scenario_params() {
             ("weight", offset_of!(P, weight)),
             ("damper_max", offset_of!(P, damper_max)),
             ("damper_off", offset_of!(P, damper_off)),
-            ("_pad0", offset_of!(P, _pad)),
-            ("_pad1", offset_of!(P, _pad) + 4),
+            ("drive_offset", offset_of!(P, drive_offset)),
+            ("drive_len", offset_of!(P, drive_len)),
         ],
     );
     // An array<Scenario> element is exactly one ScenarioParams: the stride is the size.
@@ -139,7 +139,8 @@ fn metrics_and_params_structs_match_rust() {
             ("rise_start", offset_of!(M, rise_start)),
             ("rise_end", offset_of!(M, rise_end)),
             ("settling_sample", offset_of!(M, settling_sample)),
-            ("_pad0", offset_of!(M, _pad)),
+            // Read through `gpu::max_power` until kernel::StepMetrics names it.
+            ("max_power", offset_of!(M, _pad)),
             ("_pad1", offset_of!(M, _pad) + 4),
         ],
     );
