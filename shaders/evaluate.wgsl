@@ -67,7 +67,7 @@ struct Metrics {
     rise_end: u32,
     settling_sample: u32,
     // max over samples of the actuator's torque times the output rate (both parts of the
-    // interval): never positive under the MR damper. The host reads it with `gpu::max_power`.
+    // interval): never positive under the MR damper.
     max_power: f32,
     _pad1: u32,
 }

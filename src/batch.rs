@@ -230,18 +230,6 @@ pub struct CpuEvaluator {
     problem: Problem,
 }
 
-/// The f32 kernel (src/kernel.rs) does not add an external drive yet; until it does, scenarios
-/// with one are refused rather than evaluated without it.
-fn check_no_drive(params: &[ScenarioParams]) -> Result<()> {
-    if params.iter().any(|p| p.drive_len != 0) {
-        return Err(Error::invalid(
-            "drive",
-            "the f32 CPU kernel does not apply an external drive yet; use the GPU evaluator or sim64",
-        ));
-    }
-    Ok(())
-}
-
 impl CpuEvaluator {
     pub fn new(problem: &Problem) -> Self {
         let (params, refs) = problem.kernel_inputs();
@@ -274,7 +262,6 @@ impl BatchEvaluator for CpuEvaluator {
     }
 
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
-        check_no_drive(&self.params)?;
         let n = pop.len();
         if out.len() != n {
             return Err(Error::invalid(

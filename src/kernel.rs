@@ -245,16 +245,7 @@ fn costs<L: Lane>(sc: &ScenarioParams, refs: &[f32], g: Gains, out: &mut [f32], 
 }
 
 #[inline(always)]
-fn dispatch<L: Lane>(sc: &ScenarioParams, refs: &[f32], kp: L, kd: L, ki: L, ring: &mut [f32]) -> L {
-    if simple(sc) {
-        by_order::<L, true>(sc, refs, kp, kd, ki, ring)
-    } else {
-        by_order::<L, false>(sc, refs, kp, kd, ki, ring)
-    }
-}
-
-#[inline(always)]
-fn by_order<L: Lane, const S: bool>(
+fn dispatch<L: Lane>(
     sc: &ScenarioParams,
     refs: &[f32],
     kp: L,
@@ -262,31 +253,35 @@ fn by_order<L: Lane, const S: bool>(
     ki: L,
     ring: &mut [f32],
 ) -> L {
-    // Order and cost are compile-time so the common case carries no dead arithmetic; the rest
-    // of the general loop's options are loop-invariant branches.
+    // Order, cost and the lean loop are compile-time so the common case carries no dead
+    // arithmetic; the rest of the general loop's options are loop-invariant branches.
     macro_rules! by_cost {
-        ($n:literal) => {
+        ($n:literal, $s:literal) => {{
+            const P: u32 = layout::COST_PAPER;
+            const PN: u32 = layout::COST_PAPER_NEG_ERROR;
+            const IAE: u32 = layout::COST_IAE;
+            const ISE: u32 = layout::COST_ISE;
+            const ITAE: u32 = layout::COST_ITAE;
+            const TRACK: u32 = layout::COST_TRACKING;
             match sc.cost_kind {
-                layout::COST_PAPER => {
-                    group::<L, $n, { layout::COST_PAPER }, S>(sc, refs, kp, kd, ki, ring)
-                }
-                layout::COST_PAPER_NEG_ERROR => {
-                    group::<L, $n, { layout::COST_PAPER_NEG_ERROR }, S>(sc, refs, kp, kd, ki, ring)
-                }
-                layout::COST_IAE => group::<L, $n, { layout::COST_IAE }, S>(sc, refs, kp, kd, ki, ring),
-                layout::COST_ISE => group::<L, $n, { layout::COST_ISE }, S>(sc, refs, kp, kd, ki, ring),
-                layout::COST_ITAE => {
-                    group::<L, $n, { layout::COST_ITAE }, S>(sc, refs, kp, kd, ki, ring)
-                }
-                _ => group::<L, $n, { layout::COST_TRACKING }, S>(sc, refs, kp, kd, ki, ring),
+                P => group::<L, $n, P, $s>(sc, refs, kp, kd, ki, ring),
+                PN => group::<L, $n, PN, $s>(sc, refs, kp, kd, ki, ring),
+                IAE => group::<L, $n, IAE, $s>(sc, refs, kp, kd, ki, ring),
+                ISE => group::<L, $n, ISE, $s>(sc, refs, kp, kd, ki, ring),
+                ITAE => group::<L, $n, ITAE, $s>(sc, refs, kp, kd, ki, ring),
+                _ => group::<L, $n, TRACK, $s>(sc, refs, kp, kd, ki, ring),
             }
-        };
+        }};
     }
-    match sc.order {
-        1 => by_cost!(1),
-        2 => by_cost!(2),
-        3 => by_cost!(3),
-        _ => by_cost!(4),
+    match (sc.order, simple(sc)) {
+        (1, true) => by_cost!(1, true),
+        (1, false) => by_cost!(1, false),
+        (2, true) => by_cost!(2, true),
+        (2, false) => by_cost!(2, false),
+        (3, true) => by_cost!(3, true),
+        (3, false) => by_cost!(3, false),
+        (_, true) => by_cost!(4, true),
+        (_, false) => by_cost!(4, false),
     }
 }
 
@@ -304,7 +299,14 @@ fn dot<L: Lane, const N: usize>(p: &[f32; 4], x: &[L; N]) -> L {
 /// The inputs first and x[0] last, so that the chain from the state to the next state is as
 /// short as the row allows.
 #[inline(always)]
-fn step_row<L: Lane, const N: usize>(p: &[f32; 4], x: &[L; N], ga: f32, gb: f32, ua: L, ub: L) -> L {
+fn step_row<L: Lane, const N: usize>(
+    p: &[f32; 4],
+    x: &[L; N],
+    ga: f32,
+    gb: f32,
+    ua: L,
+    ub: L,
+) -> L {
     let mut acc = L::splat(ga).mul_add(ua, L::splat(gb) * ub);
     for j in (0..N).rev() {
         acc = L::splat(p[j]).mul_add(x[j], acc);
@@ -320,14 +322,22 @@ fn reference<L: Lane>(sc: &ScenarioParams, refs: &[f32], k: usize, fixed: &(L, L
         return *fixed;
     }
     let r = refs[sc.ref_offset as usize + k.min(sc.ref_len as usize - 1)];
-    (L::splat(r), L::splat(sc.beta * r), L::splat(sc.band * r.abs()))
+    (
+        L::splat(r),
+        L::splat(sc.beta * r),
+        L::splat(sc.band * r.abs()),
+    )
 }
 
 /// The step reference's (r, beta r, band |r|), hoisted out of the loop.
 #[inline(always)]
 fn fixed_reference<L: Lane>(sc: &ScenarioParams) -> (L, L, L) {
     let r = sc.ref_amplitude;
-    (L::splat(r), L::splat(sc.beta * r), L::splat(sc.band * r.abs()))
+    (
+        L::splat(r),
+        L::splat(sc.beta * r),
+        L::splat(sc.band * r.abs()),
+    )
 }
 
 /// The loop state every variant shares, hoisted from the scenario.
@@ -423,13 +433,16 @@ fn simple(sc: &ScenarioParams) -> bool {
 
 /// The plant's half of a step: the delay line, the actuator, and the state update.
 #[inline(always)]
-fn advance<L: Lane, const N: usize, const SIMPLE: bool>(
+#[allow(clippy::too_many_arguments)]
+fn advance<L: Lane, const N: usize, const SIMPLE: bool, const METRICS: bool>(
     st: &Setup<L>,
     sc: &ScenarioParams,
+    refs: &[f32],
     k: usize,
     u: L,
     x: &mut [L; N],
     u_b_prev: &mut L,
+    max_power: &mut L,
     ring: &mut [f32],
 ) {
     let w = L::WIDTH;
@@ -450,11 +463,26 @@ fn advance<L: Lane, const N: usize, const SIMPLE: bool>(
     let mut u_b = L::load(unsafe { std::slice::from_raw_parts(src, w) }, 0.0);
     let mut u_a = *u_b_prev;
     *u_b_prev = u_b;
-    if !SIMPLE && st.mr {
+    if METRICS || (!SIMPLE && st.mr) {
         // The delay line holds commands; the damper acts on them with the rate of now.
         let rate = dot(&sc.cv, x);
-        u_b = damper(u_b, rate, st.dmax, st.neg_off);
-        u_a = damper(u_a, rate, st.dmax, st.neg_off);
+        if !SIMPLE && st.mr {
+            u_b = damper(u_b, rate, st.dmax, st.neg_off);
+            u_a = damper(u_a, rate, st.dmax, st.neg_off);
+        }
+        if METRICS {
+            *max_power = max_power.max((u_a * rate).max(u_b * rate));
+        }
+    }
+    if sc.drive_len != 0 {
+        // The body's drive comes on top of the actuator's torque, with the commands' dead time.
+        let last = (sc.drive_offset + sc.drive_len - 1) as usize;
+        let at = |j: usize| refs[(sc.drive_offset as usize + j).min(last)];
+        let d = st.d;
+        let db = if k >= d { at(k - d) } else { 0.0 };
+        let da = if k > d { at(k - d - 1) } else { 0.0 };
+        u_a = u_a + L::splat(da);
+        u_b = u_b + L::splat(db);
     }
     let mut xn = [L::zero(); N];
     for i in 0..N {
@@ -561,6 +589,8 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
     let mut tu = never;
     // f32(k), counted in f32: exact below 2^24 > MAX_HORIZON, and no conversion per step.
     let mut kf = zero;
+    // The power figure is the metrics loop's; here it is never touched.
+    let mut no_power = zero;
 
     for k in 0..st.horizon {
         let band = if SIMPLE {
@@ -595,7 +625,17 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
                 }
             }
         }
-        advance::<L, N, SIMPLE>(&st, sc, k, u, &mut x, &mut u_b_prev, ring);
+        advance::<L, N, SIMPLE, false>(
+            &st,
+            sc,
+            refs,
+            k,
+            u,
+            &mut x,
+            &mut u_b_prev,
+            &mut no_power,
+            ring,
+        );
         kf = kf + one;
     }
 
@@ -672,7 +712,10 @@ pub struct StepMetrics {
     /// First sample after which |y - r_final| < 2 % |r_final| for good; NEVER if the record ends
     /// outside the band.
     pub settling_sample: u32,
-    pub _pad: [u32; 2],
+    /// max over samples of the actuator's torque times the output rate (both ends of each hold
+    /// interval): never positive under the MR damper.
+    pub max_power: f32,
+    pub _pad: u32,
 }
 
 /// Every group in turn, as [`costs`], with the figures of [`StepMetrics`].
@@ -759,6 +802,7 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
     let mut last_out = zero;
     let mut peak = zero;
     let mut y_os = L::splat(f32::NEG_INFINITY);
+    let mut max_power = L::splat(f32::NEG_INFINITY);
     let mut kf = zero;
 
     for k in 0..st.horizon {
@@ -786,7 +830,17 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
         peak = peak.max(y.abs());
         y_os = y_os.max(sgn * y);
         y_prev = y;
-        advance::<L, N, SIMPLE>(&st, sc, k, u, &mut x, &mut u_b_prev, ring);
+        advance::<L, N, SIMPLE, true>(
+            &st,
+            sc,
+            refs,
+            k,
+            u,
+            &mut x,
+            &mut u_b_prev,
+            &mut max_power,
+            ring,
+        );
         kf = kf + one;
     }
 
@@ -828,10 +882,13 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
         checked(j_penalty),
         checked(j_rise),
     );
-    let (overshoot, peak) = (checked(overshoot), checked(peak));
+    let (overshoot, peak, max_power) = (checked(overshoot), checked(peak), checked(max_power));
     let (tu, never) = (tu.to_array(), st.horizon as f32);
-    let (rise_start, rise_end, last_out) =
-        (rise_start.to_array(), rise_end.to_array(), last_out.to_array());
+    let (rise_start, rise_end, last_out) = (
+        rise_start.to_array(),
+        rise_end.to_array(),
+        last_out.to_array(),
+    );
     let sample = |ok: bool, v: f32| if ok && v < never { v as u32 } else { NEVER };
     let mut out = [<StepMetrics as bytemuck::Zeroable>::zeroed(); MAX_WIDTH];
     for l in 0..L::WIDTH {
@@ -851,7 +908,8 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
             rise_start: sample(ok, rise_start[l]),
             rise_end: sample(ok, rise_end[l]),
             settling_sample: sample(ok, last_out[l]),
-            _pad: [0; 2],
+            max_power: max_power[l],
+            _pad: 0,
         };
     }
     out

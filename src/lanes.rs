@@ -559,7 +559,9 @@ mod x86 {
 
         #[inline(always)]
         fn abs(self) -> Self {
-            F32x8(unsafe { _mm256_and_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX))) })
+            F32x8(unsafe {
+                _mm256_and_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX)))
+            })
         }
 
         #[inline(always)]

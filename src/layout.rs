@@ -102,8 +102,8 @@ impl ScenarioParams {
     /// straight from the state and the output's fall from e's change. The Liu order and the MR
     /// damper keep the general loop.
     pub fn with_lean_flag(mut self) -> ScenarioParams {
-        let windup_free = self.anti_windup == AW_NONE
-            || !(self.u_min.is_finite() || self.u_max.is_finite());
+        let windup_free =
+            self.anti_windup == AW_NONE || !(self.u_min.is_finite() || self.u_max.is_finite());
         let lean = self.ref_len == 0
             && self.ff_len == 0
             && windup_free

@@ -81,10 +81,10 @@ pub fn step_info(t: &[f64], y: &[f64], yfinal: f64, opt: StepInfoOptions) -> Res
         info.settling_min = tail.iter().copied().fold(yfinal, f64::min);
         info.settling_max = tail.iter().copied().fold(yfinal, f64::max);
     }
-    let settled = match y
-        .iter()
-        .rposition(|&v| !((v / yfinal - 1.0).abs() < opt.settling_threshold))
-    {
+    let settled = match y.iter().rposition(|&v| {
+        let off = (v / yfinal - 1.0).abs();
+        off.is_nan() || off >= opt.settling_threshold
+    }) {
         None => 0,
         Some(i) => i + 1,
     };

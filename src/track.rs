@@ -335,7 +335,8 @@ impl Tracking {
         non_negative("torque weight", opts.torque_weight)?;
         // Checked before any sample is made: a huge stride count must fail, not allocate.
         let span = n * period / ts;
-        if !(span <= MAX_HORIZON as f64) {
+        // NaN fails too.
+        if span.is_nan() || span > MAX_HORIZON as f64 {
             return Err(Error::invalid(
                 "strides",
                 format!(

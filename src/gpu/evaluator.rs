@@ -752,13 +752,6 @@ impl GpuEvaluator {
     }
 }
 
-/// The shader's `max_power` metric: max over samples of the actuator's torque times the output
-/// rate. It sits in the first padding word of [`StepMetrics`] until the CPU kernel's twin
-/// computes it too and names the field; the CPU kernel leaves it 0.
-pub fn max_power(m: &StepMetrics) -> f32 {
-    f32::from_bits(m._pad[0])
-}
-
 fn check_population(pop: &Population) -> Result<()> {
     let n = pop.kp.len();
     if pop.kd.len() != n || pop.ki.len() != n {

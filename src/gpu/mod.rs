@@ -8,4 +8,4 @@ pub mod device;
 pub mod evaluator;
 
 pub use device::{AdapterQuery, AdapterSummary, GpuContext};
-pub use evaluator::{GpuEvaluator, max_power};
+pub use evaluator::GpuEvaluator;

@@ -161,10 +161,7 @@ fn anti_windup_modes() {
         })
         .collect();
     let peak = |y: &[f64]| y.iter().copied().fold(f64::MIN, f64::max);
-    assert!(
-        tight[0].u.iter().any(|&u| u == 0.08),
-        "the test must saturate"
-    );
+    assert!(tight[0].u.contains(&0.08), "the test must saturate");
     assert!(
         peak(&tight[1].y) < peak(&tight[0].y),
         "clamping {} vs none {}",
@@ -259,9 +256,7 @@ fn unstable_is_finite_and_nan_is_infinite() {
         "J {}",
         unstable.cost
     );
-    assert!(
-        unstable.trace.u.iter().any(|&u| u == 10.0) && unstable.trace.u.iter().any(|&u| u == -10.0)
-    );
+    assert!(unstable.trace.u.contains(&10.0) && unstable.trace.u.contains(&-10.0));
     assert_eq!(
         sim64::cost(&sc, Gains::new(f64::NAN, 0.1, 0.1)),
         f64::INFINITY

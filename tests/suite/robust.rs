@@ -430,12 +430,33 @@ fn driven_knee_under_the_damper_moves_and_the_damper_only_dissipates() {
         amp(&braked.y),
         amp(&free.y)
     );
-    // The f32 CPU kernel does not add a drive yet: it refuses rather than ignoring it.
-    let err = CpuEvaluator::new(&Problem::single(sc))
-        .evaluate(&Population::from_gains(&[Gains::PAPER]), &mut [0.0])
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("drive"), "{err}");
+    // The f32 CPU kernel applies the drive too: its costs follow the f64 reference, with and
+    // without the damper, and its power figure stays <= 0 under the damper.
+    let gains = [
+        Gains::PAPER,
+        Gains::new(5.0, 0.5, 0.5),
+        Gains::new(0.0, 0.0, 0.0),
+    ];
+    let pop = Population::from_gains(&gains);
+    for s in [&sc, &ideal] {
+        let problem = Problem::single(s.clone());
+        let mut out = vec![0.0; gains.len()];
+        CpuEvaluator::new(&problem)
+            .evaluate(&pop, &mut out)
+            .unwrap();
+        for (g, c) in gains.iter().zip(&out) {
+            let truth = sim64::cost(s, *g);
+            assert!(
+                (*c as f64 - truth).abs() <= 1e-4 * truth.abs(),
+                "{g:?}: f32 {c}, f64 {truth}"
+            );
+        }
+    }
+    let m = ibl_gpu::device::cpu_metrics(&Problem::single(sc.clone()), &pop);
+    assert!(
+        m.iter().all(|m| m.max_power <= 0.0 && m.peak > 0.01),
+        "{m:?}"
+    );
 }
 
 #[test]

@@ -139,9 +139,8 @@ fn metrics_and_params_structs_match_rust() {
             ("rise_start", offset_of!(M, rise_start)),
             ("rise_end", offset_of!(M, rise_end)),
             ("settling_sample", offset_of!(M, settling_sample)),
-            // Read through `gpu::max_power` until kernel::StepMetrics names it.
-            ("max_power", offset_of!(M, _pad)),
-            ("_pad1", offset_of!(M, _pad) + 4),
+            ("max_power", offset_of!(M, max_power)),
+            ("_pad1", offset_of!(M, _pad)),
         ],
     );
     type D = DispatchParams;
