@@ -522,7 +522,7 @@ fn finite_gains<L: Lane>(kp: L, kd: L, ki: L) -> L::Mask {
 /// y[k-1] - y[k] (J's penalty) and the command u applied this step.
 ///
 /// The lean loop (`simple`) takes e straight from the state, r - c . x in fused steps, and the
-/// fall from the error's change (equal for a fixed r, and 0 at k = 0 where x = 0), and folds
+/// fall from the error's change (equal for a fixed r; see `pen_start` for k = 0), and folds
 /// the PID sum into two fused steps: fewer operations and a shorter chain from the state to the
 /// command, on which the loop's speed hangs. The general loop is the shader's, step for step.
 #[inline(always)]
@@ -549,8 +549,8 @@ fn front<L: Lane, const N: usize, const SIMPLE: bool>(
             .mul_add(e, st.kdg.mul_add(de, c.integ))
             .max(st.u_min)
             .min(st.u_max);
-        let fall = if k == 0 { L::zero() } else { de };
-        return (e, fall, u);
+        // At k = 0 this is r, not the true fall 0: `pen_start` cancels it exactly.
+        return (e, de, u);
     }
     let (rv, sv, _) = reference(sc, refs, k, &st.fixed);
     let y = dot(&sc.c, x);
@@ -559,6 +559,19 @@ fn front<L: Lane, const N: usize, const SIMPLE: bool>(
     let fall = *y_prev - y;
     *y_prev = y;
     (e, fall, u)
+}
+
+/// The penalty sum's start. The lean loop's fall at k = 0 is e[0] - 0 = r exactly (x = 0), where
+/// the output does not move: starting from -max(r, 0) cancels that term exactly (x + -x = 0)
+/// instead of testing k on every step.
+#[inline(always)]
+fn pen_start<L: Lane, const SIMPLE: bool>(sc: &ScenarioParams, st: &Setup<L>) -> L {
+    // Only J's falling-output penalty sums the fall.
+    if SIMPLE && sc.window_start == 0 && sc.cost_kind != layout::COST_PAPER_NEG_ERROR {
+        L::zero() - st.fixed.0.max(L::zero())
+    } else {
+        L::zero()
+    }
 }
 
 /// One group over the whole horizon. Mirrors `evaluate_one` in the shader.
@@ -582,7 +595,7 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
     let mut y_prev = zero;
     let mut acc_abs = zero;
     let mut acc_u2 = zero;
-    let mut acc_pen = zero;
+    let mut acc_pen = pen_start::<L, SIMPLE>(sc, &st);
     let mut acc_e2 = zero;
     let mut acc_kabs = zero;
     let never = L::splat(st.horizon as f32);
@@ -791,7 +804,7 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
     let mut y_prev = zero;
     let mut acc_abs = zero;
     let mut acc_u2 = zero;
-    let mut acc_pen = zero;
+    let mut acc_pen = pen_start::<L, SIMPLE>(sc, &st);
     let mut acc_e2 = zero;
     let mut acc_kabs = zero;
     let never = L::splat(st.horizon as f32);

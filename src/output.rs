@@ -16,7 +16,16 @@ fn parent_of(path: &Path) -> &Path {
 /// Writes `path` through `fill`; on any error the target is left as it was.
 pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut dyn Write) -> Result<()>) -> Result<()> {
     let dir = parent_of(path);
-    let tmp = tempfile::NamedTempFile::new_in(dir)
+    let mut builder = tempfile::Builder::new();
+    // A temp file is private (0600) by default; an output is an ordinary file, so it gets what
+    // the umask allows, as if created directly.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let tmp = builder
+        .tempfile_in(dir)
         .map_err(|e| Error::input(path.display().to_string(), format!("cannot create: {e}")))?;
     {
         let mut w = BufWriter::new(tmp.as_file());

@@ -91,6 +91,21 @@ fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// The positive finite values' span for a log axis, padded by a factor (a linear pad could reach
+/// zero or below) and at most twelve decades deep.
+fn log_range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for v in vals.filter(|v| v.is_finite() && *v > 0.0) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() {
+        return (0.1, 10.0);
+    }
+    let lo = lo.max(hi * 1e-12);
+    (lo / 1.25, hi * 1.25)
+}
+
 /// Draws panels stacked vertically into `path` (.svg or .png), written atomically.
 pub fn draw(path: &Path, panels: &[Panel]) -> Result<()> {
     register_font();
@@ -127,8 +142,7 @@ where
             .x_label_area_size(40)
             .y_label_area_size(64);
         if p.log_y {
-            let (lo, hi) = range(ys.filter(|v| *v > 0.0));
-            let lo = lo.max(hi * 1e-12).max(f64::MIN_POSITIVE);
+            let (lo, hi) = log_range(ys);
             let mut chart = b
                 .build_cartesian_2d(x0..x1, (lo..hi).log_scale())
                 .map_err(plot_err)?;
