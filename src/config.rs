@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::controller::Controller;
 use crate::discretise::DelayMode;
+use crate::drive::DriveSection;
 use crate::error::{Error, Result};
 use crate::model::Plant;
 use crate::objective::Objective;
@@ -46,6 +47,8 @@ pub struct Settings {
     pub simulation: Simulation,
     pub controller: Controller,
     pub objective: Objective,
+    /// The external drive torque (`[drive]`, `--drive`), see [`crate::drive`].
+    pub drive: DriveSection,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ga: Option<toml::Table>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -90,8 +93,22 @@ impl Settings {
         }
     }
 
-    /// The step-response scenario these settings describe.
+    /// The step-response scenario these settings describe, with their drive.
     pub fn scenario(&self) -> Result<Scenario> {
+        self.scenario_without_drive()?
+            .with_drive(self.step_drive()?)
+    }
+
+    /// The step drive these settings give on their plant (empty: none).
+    pub fn step_drive(&self) -> Result<Vec<f64>> {
+        let sim = &self.simulation;
+        self.drive
+            .for_step(&self.plant, sim.step, sim.ts, sim.horizon)
+    }
+
+    /// The step-response scenario without any drive; the caller adds one (an ensemble of plants
+    /// shares the nominal plant's drive: the body does not know which plant it drives).
+    pub fn scenario_without_drive(&self) -> Result<Scenario> {
         Scenario::new(
             &self.plant,
             self.simulation.ts,

@@ -7,8 +7,10 @@
 pub mod batch;
 pub mod config;
 pub mod controller;
+pub mod damper;
 pub mod device;
 pub mod discretise;
+pub mod drive;
 pub mod error;
 pub mod ga;
 pub mod gait;

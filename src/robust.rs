@@ -446,10 +446,13 @@ pub fn load_models(path: &Path) -> Result<Vec<Plant>> {
 pub fn problem(settings: &Settings, plants: &[Plant], robust: Robust) -> Result<Problem> {
     check_count(plants.len())?;
     let mut scenarios = Vec::with_capacity(plants.len());
+    // The drive comes from the body, which does not know which plant it drives: the nominal
+    // plant's for every member.
+    let drive = settings.step_drive()?;
     for p in plants {
         let mut s = settings.clone();
         s.plant = p.clone();
-        scenarios.push(s.scenario()?);
+        scenarios.push(s.scenario_without_drive()?.with_drive(drive.clone())?);
     }
     let n = scenarios.len();
     Problem::new(scenarios, vec![1.0; n], robust.reduction())?.with_cvar_alpha(robust.alpha)

@@ -694,15 +694,35 @@ impl GaitSetup {
             feedforward: ff_plant.clone(),
             torque_weight: section.torque_weight,
         };
-        let tracking = Tracking::new(
+        let mode = settings.simulation.delay_mode;
+        let mut tracking = Tracking::new(
             &settings.plant,
             ts,
-            settings.simulation.delay_mode,
+            mode,
             settings.controller,
             &reference,
             reference.stride_time(),
             &opts,
         )?;
+        if !settings.drive.is_none() {
+            // The drive follows the setpoint the loop sees, lead-in ramp included: a body that
+            // swung the full gait from t = 0 would jerk the knee at rest.
+            let ramped = tracking.lead_in_window.map(|(start, end)| LeadIn {
+                inner: &reference,
+                start,
+                end,
+            });
+            let r: &dyn Reference = match &ramped {
+                Some(l) => l,
+                None => &reference,
+            };
+            let delay = effective_delay(settings.plant.delay(), ts, mode);
+            let drive =
+                settings
+                    .drive
+                    .for_reference(&settings.plant, r, delay, ts, tracking.horizon())?;
+            tracking.scenario = tracking.scenario.with_drive(drive)?;
+        }
         Ok(GaitSetup {
             section,
             reference,

@@ -3,12 +3,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
-use clap::Args;
+use anyhow::{Result, bail};
+use clap::{Args, ValueEnum};
 
 use ibl_gpu::config::{Settings, load_plant};
-use ibl_gpu::controller::{AntiWindup, DerivativeOn, LoopOrder};
+use ibl_gpu::controller::{Actuator, AntiWindup, DerivativeOn, LoopOrder};
 use ibl_gpu::discretise::DelayMode;
+use ibl_gpu::drive::DriveSource;
 use ibl_gpu::objective::{ObjectiveKind, Penalty};
 
 #[derive(Debug, Clone, Default, Args)]
@@ -41,6 +42,26 @@ pub struct SimArgs {
     /// Reference step amplitude [default: 1]
     #[arg(long, allow_hyphen_values = true, help_heading = "Problem")]
     pub step: Option<f64>,
+    /// Actuator between the PID and the knee: ideal (the commanded torque), or a semi-active MR
+    /// damper that passes the command only where it opposes the knee's rate [default: ideal]
+    #[arg(long, value_enum, help_heading = "Actuator")]
+    pub actuator: Option<ActuatorKind>,
+    /// MR damper: largest braking torque in N m [default: 10]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Actuator")]
+    pub damper_max: Option<f64>,
+    /// MR damper: off-state viscous coefficient, N m per unit output rate [default: 0.05]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Actuator")]
+    pub damper_off: Option<f64>,
+    /// External drive torque on the knee (the body's), added beside the actuator's with the same
+    /// dead time and not through it: `none`, `inverse` (what the model says holds the setpoint:
+    /// r/K for a step; for gait the reference through the delay-free inverse model, previewed by
+    /// the delay), or a CSV of (time in s, or sample index under a header `k`, torque in N m),
+    /// interpolated linearly and held past its ends [default: none]
+    #[arg(long, value_name = "none|inverse|FILE.csv", value_parser = parse_drive, help_heading = "Actuator")]
+    pub drive: Option<DriveSource>,
+    /// Factor on the drive torque [default: 1]
+    #[arg(long, allow_hyphen_values = true, help_heading = "Actuator")]
+    pub drive_scale: Option<f64>,
     /// What the derivative acts on [default: error]
     #[arg(long, value_enum, help_heading = "Controller")]
     pub derivative: Option<DerivativeOn>,
@@ -102,6 +123,10 @@ impl SimArgs {
         set(&mut c.filter_tf, self.filter_tf);
         set(&mut c.anti_windup, self.anti_windup);
         set(&mut c.back_calc_gain, self.back_calc_gain);
+        self.apply_actuator(&mut c.actuator)?;
+        set(&mut s.drive.source, self.drive.clone());
+        set(&mut s.drive.scale, self.drive_scale);
+        s.drive.validate()?;
         let o = &mut s.objective;
         set(&mut o.kind, self.objective);
         set(&mut o.weights.w1, self.w1);
@@ -112,6 +137,51 @@ impl SimArgs {
         o.integral |= self.integral;
         o.tu_one_based |= self.tu_one_based;
         Ok(s)
+    }
+}
+
+/// `--actuator`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ActuatorKind {
+    Ideal,
+    MrDamper,
+}
+
+/// Range and off-state damping of `--actuator mr-damper` unless given.
+pub const DEFAULT_DAMPER_MAX: f64 = 10.0;
+pub const DEFAULT_DAMPER_OFF: f64 = 0.05;
+
+fn parse_drive(s: &str) -> std::result::Result<DriveSource, String> {
+    s.parse().map_err(|e: ibl_gpu::Error| e.to_string())
+}
+
+impl SimArgs {
+    /// The configured actuator (from the file) changed by the flags; damper flags need a damper.
+    fn apply_actuator(&self, a: &mut Actuator) -> Result<()> {
+        match self.actuator {
+            Some(ActuatorKind::Ideal) => *a = Actuator::Ideal,
+            Some(ActuatorKind::MrDamper) if *a == Actuator::Ideal => {
+                *a = Actuator::MrDamper {
+                    damper_max: DEFAULT_DAMPER_MAX,
+                    damper_off: DEFAULT_DAMPER_OFF,
+                }
+            }
+            _ => {}
+        }
+        match a {
+            Actuator::MrDamper {
+                damper_max,
+                damper_off,
+            } => {
+                set(damper_max, self.damper_max);
+                set(damper_off, self.damper_off);
+            }
+            Actuator::Ideal if self.damper_max.is_some() || self.damper_off.is_some() => {
+                bail!("--damper-max and --damper-off need --actuator mr-damper");
+            }
+            Actuator::Ideal => {}
+        }
+        Ok(())
     }
 }
 

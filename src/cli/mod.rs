@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod args;
 mod bench;
+mod damper;
 mod devices;
 mod identify;
 mod landscape;
@@ -34,6 +35,8 @@ pub enum Command {
     Track(track::TrackArgs),
     /// Tune over an ensemble of uncertain plants (mean, worst case or CVaR) and compare with the nominal winner on a held-out ensemble.
     Robust(robust::RobustArgs),
+    /// What the MR damper's constraint costs: step and gait tuned with the ideal actuator and with the damper, same drive (inverse unless --drive).
+    Damper(damper::DamperArgs),
     /// List the GPU adapters (backend, type, limits) and say which one `--device auto` uses.
     Devices(devices::DevicesArgs),
     /// GA-tune the PID gains: best gains (J re-scored in f64), J terms, step metrics, history.
@@ -57,6 +60,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Identify(a) => identify::run(a),
         Command::Track(a) => track::run(a),
         Command::Robust(a) => robust::run(a),
+        Command::Damper(a) => damper::run(a),
         Command::Devices(a) => devices::run(a),
         Command::Tune(a) => tune::run(*a),
         Command::Reproduce(a) => reproduce::run(a),

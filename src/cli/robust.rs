@@ -9,12 +9,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use serde_json::json;
 
 use ibl_gpu::batch::Problem;
 use ibl_gpu::config::Settings;
-use ibl_gpu::controller::Actuator;
 use ibl_gpu::device::DeviceArgs;
 use ibl_gpu::ga::{Bounds, GaConfig, GaKind};
 use ibl_gpu::output::write_string;
@@ -24,12 +23,6 @@ use ibl_gpu::tune::{self, TuneReport};
 
 use super::args::SimArgs;
 use super::tune::{BoxArgs, Progress};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ActuatorKind {
-    Ideal,
-    MrDamper,
-}
 
 #[derive(Debug, Args)]
 pub struct RobustArgs {
@@ -81,15 +74,6 @@ pub struct RobustArgs {
     /// Individuals of each final population re-scored in f64 on the whole ensemble [default: 32]
     #[arg(long)]
     pub rescore: Option<usize>,
-    /// Actuator between the PID and the knee
-    #[arg(long, value_enum, default_value_t = ActuatorKind::Ideal)]
-    pub actuator: ActuatorKind,
-    /// MR damper: largest braking torque (N m)
-    #[arg(long, default_value_t = 10.0)]
-    pub damper_max: f64,
-    /// MR damper: off-state viscous coefficient (N m per unit output rate)
-    #[arg(long, default_value_t = 0.05)]
-    pub damper_off: f64,
     /// Print one JSON object instead of the table
     #[arg(long)]
     pub json: bool,
@@ -160,13 +144,7 @@ fn tune_on(
 
 pub fn run(a: RobustArgs) -> Result<()> {
     let robust = Robust::new(a.stat, a.cvar_alpha)?;
-    let mut settings = a.sim.settings()?;
-    if a.actuator == ActuatorKind::MrDamper {
-        settings.controller.actuator = Actuator::MrDamper {
-            damper_max: a.damper_max,
-            damper_off: a.damper_off,
-        };
-    }
+    let settings = a.sim.settings()?;
     settings.controller.validate()?;
     let ga = ga_config(&a, &settings)?;
     let bounds = a
@@ -221,6 +199,7 @@ pub fn run(a: RobustArgs) -> Result<()> {
         "statistic": robust.stat,
         "cvar_alpha": robust.alpha,
         "actuator": settings.controller.actuator,
+        "drive": settings.drive,
         "uncertainty": unc,
         "sampling": a.sampling,
         "tuning": {

@@ -3,6 +3,7 @@ pub mod util;
 mod cli_simulate;
 mod cli_tune;
 mod closed_loop;
+mod damper;
 mod discretisation;
 mod ga;
 mod gpu_parity;
