@@ -3,6 +3,8 @@
 use ibl_gpu::batch::{BatchEvaluator, CpuEvaluator, Population, Problem, Reduction, costs_f64};
 use ibl_gpu::controller::{AntiWindup, Controller, DerivativeOn, Gains, LoopOrder};
 use ibl_gpu::discretise::DelayMode;
+use ibl_gpu::kernel::{self, Isa, Scratch};
+use ibl_gpu::layout;
 use ibl_gpu::model::Plant;
 use ibl_gpu::objective::{Objective, ObjectiveKind, Penalty};
 use ibl_gpu::scenario::{Scenario, Setpoint};
@@ -43,9 +45,14 @@ fn near_band_edge(sc: &Scenario, g: Gains) -> bool {
 
 /// Compares one scenario over many gains; returns how many needed the edge allowance.
 fn compare(sc: &Scenario, gains: &[Gains], tol: f64) -> usize {
+    let f32s = f32_costs(&Problem::single(sc.clone()), gains);
+    compare_costs(sc, gains, &f32s, tol)
+}
+
+/// [`compare`] for costs from any f32 path.
+fn compare_costs(sc: &Scenario, gains: &[Gains], f32s: &[f64], tol: f64) -> usize {
     let problem = Problem::single(sc.clone());
     let f64s = costs_f64(&problem, gains);
-    let f32s = f32_costs(&problem, gains);
     let step = sc.objective.weights.w3 * sc.ts();
     let mut edge = 0;
     for (i, (&a, &b)) in f32s.iter().zip(&f64s).enumerate() {
@@ -87,6 +94,68 @@ fn ten_thousand_random_gains_agree() {
         edge < 100,
         "{edge} individuals needed the t_u edge allowance"
     );
+}
+
+/// f32 costs on one instruction set, with the lean loop or forced onto the general one.
+fn isa_costs(isa: Isa, sc: &Scenario, gains: &[Gains], lean: bool) -> (Vec<f64>, Vec<f32>) {
+    let pop = Population::from_gains(gains);
+    let mut p = sc.params(0, 1.0);
+    if !lean {
+        p.flags &= !layout::FLAG_LEAN;
+    }
+    let refs = sc.reference_samples_f32();
+    let mut out = vec![0.0f32; gains.len()];
+    let mut scratch = Scratch::default();
+    kernel::evaluate_on(
+        isa,
+        &p,
+        &refs,
+        &pop.kp,
+        &pop.kd,
+        &pop.ki,
+        &mut out,
+        &mut scratch,
+    );
+    let mut m = vec![bytemuck::Zeroable::zeroed(); gains.len()];
+    kernel::metrics_on(
+        isa,
+        &p,
+        &refs,
+        &pop.kp,
+        &pop.kd,
+        &pop.ki,
+        &mut m,
+        &mut scratch,
+    );
+    let mc: Vec<f32> = m.iter().map(|m: &kernel::StepMetrics| m.cost).collect();
+    (out.iter().map(|&c| c as f64).collect(), mc)
+}
+
+/// Every instruction set this CPU has (the portable lanes, AVX2 + FMA, AVX-512) and both loops
+/// (the lean one the paper's scenario qualifies for, and the general one) agree with f64 on the
+/// box, and each one's metrics pass returns its cost pass's costs bit for bit. CI runs on
+/// whatever x86-64 it gets, so every path a user's CPU may pick is checked where it can run.
+#[test]
+fn every_instruction_set_and_both_loops_agree() {
+    let gains = random_gains(3000, 17);
+    let sc = paper_scenario();
+    assert!(sc.params(0, 1.0).flags & layout::FLAG_LEAN != 0);
+    let isas = Isa::available();
+    assert!(isas.contains(&Isa::Portable) && isas.contains(&Isa::detect()));
+    for isa in isas {
+        for lean in [true, false] {
+            let (costs, from_metrics) = isa_costs(isa, &sc, &gains, lean);
+            let edge = compare_costs(&sc, &gains, &costs, 1e-4);
+            assert!(edge < 30, "{isa:?} lean {lean}: {edge} t_u edges");
+            for (i, (a, b)) in costs.iter().zip(&from_metrics).enumerate() {
+                assert_eq!(
+                    (*a as f32).to_bits(),
+                    b.to_bits(),
+                    "{isa:?} lean {lean}, individual {i}: cost {a}, metrics cost {b}"
+                );
+            }
+        }
+    }
 }
 
 /// Every option the kernel mirrors, on fewer gains each.
