@@ -182,54 +182,14 @@ pub fn load_csv(path: &Path, ts: f64, horizon: usize) -> Result<Vec<f64>> {
 /// strictly increasing first column, finite numbers.
 pub fn parse_csv(text: &str, source: &str, ts: f64, horizon: usize) -> Result<Vec<f64>> {
     let err = |reason: String| Error::input(source, reason);
-    let mut rd = csv::ReaderBuilder::new()
-        .has_headers(false)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .comment(Some(b'#'))
-        .from_reader(text.trim_start_matches('\u{feff}').as_bytes());
-    let mut header: Option<String> = None;
-    let mut rows: Vec<(f64, f64)> = Vec::new();
-    for (idx, rec) in rd.records().enumerate() {
-        let rec = rec.map_err(|e| err(format!("not CSV: {e}")))?;
-        let line = rec.position().map_or(idx as u64 + 1, |p| p.line());
-        if rec.iter().all(|f| f.is_empty()) {
-            continue;
-        }
-        let first = rec.get(0).unwrap_or("");
-        if rows.is_empty() && header.is_none() && first.parse::<f64>().is_err() {
-            header = Some(first.to_ascii_lowercase());
-            continue;
-        }
-        if rec.len() < 2 {
-            return Err(err(format!(
-                "line {line}: needs two columns (time or sample, torque), found {}",
-                rec.len()
-            )));
-        }
-        let num = |i: usize, what: &str| -> Result<f64> {
-            let f = rec.get(i).unwrap_or("");
-            let v: f64 = f
-                .parse()
-                .map_err(|_| err(format!("line {line}: {what} '{f}' is not a number")))?;
-            if !v.is_finite() {
-                return Err(err(format!(
-                    "line {line}: {what} '{f}' is not a finite number"
-                )));
-            }
-            Ok(v)
-        };
-        let x = num(0, "first column")?;
-        let torque = num(1, "torque")?;
-        if let Some(&(p, _)) = rows.last()
-            && x <= p
-        {
-            return Err(err(format!(
-                "line {line}: first column {x} is not above the previous row's {p} (time must increase strictly)"
-            )));
-        }
-        rows.push((x, torque));
-    }
+    let (header, rows) = crate::xy_csv::read(
+        text,
+        source,
+        crate::xy_csv::Columns {
+            x: "time or sample",
+            y: "torque",
+        },
+    )?;
     if rows.is_empty() {
         return Err(err("has no data rows (time or sample, torque)".into()));
     }

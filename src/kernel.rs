@@ -179,68 +179,63 @@ mod x86 {
     use super::*;
     use crate::lanes::{F32x8, F32x16, Pair};
 
-    #[target_feature(enable = "avx512f")]
-    pub(super) fn costs_avx512(
-        sc: &ScenarioParams,
-        refs: &[f32],
-        g: Gains,
-        out: &mut [f32],
-        s: &mut Scratch,
-    ) {
-        costs::<Pair<F32x16>>(sc, refs, g, out, s)
+    /// A kernel entry compiled for one instruction set, so that the lane wrappers inline into
+    /// code where their intrinsics are native.
+    macro_rules! entry {
+        ($name:ident, $features:literal, $run:ident, $lane:ty, $out:ty) => {
+            #[target_feature(enable = $features)]
+            pub(super) fn $name(
+                sc: &ScenarioParams,
+                refs: &[f32],
+                g: Gains,
+                out: &mut [$out],
+                s: &mut Scratch,
+            ) {
+                $run::<$lane>(sc, refs, g, out, s)
+            }
+        };
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn costs_avx2(
-        sc: &ScenarioParams,
-        refs: &[f32],
-        g: Gains,
-        out: &mut [f32],
-        s: &mut Scratch,
-    ) {
-        costs::<Pair<F32x8>>(sc, refs, g, out, s)
-    }
-
-    #[target_feature(enable = "avx512f")]
-    pub(super) fn metrics_avx512(
-        sc: &ScenarioParams,
-        refs: &[f32],
-        g: Gains,
-        out: &mut [StepMetrics],
-        s: &mut Scratch,
-    ) {
-        all_metrics::<Pair<F32x16>>(sc, refs, g, out, s)
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn metrics_avx2(
-        sc: &ScenarioParams,
-        refs: &[f32],
-        g: Gains,
-        out: &mut [StepMetrics],
-        s: &mut Scratch,
-    ) {
-        all_metrics::<Pair<F32x8>>(sc, refs, g, out, s)
-    }
+    entry!(costs_avx512, "avx512f", costs, Pair<F32x16>, f32);
+    entry!(costs_avx2, "avx2,fma", costs, Pair<F32x8>, f32);
+    entry!(
+        metrics_avx512,
+        "avx512f",
+        all_metrics,
+        Pair<F32x16>,
+        StepMetrics
+    );
+    entry!(
+        metrics_avx2,
+        "avx2,fma",
+        all_metrics,
+        Pair<F32x8>,
+        StepMetrics
+    );
 }
 
 /// Every group of `L::WIDTH` individuals in turn; the last group is padded with zero gains.
+/// (A plain loop, not a closure: a closure would not carry the caller's target features, and
+/// the lane wrappers would stop inlining into native instructions.)
 #[inline(always)]
 fn costs<L: Lane>(sc: &ScenarioParams, refs: &[f32], g: Gains, out: &mut [f32], s: &mut Scratch) {
-    let w = L::WIDTH;
-    s.ring.resize(ring_len(sc.delay) * w, 0.0);
-    let n = g.kp.len();
-    let mut start = 0;
-    while start < n {
-        let end = (start + w).min(n);
-        let (kp, kd, ki) = (
-            L::load(&g.kp[start..end], 0.0),
-            L::load(&g.kd[start..end], 0.0),
-            L::load(&g.ki[start..end], 0.0),
-        );
-        let cost = dispatch(sc, refs, kp, kd, ki, &mut s.ring);
-        cost.store(&mut out[start..end]);
-        start = end;
+    s.ring.resize(ring_len(sc.delay) * L::WIDTH, 0.0);
+    for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
+        let (kp, kd, ki) = g.group::<L>(c, o.len());
+        dispatch(sc, refs, kp, kd, ki, &mut s.ring).store(o);
+    }
+}
+
+impl Gains<'_> {
+    /// Group `c` of `L::WIDTH` individuals, `len` of them real, the rest zero gains.
+    #[inline(always)]
+    fn group<L: Lane>(&self, c: usize, len: usize) -> (L, L, L) {
+        let r = c * L::WIDTH..c * L::WIDTH + len;
+        (
+            L::load(&self.kp[r.clone()], 0.0),
+            L::load(&self.kd[r.clone()], 0.0),
+            L::load(&self.ki[r], 0.0),
+        )
     }
 }
 
@@ -532,13 +527,14 @@ fn front<L: Lane, const N: usize, const SIMPLE: bool>(
     sc: &ScenarioParams,
     refs: &[f32],
     k: usize,
+    (rv, sv): (L, L),
     kp: L,
     x: &[L; N],
     c: &mut Controller<L>,
     y_prev: &mut L,
 ) -> (L, L, L) {
     if SIMPLE {
-        let mut e = st.fixed.0;
+        let mut e = rv;
         for i in (0..N).rev() {
             e = st.neg_c[i].mul_add(x[i], e);
         }
@@ -552,7 +548,6 @@ fn front<L: Lane, const N: usize, const SIMPLE: bool>(
         // At k = 0 this is r, not the true fall 0: `pen_start` cancels it exactly.
         return (e, de, u);
     }
-    let (rv, sv, _) = reference(sc, refs, k, &st.fixed);
     let y = dot(&sc.c, x);
     let e = rv - y;
     let u = control(st, sc, refs, k, kp, e, sv - y, c);
@@ -606,12 +601,13 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
     let mut no_power = zero;
 
     for k in 0..st.horizon {
-        let band = if SIMPLE {
-            st.fixed.2
+        let (rv, sv, band) = if SIMPLE {
+            st.fixed
         } else {
-            reference(sc, refs, k, &st.fixed).2
+            reference(sc, refs, k, &st.fixed)
         };
-        let (e, fall, u) = front::<L, N, SIMPLE>(&st, sc, refs, k, kp, &x, &mut c, &mut y_prev);
+        let (e, fall, u) =
+            front::<L, N, SIMPLE>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_prev);
 
         let ae = e.abs();
         if paper {
@@ -740,17 +736,9 @@ fn all_metrics<L: Lane>(
     out: &mut [StepMetrics],
     s: &mut Scratch,
 ) {
-    let w = L::WIDTH;
-    s.ring.resize(ring_len(sc.delay) * w, 0.0);
-    let n = g.kp.len();
-    let mut start = 0;
-    while start < n {
-        let end = (start + w).min(n);
-        let (kp, kd, ki) = (
-            L::load(&g.kp[start..end], 0.0),
-            L::load(&g.kd[start..end], 0.0),
-            L::load(&g.ki[start..end], 0.0),
-        );
+    s.ring.resize(ring_len(sc.delay) * L::WIDTH, 0.0);
+    for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
+        let (kp, kd, ki) = g.group::<L>(c, o.len());
         let ring = &mut s.ring;
         macro_rules! by_order {
             ($s:literal) => {
@@ -768,8 +756,8 @@ fn all_metrics<L: Lane>(
         } else {
             by_order!(false)
         };
-        out[start..end].copy_from_slice(&m[..end - start]);
-        start = end;
+        let n = o.len();
+        o.copy_from_slice(&m[..n]);
     }
 }
 
@@ -819,10 +807,11 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
     let mut kf = zero;
 
     for k in 0..st.horizon {
-        let band = reference(sc, refs, k, &st.fixed).2;
+        let (rv, sv, band) = reference(sc, refs, k, &st.fixed);
         let y = dot(&sc.c, &x);
         let mut y_front = y_prev;
-        let (e, fall, u) = front::<L, N, SIMPLE>(&st, sc, refs, k, kp, &x, &mut c, &mut y_front);
+        let (e, fall, u) =
+            front::<L, N, SIMPLE>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_front);
 
         let ae = e.abs();
         tu = tu.min_where(kf, ae.lt(band));

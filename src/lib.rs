@@ -29,6 +29,7 @@ pub mod sim64;
 pub mod stepinfo;
 pub mod track;
 pub mod tune;
+pub mod xy_csv;
 
 pub use error::{Error, Result};
 

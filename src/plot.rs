@@ -106,6 +106,30 @@ fn log_range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo / 1.25, hi * 1.25)
 }
 
+/// The step response over the reference, and the control torque under it: the pair of panels
+/// `simulate --plot` and `tune --out` draw (the paper's Fig. 12).
+pub fn step_panels(title: String, tr: &crate::sim64::Trace) -> Vec<Panel> {
+    vec![
+        Panel {
+            title,
+            x_label: "t / s".into(),
+            y_label: "knee angle".into(),
+            series: vec![
+                Series::new("reference r", &tr.t, &tr.r, 7).dashed(),
+                Series::new("output y", &tr.t, &tr.y, 0),
+            ],
+            log_y: false,
+        },
+        Panel {
+            title: "Control torque".into(),
+            x_label: "t / s".into(),
+            y_label: "u / N m".into(),
+            series: vec![Series::new("u", &tr.t, &tr.u, 1)],
+            log_y: false,
+        },
+    ]
+}
+
 /// Draws panels stacked vertically into `path` (.svg or .png), written atomically.
 pub fn draw(path: &Path, panels: &[Panel]) -> Result<()> {
     register_font();

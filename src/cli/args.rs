@@ -190,3 +190,44 @@ fn set<T>(slot: &mut T, flag: Option<T>) {
         *slot = v;
     }
 }
+
+/// A command's own GA defaults and its GA flags.
+pub struct GaChoice {
+    pub pop: usize,
+    pub generations: usize,
+    /// None: the config's or the GA's default seed.
+    pub seed: Option<u64>,
+    pub flag_kind: Option<ibl_gpu::ga::GaKind>,
+    pub flag_pop: Option<usize>,
+    pub flag_generations: Option<usize>,
+    pub flag_seed: Option<u64>,
+    pub flag_rescore: Option<usize>,
+}
+
+/// The `[ga]` table of --config, the command's defaults for what it leaves out, then the flags.
+/// For commands that tune several times per run and so want smaller runs than `tune`'s.
+pub fn ga_config(settings: &Settings, c: GaChoice) -> Result<ibl_gpu::ga::GaConfig> {
+    let mut cfg = ibl_gpu::tune::ga_from_settings(settings)?;
+    let table = settings.ga.as_ref();
+    let given = |keys: &[&str]| table.is_some_and(|t| keys.iter().any(|k| t.contains_key(*k)));
+    if !given(&["pop", "population"]) {
+        cfg.pop = c.pop;
+    }
+    if !given(&["generations"]) {
+        cfg.generations = c.generations;
+    }
+    if let Some(seed) = c.seed.filter(|_| !given(&["seed"])) {
+        cfg.seed = seed;
+    }
+    if let Some(k) = c.flag_kind {
+        cfg.kind = k;
+    }
+    cfg.pop = c.flag_pop.unwrap_or(cfg.pop);
+    cfg.generations = c.flag_generations.unwrap_or(cfg.generations);
+    cfg.seed = c.flag_seed.unwrap_or(cfg.seed);
+    if let Some(v) = c.flag_rescore {
+        cfg.rescore = v;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}

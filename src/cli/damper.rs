@@ -99,32 +99,19 @@ const DEFAULT_POP: usize = 1024;
 const DEFAULT_GENERATIONS: usize = 60;
 
 fn ga_config(a: &DamperArgs, settings: &Settings) -> Result<GaConfig> {
-    let mut cfg = tune::ga_from_settings(settings)?;
-    let table = settings.ga.as_ref();
-    let given = |keys: &[&str]| table.is_some_and(|t| keys.iter().any(|k| t.contains_key(*k)));
-    if !given(&["pop", "population"]) {
-        cfg.pop = DEFAULT_POP;
-    }
-    if !given(&["generations"]) {
-        cfg.generations = DEFAULT_GENERATIONS;
-    }
-    if let Some(k) = a.ga {
-        cfg.kind = k;
-    }
-    if let Some(v) = a.pop {
-        cfg.pop = v;
-    }
-    if let Some(v) = a.generations {
-        cfg.generations = v;
-    }
-    if let Some(v) = a.seed {
-        cfg.seed = v;
-    }
-    if let Some(v) = a.rescore {
-        cfg.rescore = v;
-    }
-    cfg.validate()?;
-    Ok(cfg)
+    super::args::ga_config(
+        settings,
+        super::args::GaChoice {
+            pop: DEFAULT_POP,
+            generations: DEFAULT_GENERATIONS,
+            seed: None,
+            flag_kind: a.ga,
+            flag_pop: a.pop,
+            flag_generations: a.generations,
+            flag_seed: a.seed,
+            flag_rescore: a.rescore,
+        },
+    )
 }
 
 /// One actuator's tuned winner on one experiment.

@@ -96,35 +96,19 @@ const DEFAULT_GA_SEED: u64 = 1;
 
 /// The `[ga]` table of --config with the robust defaults for what it leaves out, then the flags.
 fn ga_config(a: &RobustArgs, settings: &Settings) -> Result<GaConfig> {
-    let mut cfg = tune::ga_from_settings(settings)?;
-    let table = settings.ga.as_ref();
-    let given = |keys: &[&str]| table.is_some_and(|t| keys.iter().any(|k| t.contains_key(*k)));
-    if !given(&["pop", "population"]) {
-        cfg.pop = DEFAULT_POP;
-    }
-    if !given(&["generations"]) {
-        cfg.generations = DEFAULT_GENERATIONS;
-    }
-    if !given(&["seed"]) {
-        cfg.seed = DEFAULT_GA_SEED;
-    }
-    if let Some(k) = a.ga {
-        cfg.kind = k;
-    }
-    if let Some(v) = a.pop {
-        cfg.pop = v;
-    }
-    if let Some(v) = a.generations {
-        cfg.generations = v;
-    }
-    if let Some(v) = a.ga_seed {
-        cfg.seed = v;
-    }
-    if let Some(v) = a.rescore {
-        cfg.rescore = v;
-    }
-    cfg.validate()?;
-    Ok(cfg)
+    super::args::ga_config(
+        settings,
+        super::args::GaChoice {
+            pop: DEFAULT_POP,
+            generations: DEFAULT_GENERATIONS,
+            seed: Some(DEFAULT_GA_SEED),
+            flag_kind: a.ga,
+            flag_pop: a.pop,
+            flag_generations: a.generations,
+            flag_seed: a.ga_seed,
+            flag_rescore: a.rescore,
+        },
+    )
 }
 
 /// Tunes `problem` on the evaluator `device` picks; returns the report and what evaluated it.

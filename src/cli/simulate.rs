@@ -9,7 +9,7 @@ use serde_json::json;
 use ibl_gpu::controller::Gains;
 use ibl_gpu::error::non_negative;
 use ibl_gpu::output::write_csv;
-use ibl_gpu::plot::{Panel, Series, draw};
+use ibl_gpu::plot::{draw, step_panels};
 use ibl_gpu::scenario::Scenario;
 use ibl_gpu::sim64;
 use ibl_gpu::stepinfo::{StepInfo, StepInfoOptions, step_info};
@@ -100,28 +100,13 @@ pub fn run(a: SimulateArgs) -> Result<()> {
         }
         draw(
             path,
-            &[
-                Panel {
-                    title: format!(
-                        "Step response, kp={} kd={} ki={}, J={:.4}",
-                        g.kp, g.kd, g.ki, ev.cost
-                    ),
-                    x_label: "t / s".into(),
-                    y_label: "knee angle".into(),
-                    series: vec![
-                        Series::new("reference r", &tr.t, &tr.r, 7).dashed(),
-                        Series::new("output y", &tr.t, &tr.y, 0),
-                    ],
-                    log_y: false,
-                },
-                Panel {
-                    title: "Control torque".into(),
-                    x_label: "t / s".into(),
-                    y_label: "u / N m".into(),
-                    series: vec![Series::new("u", &tr.t, &tr.u, 1)],
-                    log_y: false,
-                },
-            ],
+            &step_panels(
+                format!(
+                    "Step response, kp={} kd={} ki={}, J={:.4}",
+                    g.kp, g.kd, g.ki, ev.cost
+                ),
+                tr,
+            ),
         )?;
     }
 

@@ -24,7 +24,7 @@ use ibl_gpu::ga::{
 };
 use ibl_gpu::objective::{ObjectiveKind, Weights};
 use ibl_gpu::output::{write_csv, write_string};
-use ibl_gpu::plot::{Panel, Series, draw};
+use ibl_gpu::plot::{Panel, Series, draw, step_panels};
 use ibl_gpu::sim64;
 use ibl_gpu::stepinfo::{StepInfo, StepInfoOptions, step_info};
 use ibl_gpu::tune::{self, TuneReport};
@@ -456,28 +456,13 @@ fn write_outputs(
     let b = &report.best;
     draw(
         &dir.join(format!("step.{}", image.ext())),
-        &[
-            Panel {
-                title: format!(
-                    "Step response after tuning, kp={:.4} kd={:.4} ki={:.4}, J={:.4}",
-                    b.kp, b.kd, b.ki, b.j
-                ),
-                x_label: "t / s".into(),
-                y_label: "knee angle".into(),
-                series: vec![
-                    Series::new("reference r", &tr.t, &tr.r, 7).dashed(),
-                    Series::new("output y", &tr.t, &tr.y, 0),
-                ],
-                log_y: false,
-            },
-            Panel {
-                title: "Control torque".into(),
-                x_label: "t / s".into(),
-                y_label: "u / N m".into(),
-                series: vec![Series::new("u", &tr.t, &tr.u, 1)],
-                log_y: false,
-            },
-        ],
+        &step_panels(
+            format!(
+                "Step response after tuning, kp={:.4} kd={:.4} ki={:.4}, J={:.4}",
+                b.kp, b.kd, b.ki, b.j
+            ),
+            tr,
+        ),
     )?;
     Ok(())
 }
