@@ -86,6 +86,8 @@ struct Params {
 // Keep in sync with src/layout.rs.
 const FLAG_LIU: u32 = 1u;
 const FLAG_LEAN: u32 = 2u;
+const FLAG_CASCADE: u32 = 4u;
+const FLAG_DELAY_STATE: u32 = 8u;
 const ACTUATOR_MR_DAMPER: u32 = 1u;
 const AW_NONE: u32 = 0u;
 const AW_CLAMPING: u32 = 1u;
@@ -208,6 +210,11 @@ fn step_row(p: vec4<f32>, x: vec4<f32>, ga: f32, gb: f32, ua: f32, ub: f32) -> f
     return fma(p.x, x.x, acc);
 }
 
+// The cascade's last row: w itself for the delay state (pole 0, beta 1), else p s + w.
+fn cascade_last(p: f32, s: f32, w: f32, delay_state: bool) -> f32 {
+    return select(fma(p, s, w), w, delay_state);
+}
+
 struct Outcome {
     cost: f32,
     m: Metrics,
@@ -227,6 +234,11 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
     let kb_ts = sc.kb_ts;
     let liu = (sc.flags & FLAG_LIU) != 0u;
     let lean = (sc.flags & FLAG_LEAN) != 0u;
+    let cascade = lean && (sc.flags & FLAG_CASCADE) != 0u;
+    let delay_state = (sc.flags & FLAG_DELAY_STATE) != 0u;
+    // The lean loop's PID: kp e + kd' (e - e_prev) + I_new = k_sum e + q, q = I - kd' e_prev.
+    let k_sum = kp + kdg + kits;
+    let neg_kdg = 0.0 - kdg;
     let mr = sc.actuator == ACTUATOR_MR_DAMPER;
     let dmax = sc.damper_max;
     let neg_off = -sc.damper_off;
@@ -250,6 +262,7 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
     var s_prev = 0.0;
     var deriv = 0.0;
     var integ = 0.0;
+    var q = 0.0;
     var u_prev = 0.0;
     var y_prev = 0.0;
     var acc_abs = 0.0;
@@ -284,11 +297,17 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
             if (METRICS) {
                 y = dot_order(sc.c, x);
             }
-            e = error_order(sc.c, x, r);
+            if (cascade) {
+                // The cascade's output is its first state, scaled (src/cascade.rs).
+                e = fma(-sc.c.x, x.x, r);
+            } else {
+                e = error_order(sc.c, x, r);
+            }
             let de = e - s_prev;
             s_prev = e;
             integ = fma(kits, e, integ);
-            u = rmin(rmax(fma(kp, e, fma(kdg, de, integ)), u_min), u_max);
+            u = rmin(rmax(fma(k_sum, e, q), u_min), u_max);
+            q = fma(neg_kdg, e, integ);
             fall = select(de, 0.0, k == 0u);
         } else {
             y = dot_order(sc.c, x);
@@ -410,15 +429,38 @@ fn evaluate_one(s: u32, slot: u32, i: u32, kp: f32, kd: f32, ki: f32) -> Outcome
         }
 
         var xn = vec4<f32>(0.0);
-        xn.x = step_row(sc.phi[0], x, sc.gamma_a.x, sc.gamma_b.x, u_a, u_b);
-        if (ORDER > 1u) {
-            xn.y = step_row(sc.phi[1], x, sc.gamma_a.y, sc.gamma_b.y, u_a, u_b);
-        }
-        if (ORDER > 2u) {
-            xn.z = step_row(sc.phi[2], x, sc.gamma_a.z, sc.gamma_b.z, u_a, u_b);
-        }
-        if (ORDER > 3u) {
-            xn.w = step_row(sc.phi[3], x, sc.gamma_a.w, sc.gamma_b.w, u_a, u_b);
+        if (cascade) {
+            // s_i' = p_i s_i + s_{i+1} + beta_i w with beta_n = 1; the delay state is w[k-1]
+            // itself (`advance` in src/kernel.rs).
+            if (ORDER == 1u) {
+                xn.x = cascade_last(sc.phi[0].x, x.x, u_b, delay_state);
+            } else {
+                xn.x = fma(sc.gamma_b.x, u_b, fma(sc.phi[0].x, x.x, x.y));
+            }
+            if (ORDER == 2u) {
+                xn.y = cascade_last(sc.phi[1].y, x.y, u_b, delay_state);
+            } else if (ORDER > 2u) {
+                xn.y = fma(sc.gamma_b.y, u_b, fma(sc.phi[1].y, x.y, x.z));
+            }
+            if (ORDER == 3u) {
+                xn.z = cascade_last(sc.phi[2].z, x.z, u_b, delay_state);
+            } else if (ORDER > 3u) {
+                xn.z = fma(sc.gamma_b.z, u_b, fma(sc.phi[2].z, x.z, x.w));
+            }
+            if (ORDER == 4u) {
+                xn.w = cascade_last(sc.phi[3].w, x.w, u_b, delay_state);
+            }
+        } else {
+            xn.x = step_row(sc.phi[0], x, sc.gamma_a.x, sc.gamma_b.x, u_a, u_b);
+            if (ORDER > 1u) {
+                xn.y = step_row(sc.phi[1], x, sc.gamma_a.y, sc.gamma_b.y, u_a, u_b);
+            }
+            if (ORDER > 2u) {
+                xn.z = step_row(sc.phi[2], x, sc.gamma_a.z, sc.gamma_b.z, u_a, u_b);
+            }
+            if (ORDER > 3u) {
+                xn.w = step_row(sc.phi[3], x, sc.gamma_a.w, sc.gamma_b.w, u_a, u_b);
+            }
         }
         x = xn;
         kf = kf + 1.0;

@@ -8,7 +8,10 @@
 #![allow(clippy::needless_range_loop)] // index loops mirror the WGSL
 
 use crate::lanes::{Lane, MAX_WIDTH, Portable};
-use crate::layout::{self, NON_FINITE_COST, ScenarioParams};
+use crate::layout::{
+    self, COST_IAE, COST_ISE, COST_ITAE, COST_PAPER, COST_PAPER_NEG_ERROR, COST_TRACKING,
+    NON_FINITE_COST, ScenarioParams,
+};
 
 /// Ring length for delay `d`: the step reads u[k-d]; a power of two so the index is a mask.
 pub fn ring_len(delay: u32) -> usize {
@@ -29,7 +32,7 @@ pub enum Isa {
     Portable,
     /// x86-64 AVX2 + FMA: two groups of eight lanes interleaved.
     Avx2,
-    /// x86-64 AVX-512F: two groups of sixteen lanes interleaved.
+    /// x86-64 AVX-512F + DQ: two groups of sixteen lanes interleaved.
     Avx512,
 }
 
@@ -38,7 +41,9 @@ impl Isa {
     pub fn detect() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+            {
                 return Isa::Avx512;
             }
             if std::arch::is_x86_feature_detected!("avx2")
@@ -63,7 +68,7 @@ impl Isa {
         match self {
             Isa::Portable => "portable",
             Isa::Avx2 => "avx2+fma",
-            Isa::Avx512 => "avx512f",
+            Isa::Avx512 => "avx512f+dq",
         }
     }
 
@@ -106,19 +111,29 @@ pub fn evaluate_on(
     let n = kp.len();
     assert!(kd.len() == n && ki.len() == n && out.len() == n);
     let g = Gains { kp, kd, ki };
-    #[cfg(target_arch = "x86_64")]
-    if isa != Isa::Portable && isa <= Isa::detect() {
-        // SAFETY: the CPU has the features these functions are compiled for (checked above).
-        unsafe {
-            match isa {
-                Isa::Avx512 => x86::costs_avx512(sc, refs, g, out, scratch),
-                _ => x86::costs_avx2(sc, refs, g, out, scratch),
-            }
-        }
-        return;
+    macro_rules! run {
+        ($isa:ident, $n:literal, $c:ident, $f:ident) => {
+            // SAFETY: `isa` is one this CPU has (`runnable`), so the features the entry is
+            // compiled for are present.
+            unsafe { $isa::costs::<$n, $c, $f>(sc, refs, g, out, scratch) }
+        };
     }
-    let _ = isa;
-    costs::<Portable>(sc, refs, g, out, scratch);
+    match runnable(isa) {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => by_variant!(run, avx512, sc),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => by_variant!(run, avx2, sc),
+        _ => by_variant!(run, portable, sc),
+    }
+}
+
+/// `isa` where this CPU has it, else the portable lanes.
+fn runnable(isa: Isa) -> Isa {
+    if isa <= Isa::detect() {
+        isa
+    } else {
+        Isa::Portable
+    }
 }
 
 /// Like [`evaluate`], with every figure of [`StepMetrics`] per individual. The metrics twin of
@@ -151,19 +166,19 @@ pub fn metrics_on(
     let n = kp.len();
     assert!(kd.len() == n && ki.len() == n && out.len() == n);
     let g = Gains { kp, kd, ki };
-    #[cfg(target_arch = "x86_64")]
-    if isa != Isa::Portable && isa <= Isa::detect() {
-        // SAFETY: as in `evaluate_on`.
-        unsafe {
-            match isa {
-                Isa::Avx512 => x86::metrics_avx512(sc, refs, g, out, scratch),
-                _ => x86::metrics_avx2(sc, refs, g, out, scratch),
-            }
-        }
-        return;
+    macro_rules! run {
+        ($isa:ident, $n:literal, $f:ident) => {
+            // SAFETY: as in `evaluate_on`.
+            unsafe { $isa::metrics::<$n, $f>(sc, refs, g, out, scratch) }
+        };
     }
-    let _ = isa;
-    all_metrics::<Portable>(sc, refs, g, out, scratch);
+    match runnable(isa) {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => by_form!(run, avx512, sc),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => by_form!(run, avx2, sc),
+        _ => by_form!(run, portable, sc),
+    }
 }
 
 /// A population's gains, structure of arrays.
@@ -174,55 +189,139 @@ struct Gains<'a> {
     ki: &'a [f32],
 }
 
-#[cfg(target_arch = "x86_64")]
-mod x86 {
-    use super::*;
-    use crate::lanes::{F32x8, F32x16, Pair};
+/// The kernel entries for one instruction set: every (order, cost, loop) variant its own
+/// function, compiled with the set's features so that the lane wrappers inline into native
+/// instructions. (Separate functions, not one that inlines them all: LLVM's time grows faster
+/// than the function, and this way the variants compile in parallel.)
+macro_rules! isa_entries {
+    ($m:ident, [$($attr:meta)?], $lane:ty) => {
+        #[allow(unused_unsafe, clippy::missing_safety_doc)]
+        mod $m {
+            use super::*;
 
-    /// A kernel entry compiled for one instruction set, so that the lane wrappers inline into
-    /// code where their intrinsics are native.
-    macro_rules! entry {
-        ($name:ident, $features:literal, $run:ident, $lane:ty, $out:ty) => {
-            #[target_feature(enable = $features)]
-            pub(super) fn $name(
+            /// # Safety
+            /// The CPU must have the instruction set this module is compiled for.
+            $(#[$attr])?
+            pub(super) unsafe fn costs<const N: usize, const COST: u32, const FORM: u8>(
                 sc: &ScenarioParams,
                 refs: &[f32],
                 g: Gains,
-                out: &mut [$out],
+                out: &mut [f32],
                 s: &mut Scratch,
             ) {
-                $run::<$lane>(sc, refs, g, out, s)
+                super::costs::<$lane, N, COST, FORM>(sc, refs, g, out, s)
             }
-        };
-    }
 
-    entry!(costs_avx512, "avx512f", costs, Pair<F32x16>, f32);
-    entry!(costs_avx2, "avx2,fma", costs, Pair<F32x8>, f32);
-    entry!(
-        metrics_avx512,
-        "avx512f",
-        all_metrics,
-        Pair<F32x16>,
-        StepMetrics
-    );
-    entry!(
-        metrics_avx2,
-        "avx2,fma",
-        all_metrics,
-        Pair<F32x8>,
-        StepMetrics
-    );
+            /// # Safety
+            /// As for [`costs`].
+            $(#[$attr])?
+            pub(super) unsafe fn metrics<const N: usize, const FORM: u8>(
+                sc: &ScenarioParams,
+                refs: &[f32],
+                g: Gains,
+                out: &mut [StepMetrics],
+                s: &mut Scratch,
+            ) {
+                super::all_metrics::<$lane, N, FORM>(sc, refs, g, out, s)
+            }
+        }
+    };
 }
+
+isa_entries!(portable, [], Portable);
+#[cfg(target_arch = "x86_64")]
+isa_entries!(
+    avx512,
+    [target_feature(enable = "avx512f,avx512dq")],
+    crate::lanes::Pair<crate::lanes::F32x16>
+);
+#[cfg(target_arch = "x86_64")]
+isa_entries!(
+    avx2,
+    [target_feature(enable = "avx2,fma")],
+    crate::lanes::Pair<crate::lanes::F32x8>
+);
+
+/// Runs `$run!($isa, order, cost, loop)` for the scenario's variant: all three compile-time so
+/// that the common case carries no dead arithmetic (the general loop's other options are
+/// loop-invariant branches).
+macro_rules! by_variant {
+    ($run:ident, $isa:ident, $sc:expr) => {
+        match ($sc.order, form($sc)) {
+            (1, GENERAL) => by_cost!($run, $isa, $sc, 1, GENERAL),
+            (1, DENSE) => by_cost!($run, $isa, $sc, 1, DENSE),
+            // A delay state needs a plant state beside it, so order 1 never has one.
+            (1, _) => by_cost!($run, $isa, $sc, 1, CASCADE),
+            (2, GENERAL) => by_cost!($run, $isa, $sc, 2, GENERAL),
+            (2, DENSE) => by_cost!($run, $isa, $sc, 2, DENSE),
+            (2, CASCADE) => by_cost!($run, $isa, $sc, 2, CASCADE),
+            (2, _) => by_cost!($run, $isa, $sc, 2, CASCADE_DELAY),
+            (3, GENERAL) => by_cost!($run, $isa, $sc, 3, GENERAL),
+            (3, DENSE) => by_cost!($run, $isa, $sc, 3, DENSE),
+            (3, CASCADE) => by_cost!($run, $isa, $sc, 3, CASCADE),
+            (3, _) => by_cost!($run, $isa, $sc, 3, CASCADE_DELAY),
+            (_, GENERAL) => by_cost!($run, $isa, $sc, 4, GENERAL),
+            (_, DENSE) => by_cost!($run, $isa, $sc, 4, DENSE),
+            (_, CASCADE) => by_cost!($run, $isa, $sc, 4, CASCADE),
+            (_, _) => by_cost!($run, $isa, $sc, 4, CASCADE_DELAY),
+        }
+    };
+}
+use by_variant;
+
+macro_rules! by_cost {
+    ($run:ident, $isa:ident, $sc:expr, $n:literal, $f:ident) => {
+        match $sc.cost_kind {
+            COST_PAPER => $run!($isa, $n, COST_PAPER, $f),
+            COST_PAPER_NEG_ERROR => $run!($isa, $n, COST_PAPER_NEG_ERROR, $f),
+            COST_IAE => $run!($isa, $n, COST_IAE, $f),
+            COST_ISE => $run!($isa, $n, COST_ISE, $f),
+            COST_ITAE => $run!($isa, $n, COST_ITAE, $f),
+            _ => $run!($isa, $n, COST_TRACKING, $f),
+        }
+    };
+}
+use by_cost;
+
+/// `by_variant` without the cost: `$run!($isa, order, loop)`.
+macro_rules! by_form {
+    ($run:ident, $isa:ident, $sc:expr) => {
+        match ($sc.order, form($sc)) {
+            (1, GENERAL) => $run!($isa, 1, GENERAL),
+            (1, DENSE) => $run!($isa, 1, DENSE),
+            (1, _) => $run!($isa, 1, CASCADE),
+            (2, GENERAL) => $run!($isa, 2, GENERAL),
+            (2, DENSE) => $run!($isa, 2, DENSE),
+            (2, CASCADE) => $run!($isa, 2, CASCADE),
+            (2, _) => $run!($isa, 2, CASCADE_DELAY),
+            (3, GENERAL) => $run!($isa, 3, GENERAL),
+            (3, DENSE) => $run!($isa, 3, DENSE),
+            (3, CASCADE) => $run!($isa, 3, CASCADE),
+            (3, _) => $run!($isa, 3, CASCADE_DELAY),
+            (_, GENERAL) => $run!($isa, 4, GENERAL),
+            (_, DENSE) => $run!($isa, 4, DENSE),
+            (_, CASCADE) => $run!($isa, 4, CASCADE),
+            (_, _) => $run!($isa, 4, CASCADE_DELAY),
+        }
+    };
+}
+use by_form;
 
 /// Every group of `L::WIDTH` individuals in turn; the last group is padded with zero gains.
 /// (A plain loop, not a closure: a closure would not carry the caller's target features, and
 /// the lane wrappers would stop inlining into native instructions.)
 #[inline(always)]
-fn costs<L: Lane>(sc: &ScenarioParams, refs: &[f32], g: Gains, out: &mut [f32], s: &mut Scratch) {
+fn costs<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
+    sc: &ScenarioParams,
+    refs: &[f32],
+    g: Gains,
+    out: &mut [f32],
+    s: &mut Scratch,
+) {
     s.ring.resize(ring_len(sc.delay) * L::WIDTH, 0.0);
     for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
         let (kp, kd, ki) = g.group::<L>(c, o.len());
-        dispatch(sc, refs, kp, kd, ki, &mut s.ring).store(o);
+        group::<L, N, COST, FORM>(sc, refs, kp, kd, ki, &mut s.ring).store(o);
     }
 }
 
@@ -239,44 +338,23 @@ impl Gains<'_> {
     }
 }
 
-#[inline(always)]
-fn dispatch<L: Lane>(
-    sc: &ScenarioParams,
-    refs: &[f32],
-    kp: L,
-    kd: L,
-    ki: L,
-    ring: &mut [f32],
-) -> L {
-    // Order, cost and the lean loop are compile-time so the common case carries no dead
-    // arithmetic; the rest of the general loop's options are loop-invariant branches.
-    macro_rules! by_cost {
-        ($n:literal, $s:literal) => {{
-            const P: u32 = layout::COST_PAPER;
-            const PN: u32 = layout::COST_PAPER_NEG_ERROR;
-            const IAE: u32 = layout::COST_IAE;
-            const ISE: u32 = layout::COST_ISE;
-            const ITAE: u32 = layout::COST_ITAE;
-            const TRACK: u32 = layout::COST_TRACKING;
-            match sc.cost_kind {
-                P => group::<L, $n, P, $s>(sc, refs, kp, kd, ki, ring),
-                PN => group::<L, $n, PN, $s>(sc, refs, kp, kd, ki, ring),
-                IAE => group::<L, $n, IAE, $s>(sc, refs, kp, kd, ki, ring),
-                ISE => group::<L, $n, ISE, $s>(sc, refs, kp, kd, ki, ring),
-                ITAE => group::<L, $n, ITAE, $s>(sc, refs, kp, kd, ki, ring),
-                _ => group::<L, $n, TRACK, $s>(sc, refs, kp, kd, ki, ring),
-            }
-        }};
-    }
-    match (sc.order, simple(sc)) {
-        (1, true) => by_cost!(1, true),
-        (1, false) => by_cost!(1, false),
-        (2, true) => by_cost!(2, true),
-        (2, false) => by_cost!(2, false),
-        (3, true) => by_cost!(3, true),
-        (3, false) => by_cost!(3, false),
-        (_, true) => by_cost!(4, true),
-        (_, false) => by_cost!(4, false),
+/// Which loop a scenario runs: the general one, or the lean one (`layout::FLAG_LEAN`) on a dense
+/// plant or on the cascade form (`layout::FLAG_CASCADE`, `crate::cascade`), the last with or
+/// without a delay state. Compile-time, so that each runs only its own arithmetic.
+const GENERAL: u8 = 0;
+const DENSE: u8 = 1;
+const CASCADE: u8 = 2;
+const CASCADE_DELAY: u8 = 3;
+
+fn form(sc: &ScenarioParams) -> u8 {
+    if sc.flags & layout::FLAG_LEAN == 0 {
+        GENERAL
+    } else if sc.flags & layout::FLAG_CASCADE == 0 {
+        DENSE
+    } else if sc.flags & layout::FLAG_DELAY_STATE == 0 {
+        CASCADE
+    } else {
+        CASCADE_DELAY
     }
 }
 
@@ -343,6 +421,8 @@ struct Setup<L: Lane> {
     u_min: L,
     u_max: L,
     limited: bool,
+    /// u_min = -u_max, for `Lane::clamp_symmetric`.
+    symmetric: bool,
     kdg: L,
     kits: L,
     d_alpha: L,
@@ -354,11 +434,16 @@ struct Setup<L: Lane> {
     fixed: (L, L, L),
     /// -c, for the lean loop's error r - c . x.
     neg_c: [L; 4],
+    /// kp + kd' + ki Ts and -kd': the lean loop's PID (`front`).
+    k_sum: L,
+    neg_kdg: L,
 }
 
 #[inline(always)]
-fn setup<L: Lane>(sc: &ScenarioParams, kd: L, ki: L, ring: &mut [f32]) -> Setup<L> {
+fn setup<L: Lane>(sc: &ScenarioParams, kp: L, kd: L, ki: L, ring: &mut [f32]) -> Setup<L> {
     ring.fill(0.0);
+    let kdg = kd * L::splat(sc.d_gain);
+    let kits = ki * L::splat(sc.ts);
     Setup {
         horizon: sc.horizon as usize,
         d: sc.delay as usize,
@@ -368,8 +453,9 @@ fn setup<L: Lane>(sc: &ScenarioParams, kd: L, ki: L, ring: &mut [f32]) -> Setup<
         // Without finite limits the clamp is the identity (a NaN command ends non-finite either
         // way), so the common unlimited loop skips it.
         limited: sc.u_min.is_finite() || sc.u_max.is_finite(),
-        kdg: kd * L::splat(sc.d_gain),
-        kits: ki * L::splat(sc.ts),
+        symmetric: sc.u_min == -sc.u_max,
+        kdg,
+        kits,
         d_alpha: L::splat(sc.d_alpha),
         kb_ts: L::splat(sc.kb_ts),
         liu: sc.flags & layout::FLAG_LIU != 0,
@@ -378,6 +464,8 @@ fn setup<L: Lane>(sc: &ScenarioParams, kd: L, ki: L, ring: &mut [f32]) -> Setup<
         neg_off: L::splat(-sc.damper_off),
         fixed: fixed_reference(sc),
         neg_c: sc.c.map(|v| L::splat(-v)),
+        k_sum: kp + kdg + kits,
+        neg_kdg: L::zero() - kdg,
     }
 }
 
@@ -421,15 +509,10 @@ fn control<L: Lane>(
     u
 }
 
-/// Whether a scenario runs the lean loop (`layout::FLAG_LEAN`, decided on the host).
-fn simple(sc: &ScenarioParams) -> bool {
-    sc.flags & layout::FLAG_LEAN != 0
-}
-
 /// The plant's half of a step: the delay line, the actuator, and the state update.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn advance<L: Lane, const N: usize, const SIMPLE: bool, const METRICS: bool>(
+fn advance<L: Lane, const N: usize, const FORM: u8, const METRICS: bool>(
     st: &Setup<L>,
     sc: &ScenarioParams,
     refs: &[f32],
@@ -440,6 +523,7 @@ fn advance<L: Lane, const N: usize, const SIMPLE: bool, const METRICS: bool>(
     max_power: &mut L,
     ring: &mut [f32],
 ) {
+    let lean = FORM != GENERAL;
     let w = L::WIDTH;
     // u_b = u[k-d], u_a = u[k-d-1] = the previous step's u_b; the ring starts zeroed, so inputs
     // before time 0 are 0.
@@ -458,10 +542,10 @@ fn advance<L: Lane, const N: usize, const SIMPLE: bool, const METRICS: bool>(
     let mut u_b = L::load(unsafe { std::slice::from_raw_parts(src, w) }, 0.0);
     let mut u_a = *u_b_prev;
     *u_b_prev = u_b;
-    if METRICS || (!SIMPLE && st.mr) {
+    if METRICS || (!lean && st.mr) {
         // The delay line holds commands; the damper acts on them with the rate of now.
         let rate = dot(&sc.cv, x);
-        if !SIMPLE && st.mr {
+        if !lean && st.mr {
             u_b = damper(u_b, rate, st.dmax, st.neg_off);
             u_a = damper(u_a, rate, st.dmax, st.neg_off);
         }
@@ -480,8 +564,23 @@ fn advance<L: Lane, const N: usize, const SIMPLE: bool, const METRICS: bool>(
         u_b = u_b + L::splat(db);
     }
     let mut xn = [L::zero(); N];
-    for i in 0..N {
-        xn[i] = step_row(&sc.phi[i], x, sc.gamma_a[i], sc.gamma_b[i], u_a, u_b);
+    if FORM == CASCADE || FORM == CASCADE_DELAY {
+        // s_i' = p_i s_i + s_{i+1} + beta_i w with beta_n = 1 (`crate::cascade`); u_b is w,
+        // and the delay state is w[k-1] itself.
+        for i in 0..N {
+            let pole = L::splat(sc.phi[i][i]);
+            xn[i] = if i + 1 < N {
+                L::splat(sc.gamma_b[i]).mul_add(u_b, pole.mul_add(x[i], x[i + 1]))
+            } else if FORM == CASCADE_DELAY {
+                u_b
+            } else {
+                pole.mul_add(x[i], u_b)
+            };
+        }
+    } else {
+        for i in 0..N {
+            xn[i] = step_row(&sc.phi[i], x, sc.gamma_a[i], sc.gamma_b[i], u_a, u_b);
+        }
     }
     *x = xn;
 }
@@ -492,6 +591,8 @@ struct Controller<L> {
     deriv: L,
     integ: L,
     u_prev: L,
+    /// The lean loop's I - kd' e of the last step.
+    q: L,
 }
 
 impl<L: Lane> Controller<L> {
@@ -502,6 +603,7 @@ impl<L: Lane> Controller<L> {
             deriv: L::zero(),
             integ: L::zero(),
             u_prev: L::zero(),
+            q: L::zero(),
         }
     }
 }
@@ -522,7 +624,7 @@ fn finite_gains<L: Lane>(kp: L, kd: L, ki: L) -> L::Mask {
 /// command, on which the loop's speed hangs. The general loop is the shader's, step for step.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn front<L: Lane, const N: usize, const SIMPLE: bool>(
+fn front<L: Lane, const N: usize, const FORM: u8>(
     st: &Setup<L>,
     sc: &ScenarioParams,
     refs: &[f32],
@@ -533,19 +635,30 @@ fn front<L: Lane, const N: usize, const SIMPLE: bool>(
     c: &mut Controller<L>,
     y_prev: &mut L,
 ) -> (L, L, L) {
-    if SIMPLE {
-        let mut e = rv;
-        for i in (0..N).rev() {
-            e = st.neg_c[i].mul_add(x[i], e);
-        }
+    if FORM != GENERAL {
+        let e = if FORM == DENSE {
+            let mut e = rv;
+            for i in (0..N).rev() {
+                e = st.neg_c[i].mul_add(x[i], e);
+            }
+            e
+        } else {
+            // The cascade's output is its first state, scaled.
+            st.neg_c[0].mul_add(x[0], rv)
+        };
         let de = e - c.s_prev;
         c.s_prev = e;
         c.integ = st.kits.mul_add(e, c.integ);
-        let u = kp
-            .mul_add(e, st.kdg.mul_add(de, c.integ))
-            .max(st.u_min)
-            .min(st.u_max);
-        // At k = 0 this is r, not the true fall 0: `pen_start` cancels it exactly.
+        // kp e + kd' (e - e_prev) + I_new = (kp + kd' + ki Ts) e + (I_old - kd' e_prev): one
+        // fused step from e to the command, the rest made a step early.
+        let v = st.k_sum.mul_add(e, c.q);
+        let u = if st.symmetric {
+            v.clamp_symmetric(st.u_min, st.u_max)
+        } else {
+            v.max(st.u_min).min(st.u_max)
+        };
+        c.q = st.neg_kdg.mul_add(e, c.integ);
+        // At k = 0 de is r, not the true fall 0: `pen_start` cancels it exactly.
         return (e, de, u);
     }
     let y = dot(&sc.c, x);
@@ -560,9 +673,9 @@ fn front<L: Lane, const N: usize, const SIMPLE: bool>(
 /// the output does not move: starting from -max(r, 0) cancels that term exactly (x + -x = 0)
 /// instead of testing k on every step.
 #[inline(always)]
-fn pen_start<L: Lane, const SIMPLE: bool>(sc: &ScenarioParams, st: &Setup<L>) -> L {
+fn pen_start<L: Lane, const FORM: u8>(sc: &ScenarioParams, st: &Setup<L>) -> L {
     // Only J's falling-output penalty sums the fall.
-    if SIMPLE && sc.window_start == 0 && sc.cost_kind != layout::COST_PAPER_NEG_ERROR {
+    if FORM != GENERAL && sc.window_start == 0 && sc.cost_kind != layout::COST_PAPER_NEG_ERROR {
         L::zero() - st.fixed.0.max(L::zero())
     } else {
         L::zero()
@@ -571,7 +684,7 @@ fn pen_start<L: Lane, const SIMPLE: bool>(sc: &ScenarioParams, st: &Setup<L>) ->
 
 /// One group over the whole horizon. Mirrors `evaluate_one` in the shader.
 #[inline(always)]
-fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
+fn group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     sc: &ScenarioParams,
     refs: &[f32],
     kp: L,
@@ -579,7 +692,7 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
     ki: L,
     ring: &mut [f32],
 ) -> L {
-    let st = setup(sc, kd, ki, ring);
+    let st = setup(sc, kp, kd, ki, ring);
     let zero = L::zero();
     let one = L::splat(1.0);
     let paper = COST == layout::COST_PAPER || COST == layout::COST_PAPER_NEG_ERROR;
@@ -590,7 +703,7 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
     let mut y_prev = zero;
     let mut acc_abs = zero;
     let mut acc_u2 = zero;
-    let mut acc_pen = pen_start::<L, SIMPLE>(sc, &st);
+    let mut acc_pen = pen_start::<L, FORM>(sc, &st);
     let mut acc_e2 = zero;
     let mut acc_kabs = zero;
     let never = L::splat(st.horizon as f32);
@@ -601,13 +714,13 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
     let mut no_power = zero;
 
     for k in 0..st.horizon {
-        let (rv, sv, band) = if SIMPLE {
+        let (rv, sv, band) = if FORM != GENERAL {
             st.fixed
         } else {
             reference(sc, refs, k, &st.fixed)
         };
         let (e, fall, u) =
-            front::<L, N, SIMPLE>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_prev);
+            front::<L, N, FORM>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_prev);
 
         let ae = e.abs();
         if paper {
@@ -634,7 +747,7 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
                 }
             }
         }
-        advance::<L, N, SIMPLE, false>(
+        advance::<L, N, FORM, false>(
             &st,
             sc,
             refs,
@@ -645,7 +758,7 @@ fn group<L: Lane, const N: usize, const COST: u32, const SIMPLE: bool>(
             &mut no_power,
             ring,
         );
-        kf = kf + one;
+        kf = (kf + one).uniform();
     }
 
     let ts = sc.ts;
@@ -727,9 +840,10 @@ pub struct StepMetrics {
     pub _pad: u32,
 }
 
-/// Every group in turn, as [`costs`], with the figures of [`StepMetrics`].
+/// Every group in turn, as [`costs`], with the figures of [`StepMetrics`]. The same loop as
+/// `costs` runs, so the cost here is bit for bit the one there.
 #[inline(always)]
-fn all_metrics<L: Lane>(
+fn all_metrics<L: Lane, const N: usize, const FORM: u8>(
     sc: &ScenarioParams,
     refs: &[f32],
     g: Gains,
@@ -739,23 +853,7 @@ fn all_metrics<L: Lane>(
     s.ring.resize(ring_len(sc.delay) * L::WIDTH, 0.0);
     for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
         let (kp, kd, ki) = g.group::<L>(c, o.len());
-        let ring = &mut s.ring;
-        macro_rules! by_order {
-            ($s:literal) => {
-                match sc.order {
-                    1 => metrics_group::<L, 1, $s>(sc, refs, kp, kd, ki, ring),
-                    2 => metrics_group::<L, 2, $s>(sc, refs, kp, kd, ki, ring),
-                    3 => metrics_group::<L, 3, $s>(sc, refs, kp, kd, ki, ring),
-                    _ => metrics_group::<L, 4, $s>(sc, refs, kp, kd, ki, ring),
-                }
-            };
-        }
-        // The same loop as `costs` runs, so the cost here is bit for bit the one there.
-        let m = if simple(sc) {
-            by_order!(true)
-        } else {
-            by_order!(false)
-        };
+        let m = metrics_group::<L, N, FORM>(sc, refs, kp, kd, ki, &mut s.ring);
         let n = o.len();
         o.copy_from_slice(&m[..n]);
     }
@@ -765,7 +863,7 @@ fn all_metrics<L: Lane>(
 /// `METRICS` in the shader; the cost arithmetic is `group`'s, operation for operation (the
 /// figures read y = c . x, which the lean loop's cost never forms).
 #[inline(always)]
-fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
+fn metrics_group<L: Lane, const N: usize, const FORM: u8>(
     sc: &ScenarioParams,
     refs: &[f32],
     kp: L,
@@ -773,7 +871,7 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
     ki: L,
     ring: &mut [f32],
 ) -> [StepMetrics; MAX_WIDTH] {
-    let st = setup(sc, kd, ki, ring);
+    let st = setup(sc, kp, kd, ki, ring);
     let zero = L::zero();
     let one = L::splat(1.0);
     let neg_error = sc.cost_kind == layout::COST_PAPER_NEG_ERROR;
@@ -792,7 +890,7 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
     let mut y_prev = zero;
     let mut acc_abs = zero;
     let mut acc_u2 = zero;
-    let mut acc_pen = pen_start::<L, SIMPLE>(sc, &st);
+    let mut acc_pen = pen_start::<L, FORM>(sc, &st);
     let mut acc_e2 = zero;
     let mut acc_kabs = zero;
     let never = L::splat(st.horizon as f32);
@@ -811,7 +909,7 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
         let y = dot(&sc.c, &x);
         let mut y_front = y_prev;
         let (e, fall, u) =
-            front::<L, N, SIMPLE>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_front);
+            front::<L, N, FORM>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_front);
 
         let ae = e.abs();
         tu = tu.min_where(kf, ae.lt(band));
@@ -832,7 +930,7 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
         peak = peak.max(y.abs());
         y_os = y_os.max(sgn * y);
         y_prev = y;
-        advance::<L, N, SIMPLE, true>(
+        advance::<L, N, FORM, true>(
             &st,
             sc,
             refs,
@@ -843,7 +941,7 @@ fn metrics_group<L: Lane, const N: usize, const SIMPLE: bool>(
             &mut max_power,
             ring,
         );
-        kf = kf + one;
+        kf = (kf + one).uniform();
     }
 
     let ts = sc.ts;

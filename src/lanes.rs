@@ -52,6 +52,14 @@ pub trait Lane:
     /// `self < o ? self : o`, the shader's `rmin`.
     fn min(self, o: Self) -> Self;
 
+    /// `self.max(lo).min(hi)` for `lo = -hi`: the same value for every self that is not NaN, in
+    /// one instruction where the ISA has one (AVX-512's VRANGEPS), which also shortens the
+    /// loop's chain from the error to the command by one instruction.
+    #[inline(always)]
+    fn clamp_symmetric(self, lo: Self, hi: Self) -> Self {
+        self.max(lo).min(hi)
+    }
+
     fn lt(self, o: Self) -> Self::Mask;
     fn gt(self, o: Self) -> Self::Mask;
     fn le(self, o: Self) -> Self::Mask;
@@ -64,6 +72,13 @@ pub trait Lane:
     #[inline(always)]
     fn min_where(self, o: Self, cond: Self::Mask) -> Self {
         self.min(Self::select(self, o, cond))
+    }
+
+    /// The first group's lanes in every interleaved group: for a value that is the same in all
+    /// of them (the sample counter), so that it is computed once. The identity on one group.
+    #[inline(always)]
+    fn uniform(self) -> Self {
+        self
     }
 
     /// Every lane, for the scalar epilogues.
@@ -350,6 +365,20 @@ impl<L: Lane> Lane for Pair<L> {
     fn min_where(self, o: Self, c: Self::Mask) -> Self {
         Pair(self.0.min_where(o.0, c.0), self.1.min_where(o.1, c.1))
     }
+
+    #[inline(always)]
+    fn clamp_symmetric(self, lo: Self, hi: Self) -> Self {
+        Pair(
+            self.0.clamp_symmetric(lo.0, hi.0),
+            self.1.clamp_symmetric(lo.1, hi.1),
+        )
+    }
+
+    #[inline(always)]
+    fn uniform(self) -> Self {
+        let first = self.0.uniform();
+        Pair(first, first)
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -488,6 +517,12 @@ mod x86 {
         #[inline(always)]
         fn min(self, o: Self) -> Self {
             F32x16(unsafe { _mm512_min_ps(self.0, o.0) })
+        }
+
+        #[inline(always)]
+        fn clamp_symmetric(self, _lo: Self, hi: Self) -> Self {
+            // The smaller magnitude of self and hi, with self's sign: clamp(self, -hi, hi).
+            F32x16(unsafe { _mm512_range_ps::<0b0010>(self.0, hi.0) })
         }
 
         #[inline(always)]

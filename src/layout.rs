@@ -9,6 +9,13 @@ use bytemuck::{Pod, Zeroable};
 pub const FLAG_LIU: u32 = 1;
 /// Set by [`ScenarioParams::with_lean_flag`]: the scenario may run the lean loop (see there).
 pub const FLAG_LEAN: u32 = 2;
+/// Set with [`FLAG_LEAN`] when the plant fields hold the cascade form ([`crate::cascade`]):
+/// `phi` bidiagonal with the poles on the diagonal and ones above it, `gamma_a` zero,
+/// `gamma_b` the cascade's beta (the last exactly 1), `c` = (gain, 0, ..), `cv` the rate row in
+/// those coordinates.
+pub const FLAG_CASCADE: u32 = 4;
+/// With [`FLAG_CASCADE`]: the last cascade state is the delay line's (its pole is 0).
+pub const FLAG_DELAY_STATE: u32 = 8;
 
 pub const ACTUATOR_IDEAL: u32 = 0;
 pub const ACTUATOR_MR_DAMPER: u32 = 1;
@@ -112,6 +119,37 @@ impl ScenarioParams {
             && self.d_alpha == 0.0
             && self.beta == 1.0;
         self.flags = (self.flags & !FLAG_LEAN) | if lean { FLAG_LEAN } else { 0 };
+        self
+    }
+
+    /// Puts the plant fields in cascade form and sets [`FLAG_CASCADE`]; only for a lean scenario
+    /// (the ideal actuator: a damper acts on the delayed commands with the present rate, which a
+    /// state that carries w[k-1] could not follow).
+    pub fn with_cascade(mut self, cs: &crate::cascade::Cascade) -> ScenarioParams {
+        assert!(
+            self.flags & FLAG_LEAN != 0,
+            "the cascade form is for lean scenarios"
+        );
+        let n = cs.order();
+        self.phi = [[0.0; 4]; 4];
+        self.gamma_a = [0.0; 4];
+        self.gamma_b = [0.0; 4];
+        self.c = [0.0; 4];
+        self.cv = [0.0; 4];
+        for i in 0..n {
+            self.phi[i][i] = cs.poles[i] as f32;
+            if i + 1 < n {
+                self.phi[i][i + 1] = 1.0;
+            }
+            self.gamma_b[i] = cs.beta[i] as f32;
+            self.cv[i] = cs.rate[i] as f32;
+        }
+        self.c[0] = cs.gain as f32;
+        self.order = n as u32;
+        self.flags |= FLAG_CASCADE;
+        if cs.delay_state {
+            self.flags |= FLAG_DELAY_STATE;
+        }
         self
     }
 }

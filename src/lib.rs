@@ -5,6 +5,7 @@
 //! shader compute the same numbers for whole populations at once.
 
 pub mod batch;
+pub mod cascade;
 pub mod config;
 pub mod controller;
 pub mod damper;

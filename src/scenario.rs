@@ -1,6 +1,7 @@
 //! One closed-loop experiment: sampled plant, controller, reference, horizon and cost. Every
 //! simulator (f64 reference, f32 kernel, WGSL) takes this same description.
 
+use crate::cascade::cascade;
 use crate::controller::Controller;
 use crate::discretise::{DelayMode, Discrete, discretise};
 use crate::error::{Error, Result, finite};
@@ -254,6 +255,10 @@ impl Scenario {
         sp.tu_offset = if o.tu_one_based { 1.0 } else { 0.0 };
         sp.torque_weight = o.torque_weight as f32;
         sp.weight = weight;
-        sp.with_lean_flag()
+        let sp = sp.with_lean_flag();
+        match cascade(p) {
+            Some(cs) if sp.flags & layout::FLAG_LEAN != 0 => sp.with_cascade(&cs),
+            _ => sp,
+        }
     }
 }

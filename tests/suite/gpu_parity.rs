@@ -26,6 +26,7 @@ use ibl_gpu::device::{self, DeviceChoice, Fallback};
 use ibl_gpu::discretise::DelayMode;
 use ibl_gpu::gpu::{AdapterQuery, GpuContext, GpuEvaluator};
 use ibl_gpu::kernel::{NEVER, StepMetrics};
+use ibl_gpu::layout;
 use ibl_gpu::model::Plant;
 use ibl_gpu::objective::{Objective, ObjectiveKind, Penalty};
 use ibl_gpu::scenario::{Scenario, Setpoint};
@@ -545,6 +546,80 @@ fn trajectory_setpoint_and_multi_scenario_reductions() {
     ] {
         let problem = Problem::new(scenarios.clone(), vec![0.5, 2.0, 1.0, 0.25, 3.0], r).unwrap();
         parity(&format!("multi_{name}"), &problem, &pop, None);
+    }
+}
+
+/// Every form of the lean loop on the shader and the CPU twin: the dense plant (an
+/// underdamped pair has no real cascade), and the cascade with and without its delay state, at
+/// orders 1 to 4 (src/cascade.rs).
+#[test]
+fn lean_loop_on_every_plant_form() {
+    let pop = population(2048, 8);
+    let cases = [
+        (
+            "dense_p2du",
+            Plant::P2DU {
+                kp: 1.0,
+                tw: 0.6,
+                zeta: 0.4,
+                td: 0.15,
+            },
+            layout::FLAG_LEAN,
+        ),
+        (
+            "cascade_p1d_integer_delay",
+            Plant::P1D {
+                kp: 2.0,
+                tp1: 0.8,
+                td: 0.2,
+            },
+            layout::FLAG_LEAN | layout::FLAG_CASCADE,
+        ),
+        (
+            "cascade_p1d_fraction",
+            Plant::P1D {
+                kp: 2.0,
+                tp1: 0.8,
+                td: 0.23,
+            },
+            layout::FLAG_LEAN | layout::FLAG_CASCADE | layout::FLAG_DELAY_STATE,
+        ),
+        (
+            "cascade_p3d_fraction",
+            Plant::P3D {
+                kp: 2.0,
+                tp1: 1.0,
+                tp2: 0.5,
+                tp3: 0.2,
+                td: 0.33,
+            },
+            layout::FLAG_LEAN | layout::FLAG_CASCADE | layout::FLAG_DELAY_STATE,
+        ),
+        (
+            "cascade_p3d_integer_delay",
+            Plant::P3D {
+                kp: 2.0,
+                tp1: 1.0,
+                tp2: 0.5,
+                tp3: 0.2,
+                td: 0.3,
+            },
+            layout::FLAG_LEAN | layout::FLAG_CASCADE,
+        ),
+    ];
+    for (name, plant, flags) in cases {
+        let sc = scenario(
+            &plant,
+            0.1,
+            DelayMode::Exact,
+            200,
+            Controller::default(),
+            Setpoint::Step { amplitude: 1.0 },
+            Objective::default(),
+        );
+        let mask = layout::FLAG_LEAN | layout::FLAG_CASCADE | layout::FLAG_DELAY_STATE;
+        assert_eq!(sc.params(0, 1.0).flags & mask, flags, "{name}");
+        parity(name, &Problem::single(sc), &pop, None);
     }
 }
 

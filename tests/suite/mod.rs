@@ -1,5 +1,6 @@
 pub mod util;
 
+mod cascade;
 mod cli_simulate;
 mod cli_tune;
 mod closed_loop;
