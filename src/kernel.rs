@@ -318,10 +318,20 @@ fn costs<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     out: &mut [f32],
     s: &mut Scratch,
 ) {
-    s.ring.resize(ring_len(sc.delay) * L::WIDTH, 0.0);
+    let slots = if fast_lean::<FORM>(sc) {
+        sc.delay as usize + CHUNK
+    } else {
+        ring_len(sc.delay)
+    };
+    s.ring.resize(slots * L::WIDTH, 0.0);
     for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
         let (kp, kd, ki) = g.group::<L>(c, o.len());
-        group::<L, N, COST, FORM>(sc, refs, kp, kd, ki, &mut s.ring).store(o);
+        let cost = if fast_lean::<FORM>(sc) {
+            lean_group::<L, N, COST, FORM>(sc, kp, kd, ki, &mut s.ring)
+        } else {
+            group::<L, N, COST, FORM>(sc, refs, kp, kd, ki, &mut s.ring)
+        };
+        cost.store(o);
     }
 }
 
@@ -563,6 +573,17 @@ fn advance<L: Lane, const N: usize, const FORM: u8, const METRICS: bool>(
         u_a = u_a + L::splat(da);
         u_b = u_b + L::splat(db);
     }
+    plant_step::<L, N, FORM>(sc, x, u_a, u_b);
+}
+
+/// The state update from the delayed inputs u_a = w[k-1], u_b = w[k]: `advance`'s last part.
+#[inline(always)]
+fn plant_step<L: Lane, const N: usize, const FORM: u8>(
+    sc: &ScenarioParams,
+    x: &mut [L; N],
+    u_a: L,
+    u_b: L,
+) {
     let mut xn = [L::zero(); N];
     if FORM == CASCADE || FORM == CASCADE_DELAY {
         // s_i' = p_i s_i + s_{i+1} + beta_i w with beta_n = 1 (`crate::cascade`); u_b is w,
@@ -701,13 +722,8 @@ fn group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     let mut c = Controller::new();
     let mut u_b_prev = zero;
     let mut y_prev = zero;
-    let mut acc_abs = zero;
-    let mut acc_u2 = zero;
-    let mut acc_pen = pen_start::<L, FORM>(sc, &st);
-    let mut acc_e2 = zero;
-    let mut acc_kabs = zero;
-    let never = L::splat(st.horizon as f32);
-    let mut tu = never;
+    let mut sums = Sums::new(pen_start::<L, FORM>(sc, &st));
+    let mut tu = L::splat(st.horizon as f32);
     // f32(k), counted in f32: exact below 2^24 > MAX_HORIZON, and no conversion per step.
     let mut kf = zero;
     // The power figure is the metrics loop's; here it is never touched.
@@ -727,25 +743,7 @@ fn group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
             tu = tu.min_where(kf, ae.lt(band));
         }
         if k >= sc.window_start as usize {
-            match COST {
-                layout::COST_PAPER => {
-                    acc_abs = acc_abs + ae;
-                    acc_u2 = u.mul_add(u, acc_u2);
-                    acc_pen = acc_pen + fall.max(zero);
-                }
-                layout::COST_PAPER_NEG_ERROR => {
-                    acc_abs = acc_abs + ae;
-                    acc_u2 = u.mul_add(u, acc_u2);
-                    acc_pen = acc_pen + (zero - e).max(zero);
-                }
-                layout::COST_IAE => acc_abs = acc_abs + ae,
-                layout::COST_ISE => acc_e2 = e.mul_add(e, acc_e2),
-                layout::COST_ITAE => acc_kabs = kf.mul_add(ae, acc_kabs),
-                _ => {
-                    acc_e2 = e.mul_add(e, acc_e2);
-                    acc_u2 = u.mul_add(u, acc_u2);
-                }
-            }
+            sums.add::<COST>(e, ae, u, fall, kf);
         }
         advance::<L, N, FORM, false>(
             &st,
@@ -760,23 +758,83 @@ fn group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
         );
         kf = (kf + one).uniform();
     }
+    finish::<L, COST>(sc, &st, &sums, tu, (kp, kd, ki))
+}
 
+/// The cost's sums over the window.
+struct Sums<L> {
+    abs: L,
+    u2: L,
+    pen: L,
+    e2: L,
+    kabs: L,
+}
+
+impl<L: Lane> Sums<L> {
+    #[inline(always)]
+    fn new(pen: L) -> Self {
+        let zero = L::zero();
+        Sums {
+            abs: zero,
+            u2: zero,
+            pen,
+            e2: zero,
+            kabs: zero,
+        }
+    }
+
+    /// One sample's terms: only those the cost reads.
+    #[inline(always)]
+    fn add<const COST: u32>(&mut self, e: L, ae: L, u: L, fall: L, kf: L) {
+        let zero = L::zero();
+        match COST {
+            layout::COST_PAPER => {
+                self.abs = self.abs + ae;
+                self.u2 = u.mul_add(u, self.u2);
+                self.pen = self.pen + fall.max(zero);
+            }
+            layout::COST_PAPER_NEG_ERROR => {
+                self.abs = self.abs + ae;
+                self.u2 = u.mul_add(u, self.u2);
+                self.pen = self.pen + (zero - e).max(zero);
+            }
+            layout::COST_IAE => self.abs = self.abs + ae,
+            layout::COST_ISE => self.e2 = e.mul_add(e, self.e2),
+            layout::COST_ITAE => self.kabs = kf.mul_add(ae, self.kabs),
+            _ => {
+                self.e2 = e.mul_add(e, self.e2);
+                self.u2 = u.mul_add(u, self.u2);
+            }
+        }
+    }
+}
+
+/// The cost from the sums and t_u's first in-band sample, `+inf` where not finite.
+#[inline(always)]
+fn finish<L: Lane, const COST: u32>(
+    sc: &ScenarioParams,
+    st: &Setup<L>,
+    s: &Sums<L>,
+    tu: L,
+    (kp, kd, ki): (L, L, L),
+) -> L {
     let ts = sc.ts;
+    let never = L::splat(st.horizon as f32);
     let cost = match COST {
         layout::COST_PAPER | layout::COST_PAPER_NEG_ERROR => {
             let t_u = L::select(never, tu + L::splat(sc.tu_offset), tu.lt(never)) * L::splat(ts);
-            L::splat(sc.w[0]) * acc_abs
-                + L::splat(sc.w[1]) * acc_u2
-                + L::splat(sc.w[3]) * acc_pen
+            L::splat(sc.w[0]) * s.abs
+                + L::splat(sc.w[1]) * s.u2
+                + L::splat(sc.w[3]) * s.pen
                 + L::splat(sc.w[2]) * t_u
         }
-        layout::COST_IAE => L::splat(ts) * acc_abs,
-        layout::COST_ISE => L::splat(ts) * acc_e2,
-        layout::COST_ITAE => L::splat(ts * ts) * acc_kabs,
+        layout::COST_IAE => L::splat(ts) * s.abs,
+        layout::COST_ISE => L::splat(ts) * s.e2,
+        layout::COST_ITAE => L::splat(ts * ts) * s.kabs,
         _ => {
             let count = L::splat((st.horizon - sc.window_start as usize) as f32);
-            let rms_e = (acc_e2 / count).sqrt();
-            let rms_u = (acc_u2 / count).sqrt();
+            let rms_e = (s.e2 / count).sqrt();
+            let rms_u = (s.u2 / count).sqrt();
             rms_e + L::splat(sc.torque_weight) * rms_u
         }
     };
@@ -786,6 +844,139 @@ fn group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
         cost,
         cost.le(big) & finite_gains(kp, kd, ki),
     )
+}
+
+/// Steps of the lean loop between moves of its delay buffer (`lean_group`).
+const CHUNK: usize = 128;
+
+/// Whether `costs` runs `lean_group`: the lean loop without an external drive.
+#[inline(always)]
+fn fast_lean<const FORM: u8>(sc: &ScenarioParams) -> bool {
+    FORM != GENERAL && sc.drive_len == 0
+}
+
+/// The lean loop of `group`, operation for operation, with less loop control: the delay line
+/// is a linear buffer (the command of step k at slot d + k - k0, read back d steps later at
+/// slot k - k0, one pointer bump a step) whose last d commands move to its front every
+/// [`CHUNK`] steps, and the cost window splits the horizon into two loops instead of a test a
+/// step. Costs equal `group`'s (and `metrics_group`'s) bit for bit.
+#[inline(always)]
+fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
+    sc: &ScenarioParams,
+    kp: L,
+    kd: L,
+    ki: L,
+    buf: &mut [f32],
+) -> L {
+    let st = setup(sc, kp, kd, ki, buf);
+    let w = L::WIDTH;
+    let d = st.d;
+    debug_assert!(buf.len() >= (d + CHUNK) * w);
+    let mut lp = LeanLoop {
+        x: [L::zero(); N],
+        c: Controller::new(),
+        u_b_prev: L::zero(),
+        sums: Sums::new(pen_start::<L, FORM>(sc, &st)),
+        tu: L::splat(st.horizon as f32),
+        kf: L::zero(),
+    };
+    let window = sc.window_start as usize;
+    let mut k0 = 0;
+    while k0 < st.horizon {
+        let end = (k0 + CHUNK).min(st.horizon);
+        let split = window.clamp(k0, end);
+        lp.span::<COST, FORM, false>(&st, sc, kp, k0, k0..split, buf);
+        lp.span::<COST, FORM, true>(&st, sc, kp, k0, split..end, buf);
+        if end < st.horizon {
+            // The last d commands are the next chunk's u[k - d] for its first d steps.
+            buf.copy_within(CHUNK * w..(CHUNK + d) * w, 0);
+        }
+        k0 = end;
+    }
+    finish::<L, COST>(sc, &st, &lp.sums, lp.tu, (kp, kd, ki))
+}
+
+/// The state `lean_group` carries from step to step.
+struct LeanLoop<L, const N: usize> {
+    x: [L; N],
+    c: Controller<L>,
+    u_b_prev: L,
+    sums: Sums<L>,
+    tu: L,
+    kf: L,
+}
+
+impl<L: Lane, const N: usize> LeanLoop<L, N> {
+    /// Steps `ks` of the chunk starting at `k0`; `ACC`: inside the cost window. Two steps an
+    /// iteration: the register allocator then alternates the carried values between two sets
+    /// of registers instead of copying them back every step.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn span<const COST: u32, const FORM: u8, const ACC: bool>(
+        &mut self,
+        st: &Setup<L>,
+        sc: &ScenarioParams,
+        kp: L,
+        k0: usize,
+        ks: std::ops::Range<usize>,
+        buf: &mut [f32],
+    ) {
+        let mut j = ks.start - k0;
+        let end = ks.end - k0;
+        while j + 2 <= end {
+            self.step::<COST, FORM, ACC>(st, sc, kp, j, buf);
+            self.step::<COST, FORM, ACC>(st, sc, kp, j + 1, buf);
+            j += 2;
+        }
+        if j < end {
+            self.step::<COST, FORM, ACC>(st, sc, kp, j, buf);
+        }
+    }
+
+    /// Step j of the chunk: `group`'s loop body for the lean forms.
+    #[inline(always)]
+    fn step<const COST: u32, const FORM: u8, const ACC: bool>(
+        &mut self,
+        st: &Setup<L>,
+        sc: &ScenarioParams,
+        kp: L,
+        j: usize,
+        buf: &mut [f32],
+    ) {
+        let w = L::WIDTH;
+        let d = st.d;
+        let paper = COST == layout::COST_PAPER || COST == layout::COST_PAPER_NEG_ERROR;
+        let mut unused = L::zero();
+        // `front` reads neither the reference samples nor k on the lean forms.
+        let (e, fall, u) = front::<L, N, FORM>(
+            st,
+            sc,
+            &[],
+            0,
+            (st.fixed.0, st.fixed.1),
+            kp,
+            &self.x,
+            &mut self.c,
+            &mut unused,
+        );
+        let ae = e.abs();
+        if paper {
+            self.tu = self.tu.min_where(self.kf, ae.lt(st.fixed.2));
+        }
+        if ACC {
+            self.sums.add::<COST>(e, ae, u, fall, self.kf);
+        }
+        debug_assert!((d + j + 1) * w <= buf.len());
+        // SAFETY: j < CHUNK, and the buffer holds d + CHUNK slots of w floats.
+        let u_b = unsafe {
+            let base = buf.as_mut_ptr();
+            u.store(std::slice::from_raw_parts_mut(base.add((d + j) * w), w));
+            L::load(std::slice::from_raw_parts(base.add(j * w), w), 0.0)
+        };
+        plant_step::<L, N, FORM>(sc, &mut self.x, self.u_b_prev, u_b);
+        self.u_b_prev = u_b;
+        self.kf = (self.kf + L::splat(1.0)).uniform();
+    }
 }
 
 /// The MR damper (`controller::Actuator::apply`): the command within +-dmax where it opposes

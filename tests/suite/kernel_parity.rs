@@ -158,6 +158,59 @@ fn every_instruction_set_and_both_loops_agree() {
     }
 }
 
+/// The lean loop's linear delay buffer (moved every 128 steps) and its split at the cost window
+/// give the costs the metrics pass (a ring, a window test a step) gives, bit for bit: odd and
+/// long horizons, a delay longer than a buffer chunk, a late window. Stable loops also agree
+/// with f64.
+#[test]
+fn lean_buffer_chunks_and_window_split_are_exact() {
+    let gains = random_gains(300, 23);
+    let window = |start: usize| Objective {
+        window_start: start,
+        ..Objective::default()
+    };
+    let cases = [
+        (0.1, 1001, 0),
+        (0.1, 257, 100),
+        (0.001, 700, 0),
+        (0.001, 500, 333),
+    ];
+    for (ts, horizon, start) in cases {
+        let sc = Scenario::new(
+            &Plant::paper(),
+            ts,
+            DelayMode::Exact,
+            horizon,
+            Controller::default(),
+            Setpoint::Step { amplitude: 1.0 },
+            window(start),
+        )
+        .unwrap();
+        assert!(sc.params(0, 1.0).flags & layout::FLAG_LEAN != 0);
+        if ts == 0.001 {
+            assert!(sc.plant.d > 128, "d = {}", sc.plant.d);
+        }
+        let (costs, from_metrics) = isa_costs(Isa::detect(), &sc, &gains, true);
+        for (i, (a, b)) in costs.iter().zip(&from_metrics).enumerate() {
+            assert_eq!(
+                (*a as f32).to_bits(),
+                b.to_bits(),
+                "Ts {ts} P {horizon} window {start}, individual {i}: {a} vs {b}"
+            );
+        }
+        // Against f64 where the loop is stable (unstable ones are chaotic: SPEC section 4).
+        let (stable, stable_costs): (Vec<Gains>, Vec<f64>) = gains
+            .iter()
+            .zip(&costs)
+            .filter(|(g, _)| ibl_gpu::robust::is_stable(&sc, **g))
+            .map(|(g, c)| (*g, *c))
+            .unzip();
+        assert!(stable.len() > 50, "Ts {ts}: {} stable", stable.len());
+        let edge = compare_costs(&sc, &stable, &stable_costs, 1e-4);
+        assert!(edge < 30, "Ts {ts} P {horizon}: {edge} t_u edges");
+    }
+}
+
 /// Every option the kernel mirrors, on fewer gains each.
 #[test]
 fn every_scenario_option_agrees() {
