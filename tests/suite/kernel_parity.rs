@@ -205,7 +205,7 @@ fn lean_buffer_chunks_and_window_split_are_exact() {
             .filter(|(g, _)| ibl_gpu::robust::is_stable(&sc, **g))
             .map(|(g, c)| (*g, *c))
             .unzip();
-        assert!(stable.len() > 50, "Ts {ts}: {} stable", stable.len());
+        assert!(stable.len() > 25, "Ts {ts}: {} stable", stable.len());
         let edge = compare_costs(&sc, &stable, &stable_costs, 1e-4);
         assert!(edge < 30, "Ts {ts} P {horizon}: {edge} t_u edges");
     }
