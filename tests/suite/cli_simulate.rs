@@ -1,23 +1,10 @@
 //! `ibl-gpu simulate` through the real binary.
 
-use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
-}
-
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = bin().args(args).output().unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use super::util::run_cli;
 
 #[test]
 fn paper_gains_print_the_specified_j() {
-    let (code, out, _) = run(&[
+    let (code, out, _) = run_cli(&[
         "simulate", "--kp", "0.6733", "--kd", "0.7145", "--ki", "0.0952",
     ]);
     assert_eq!(code, 0);
@@ -27,7 +14,7 @@ fn paper_gains_print_the_specified_j() {
         .and_then(|v| v.split_whitespace().next()?.parse().ok())
         .unwrap_or_else(|| panic!("no J line in {out}"));
     assert!((j - 12.5101).abs() < 5e-5, "J {j}");
-    let (code, out, _) = run(&["simulate", "--json"]);
+    let (code, out, _) = run_cli(&["simulate", "--json"]);
     assert_eq!(code, 0);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!((v["cost"].as_f64().unwrap() - 12.5101).abs() < 5e-5);
@@ -41,7 +28,7 @@ fn writes_csv_and_plots() {
     let csv = dir.path().join("run.csv");
     let svg = dir.path().join("run.svg");
     let png = dir.path().join("run.png");
-    let (code, _, err) = run(&[
+    let (code, _, err) = run_cli(&[
         "simulate",
         "--out",
         csv.to_str().unwrap(),
@@ -53,7 +40,7 @@ fn writes_csv_and_plots() {
     assert_eq!(text.lines().count(), 101);
     assert!(text.starts_with("t,r,y,u,e"));
     assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
-    let (code, _, err) = run(&["simulate", "--plot", png.to_str().unwrap()]);
+    let (code, _, err) = run_cli(&["simulate", "--plot", png.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
     // Nothing but the outputs is left behind (no temporary files).
@@ -69,13 +56,13 @@ fn config_file_and_flags() {
         "[simulation]\nts = 0.05\nhorizon = 200\n[plant]\ntype = \"P2D\"\nKp = 21.635\nTp1 = 5.925\nTp2 = 1.305\nTd = 0.15\n",
     )
     .unwrap();
-    let (code, out, err) = run(&["simulate", "--config", cfg.to_str().unwrap(), "--json"]);
+    let (code, out, err) = run_cli(&["simulate", "--config", cfg.to_str().unwrap(), "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["discretisation"]["d"], 3);
     assert_eq!(v["settings"]["simulation"]["horizon"], 200);
     // A flag overrides the file.
-    let (_, out, _) = run(&[
+    let (_, out, _) = run_cli(&[
         "simulate",
         "--config",
         cfg.to_str().unwrap(),
@@ -92,7 +79,7 @@ fn config_file_and_flags() {
         r#"{"plant": {"type": "P1D", "Kp": 2.0, "Tp1": 1.0, "Td": 0.05}, "fit_percent": 99}"#,
     )
     .unwrap();
-    let (code, out, err) = run(&["simulate", "--plant", plant.to_str().unwrap(), "--json"]);
+    let (code, out, err) = run_cli(&["simulate", "--plant", plant.to_str().unwrap(), "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["settings"]["plant"]["type"], "P1D");
@@ -123,7 +110,7 @@ fn bad_input_is_one_line_and_exit_2() {
         vec!["simulate", "--plot", "/tmp/x.jpeg"],
     ];
     for args in cases {
-        let (code, out, err) = run(&args);
+        let (code, out, err) = run_cli(&args);
         assert_eq!(code, 2, "{args:?}: stdout {out} stderr {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
         if !args.contains(&"--delay-mode") {

@@ -2,24 +2,13 @@
 //! the CPU path so that results are reproducible).
 
 use std::path::Path;
-use std::process::Command;
 
 use serde_json::Value;
 
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use super::util::run_cli;
 
 fn json(args: &[&str]) -> Value {
-    let (code, out, err) = run(args);
+    let (code, out, err) = run_cli(args);
     assert_eq!(code, 0, "{args:?}: {err}");
     serde_json::from_str(&out).unwrap_or_else(|e| panic!("{args:?}: {e}: {out}"))
 }
@@ -189,7 +178,7 @@ fn config_file_sets_what_the_flags_set() {
 fn out_writes_csv_json_and_plots() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let (code, stdout, err) = run(&[
+    let (code, stdout, err) = run_cli(&[
         "tune",
         "--device",
         "cpu",
@@ -259,7 +248,7 @@ fn bad_input_is_one_clear_line_and_exit_2() {
     for (args, needle) in ours {
         let mut full = vec!["tune", "--device", "cpu"];
         full.extend(&args);
-        let (code, out, err) = run(&full);
+        let (code, out, err) = run_cli(&full);
         assert_eq!(code, 2, "{args:?}: stdout {out} stderr {err}");
         assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
         assert!(
@@ -275,16 +264,16 @@ fn bad_input_is_one_clear_line_and_exit_2() {
     ] {
         let mut full = vec!["tune", "--device", "cpu"];
         full.extend(&args);
-        let (code, _, err) = run(&full);
+        let (code, _, err) = run_cli(&full);
         assert_eq!(code, 2, "{args:?}: {err}");
         assert!(
             err.starts_with("error:") && !err.contains("panicked"),
             "{args:?}: {err}"
         );
     }
-    let (code, _, err) = run(&["landscape", "--grid", "1", "--device", "cpu"]);
+    let (code, _, err) = run_cli(&["landscape", "--grid", "1", "--device", "cpu"]);
     assert_eq!(code, 2, "{err}");
-    let (code, _, err) = run(&["reproduce", "--loop", "liu"]);
+    let (code, _, err) = run_cli(&["reproduce", "--loop", "liu"]);
     assert_eq!(code, 2, "{err}");
 }
 

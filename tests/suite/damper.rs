@@ -2,7 +2,6 @@
 //! damper's constraint costs on the step and on gait tracking.
 
 use std::path::Path;
-use std::process::Command;
 
 use ibl_gpu::batch::{CpuEvaluator, Problem};
 use ibl_gpu::config::Settings;
@@ -13,6 +12,8 @@ use ibl_gpu::ga::{Bounds, GaConfig};
 use ibl_gpu::sim64;
 use ibl_gpu::track::{GaitSetup, TrackSection};
 use ibl_gpu::tune::{self, TuneReport};
+
+use super::util::run_cli;
 
 const DAMPER: Actuator = Actuator::MrDamper {
     damper_max: 10.0,
@@ -186,18 +187,6 @@ fn actuator_use_counts_the_time_the_command_would_add_energy() {
     assert!((u.adding_share - share_b).abs() <= 0.5 * share_b + 1e-12);
 }
 
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
 fn file(dir: &Path, name: &str, text: &str) -> String {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
@@ -241,7 +230,7 @@ fn bad_drive_and_damper_input_exits_2_with_one_line_and_no_output() {
         if a[0] == "damper" || a[0] == "tune" {
             a.extend(["--out", out.to_str().unwrap()]);
         }
-        let (code, stdout, err) = run(&a);
+        let (code, stdout, err) = run_cli(&a);
         assert_eq!(code, 2, "{args:?}: {err}");
         assert!(err.contains(needle), "{args:?}: {err}");
         assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
@@ -261,7 +250,7 @@ fn simulate_and_track_apply_the_drive_from_flags_and_config() {
         "[drive]\nsource = \"inverse\"\nscale = 2.0\n",
     );
     let cost = |args: &[&str]| {
-        let (code, out, err) = run(args);
+        let (code, out, err) = run_cli(args);
         assert_eq!(code, 0, "{args:?}: {err}");
         let v: serde_json::Value = serde_json::from_str(&out).unwrap();
         v["cost"].as_f64().unwrap()
@@ -279,7 +268,7 @@ fn simulate_and_track_apply_the_drive_from_flags_and_config() {
     // A CSV drive on the gait: a constant push moves the tracking cost.
     let push = file(dir.path(), "push.csv", "time,torque\n0,0\n1,0.5\n");
     let track_cost = |extra: &[&str]| {
-        let (code, out, err) = run(&[&["track", "--json"][..], extra].concat());
+        let (code, out, err) = run_cli(&[&["track", "--json"][..], extra].concat());
         assert_eq!(code, 0, "{err}");
         let v: serde_json::Value = serde_json::from_str(&out).unwrap();
         v["metrics"]["cost"].as_f64().unwrap()
@@ -291,7 +280,7 @@ fn simulate_and_track_apply_the_drive_from_flags_and_config() {
 fn cli_damper_study_runs_end_to_end_with_json_and_out() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("study");
-    let (code, stdout, err) = run(&[
+    let (code, stdout, err) = run_cli(&[
         "damper",
         "--pop",
         "64",
@@ -339,7 +328,7 @@ fn cli_damper_study_runs_end_to_end_with_json_and_out() {
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(saved, v);
     // The text report.
-    let (code, text, err) = run(&[
+    let (code, text, err) = run_cli(&[
         "damper",
         "--experiment",
         "step",
@@ -368,7 +357,7 @@ fn cli_damper_on_the_gpu_matches_the_cpu() {
     }
     let mut found = Vec::new();
     for device in ["cpu", "gpu"] {
-        let (code, out, err) = run(&[
+        let (code, out, err) = run_cli(&[
             "damper",
             "--pop",
             "256",

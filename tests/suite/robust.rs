@@ -1,8 +1,6 @@
 //! Robust tuning (issue 7): ensembles, robust statistics, stability screening, the MR damper and
 //! the `robust` command.
 
-use std::process::Command;
-
 use ibl_gpu::batch::{self, BatchEvaluator, CpuEvaluator, Population, Problem};
 use ibl_gpu::config::Settings;
 use ibl_gpu::controller::{Actuator, Controller, Gains, LoopOrder};
@@ -14,6 +12,8 @@ use ibl_gpu::objective::Objective;
 use ibl_gpu::robust::{self, Robust, Sampling, Statistic};
 use ibl_gpu::scenario::{Scenario, Setpoint};
 use ibl_gpu::{sim64, tune};
+
+use super::util::run_cli;
 
 const STATS: [Statistic; 3] = [Statistic::Mean, Statistic::Worst, Statistic::Cvar];
 
@@ -479,18 +479,6 @@ fn damper_settings_are_validated() {
     }
 }
 
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
 #[test]
 fn cli_bad_input_exits_2_with_a_clear_message() {
     let small = ["--pop", "8", "--generations", "2"];
@@ -509,7 +497,7 @@ fn cli_bad_input_exits_2_with_a_clear_message() {
         let mut a = vec!["robust"];
         a.extend(&args);
         a.extend(&small);
-        let (code, _, err) = run(&a);
+        let (code, _, err) = run_cli(&a);
         assert_eq!(code, 2, "{args:?}: {err}");
         assert!(err.contains(needle), "{args:?}: {err}");
     }
@@ -520,7 +508,7 @@ fn cli_robust_runs_and_reports_both_winners() {
     let dir = tempfile::tempdir().unwrap();
     let plot = dir.path().join("robust.svg");
     let json = dir.path().join("robust.json");
-    let (code, out, err) = run(&[
+    let (code, out, err) = run_cli(&[
         "robust",
         "--plants",
         "6",
@@ -565,7 +553,7 @@ fn cli_robust_on_the_gpu_matches_the_cpu() {
         let mut found = Vec::new();
         for device in ["cpu", "gpu"] {
             let json = dir.path().join(format!("{stat}_{device}.json"));
-            let (code, _, err) = run(&[
+            let (code, _, err) = run_cli(&[
                 "robust",
                 "--plants",
                 "8",

@@ -2,7 +2,6 @@
 //! `track` command through the real binary.
 
 use std::path::Path;
-use std::process::Command;
 
 use nalgebra::{DMatrix, DVector};
 
@@ -19,7 +18,7 @@ use ibl_gpu::sim64;
 use ibl_gpu::track::{Reference, Step, TrackOptions, Tracking, gait_problem};
 use ibl_gpu::tune;
 
-use super::util::paper_scenario;
+use super::util::{paper_scenario, run_cli};
 
 const T: f64 = gait::DEFAULT_STRIDE_TIME;
 
@@ -525,18 +524,6 @@ fn tune_objective_gait_reports_tuned_against_paper_gains() {
 }
 
 // --- the `track` command ---------------------------------------------------------------
-
-fn run_cli(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
 
 #[test]
 fn track_reports_json_csv_and_plot_and_compares_feedforward() {
