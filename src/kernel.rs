@@ -18,10 +18,26 @@ pub fn ring_len(delay: u32) -> usize {
     (delay as usize + 1).next_power_of_two()
 }
 
-/// Scratch a thread reuses across groups: the delay line, `ring_len * width` floats.
+/// Scratch a thread reuses across groups: the delay line, `ring_len * width` floats, and the
+/// lean loop's sample indices as f32.
 #[derive(Default)]
 pub struct Scratch {
-    ring: Vec<f32>,
+    ring: Vec<Line>,
+    ks: Vec<f32>,
+}
+
+/// One cache line of floats: the delay line's stores and loads of a 16-lane group then never
+/// straddle two lines (a split store costs several times an aligned one).
+#[derive(Clone, Copy, Default, bytemuck::Zeroable, bytemuck::Pod)]
+#[repr(C, align(64))]
+struct Line([f32; 16]);
+
+impl Scratch {
+    /// The delay line: `floats` zeroed floats, starting on a cache line.
+    fn ring(&mut self, floats: usize) -> &mut [f32] {
+        self.ring.resize(floats.div_ceil(16), Line::default());
+        &mut bytemuck::cast_slice_mut(&mut self.ring)[..floats]
+    }
 }
 
 /// The instruction set a kernel call runs on.
@@ -323,16 +339,23 @@ fn costs<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     } else {
         ring_len(sc.delay)
     };
-    s.ring.resize(slots * L::WIDTH, 0.0);
+    let horizon = sc.horizon as usize;
+    if s.ks.len() < horizon {
+        // f32(k) is exact below 2^24 > MAX_HORIZON.
+        s.ks = (0..horizon).map(|k| k as f32).collect();
+    }
+    let ks = std::mem::take(&mut s.ks);
+    let ring = s.ring(slots * L::WIDTH);
     for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
         let (kp, kd, ki) = g.group::<L>(c, o.len());
         let cost = if fast_lean::<FORM>(sc) {
-            lean_group::<L, N, COST, FORM>(sc, kp, kd, ki, &mut s.ring)
+            lean_group::<L, N, COST, FORM>(sc, kp, kd, ki, ring, &ks)
         } else {
-            group::<L, N, COST, FORM>(sc, refs, kp, kd, ki, &mut s.ring)
+            group::<L, N, COST, FORM>(sc, refs, kp, kd, ki, ring)
         };
         cost.store(o);
     }
+    s.ks = ks;
 }
 
 impl Gains<'_> {
@@ -415,12 +438,14 @@ fn reference<L: Lane>(sc: &ScenarioParams, refs: &[f32], k: usize, fixed: &(L, L
 /// The step reference's (r, beta r, band |r|), hoisted out of the loop.
 #[inline(always)]
 fn fixed_reference<L: Lane>(sc: &ScenarioParams) -> (L, L, L) {
+    let [r, s, band] = fixed_scalars(sc);
+    (L::splat(r), L::splat(s), L::splat(band))
+}
+
+#[inline(always)]
+fn fixed_scalars(sc: &ScenarioParams) -> [f32; 3] {
     let r = sc.ref_amplitude;
-    (
-        L::splat(r),
-        L::splat(sc.beta * r),
-        L::splat(sc.band * r.abs()),
-    )
+    [r, sc.beta * r, sc.band * r.abs()]
 }
 
 /// The loop state every variant shares, hoisted from the scenario.
@@ -431,8 +456,6 @@ struct Setup<L: Lane> {
     u_min: L,
     u_max: L,
     limited: bool,
-    /// u_min = -u_max, for `Lane::clamp_symmetric`.
-    symmetric: bool,
     kdg: L,
     kits: L,
     d_alpha: L,
@@ -442,8 +465,11 @@ struct Setup<L: Lane> {
     dmax: L,
     neg_off: L,
     fixed: (L, L, L),
-    /// -c, for the lean loop's error r - c . x.
-    neg_c: [L; 4],
+    /// -c, for the lean loop's error r - c . x; with `fixed_s` (r, beta r, band) and `u_max_s`
+    /// scalars for `Lane::splat_each`.
+    neg_c: [f32; 4],
+    fixed_s: [f32; 3],
+    u_max_s: f32,
     /// kp + kd' + ki Ts and -kd': the lean loop's PID (`front`).
     k_sum: L,
     neg_kdg: L,
@@ -463,7 +489,6 @@ fn setup<L: Lane>(sc: &ScenarioParams, kp: L, kd: L, ki: L, ring: &mut [f32]) ->
         // Without finite limits the clamp is the identity (a NaN command ends non-finite either
         // way), so the common unlimited loop skips it.
         limited: sc.u_min.is_finite() || sc.u_max.is_finite(),
-        symmetric: sc.u_min == -sc.u_max,
         kdg,
         kits,
         d_alpha: L::splat(sc.d_alpha),
@@ -473,7 +498,9 @@ fn setup<L: Lane>(sc: &ScenarioParams, kp: L, kd: L, ki: L, ring: &mut [f32]) ->
         dmax: L::splat(sc.damper_max),
         neg_off: L::splat(-sc.damper_off),
         fixed: fixed_reference(sc),
-        neg_c: sc.c.map(|v| L::splat(-v)),
+        neg_c: sc.c.map(|v| -v),
+        fixed_s: fixed_scalars(sc),
+        u_max_s: sc.u_max,
         k_sum: kp + kdg + kits,
         neg_kdg: L::zero() - kdg,
     }
@@ -589,9 +616,9 @@ fn plant_step<L: Lane, const N: usize, const FORM: u8>(
         // s_i' = p_i s_i + s_{i+1} + beta_i w with beta_n = 1 (`crate::cascade`); u_b is w,
         // and the delay state is w[k-1] itself.
         for i in 0..N {
-            let pole = L::splat(sc.phi[i][i]);
+            let pole = L::splat_each(&sc.phi[i][i]);
             xn[i] = if i + 1 < N {
-                L::splat(sc.gamma_b[i]).mul_add(u_b, pole.mul_add(x[i], x[i + 1]))
+                L::splat_each(&sc.gamma_b[i]).mul_add(u_b, pole.mul_add(x[i], x[i + 1]))
             } else if FORM == CASCADE_DELAY {
                 u_b
             } else {
@@ -643,9 +670,11 @@ fn finite_gains<L: Lane>(kp: L, kd: L, ki: L) -> L::Mask {
 /// fall from the error's change (equal for a fixed r; see `pen_start` for k = 0), and folds
 /// the PID sum into two fused steps: fewer operations and a shorter chain from the state to the
 /// command, on which the loop's speed hangs. The general loop is the shader's, step for step.
+/// `SYM`: the limits are u_min = -u_max, clamped in one instruction (`Lane::clamp_symmetric`);
+/// the value is max/min's for every finite v, so both loops give the same costs.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn front<L: Lane, const N: usize, const FORM: u8>(
+fn front<L: Lane, const N: usize, const FORM: u8, const SYM: bool>(
     st: &Setup<L>,
     sc: &ScenarioParams,
     refs: &[f32],
@@ -660,12 +689,12 @@ fn front<L: Lane, const N: usize, const FORM: u8>(
         let e = if FORM == DENSE {
             let mut e = rv;
             for i in (0..N).rev() {
-                e = st.neg_c[i].mul_add(x[i], e);
+                e = L::splat_each(&st.neg_c[i]).mul_add(x[i], e);
             }
             e
         } else {
             // The cascade's output is its first state, scaled.
-            st.neg_c[0].mul_add(x[0], rv)
+            L::splat_each(&st.neg_c[0]).mul_add(x[0], rv)
         };
         let de = e - c.s_prev;
         c.s_prev = e;
@@ -673,8 +702,8 @@ fn front<L: Lane, const N: usize, const FORM: u8>(
         // kp e + kd' (e - e_prev) + I_new = (kp + kd' + ki Ts) e + (I_old - kd' e_prev): one
         // fused step from e to the command, the rest made a step early.
         let v = st.k_sum.mul_add(e, c.q);
-        let u = if st.symmetric {
-            v.clamp_symmetric(st.u_min, st.u_max)
+        let u = if SYM {
+            v.clamp_symmetric(st.u_min, L::splat_each(&st.u_max_s))
         } else {
             v.max(st.u_min).min(st.u_max)
         };
@@ -736,7 +765,7 @@ fn group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
             reference(sc, refs, k, &st.fixed)
         };
         let (e, fall, u) =
-            front::<L, N, FORM>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_prev);
+            front::<L, N, FORM, false>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_prev);
 
         let ae = e.abs();
         if paper {
@@ -849,10 +878,11 @@ fn finish<L: Lane, const COST: u32>(
 /// Steps of the lean loop between moves of its delay buffer (`lean_group`).
 const CHUNK: usize = 128;
 
-/// Whether `costs` runs `lean_group`: the lean loop without an external drive.
+/// Whether `costs` runs `lean_group`: the lean loop without an external drive, with symmetric
+/// limits (the paper's +-10; others take `group`, which clamps in two instructions).
 #[inline(always)]
 fn fast_lean<const FORM: u8>(sc: &ScenarioParams) -> bool {
-    FORM != GENERAL && sc.drive_len == 0
+    FORM != GENERAL && sc.drive_len == 0 && sc.u_min == -sc.u_max
 }
 
 /// The lean loop of `group`, operation for operation, with less loop control: the delay line
@@ -867,6 +897,7 @@ fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     kd: L,
     ki: L,
     buf: &mut [f32],
+    ks: &[f32],
 ) -> L {
     let st = setup(sc, kp, kd, ki, buf);
     let w = L::WIDTH;
@@ -878,15 +909,16 @@ fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
         u_b_prev: L::zero(),
         sums: Sums::new(pen_start::<L, FORM>(sc, &st)),
         tu: L::splat(st.horizon as f32),
-        kf: L::zero(),
     };
+    debug_assert!(ks.len() >= st.horizon);
     let window = sc.window_start as usize;
     let mut k0 = 0;
     while k0 < st.horizon {
         let end = (k0 + CHUNK).min(st.horizon);
         let split = window.clamp(k0, end);
-        lp.span::<COST, FORM, false>(&st, sc, kp, k0, k0..split, buf);
-        lp.span::<COST, FORM, true>(&st, sc, kp, k0, split..end, buf);
+        let ks = &ks[k0..end];
+        lp.span::<COST, FORM, false>(&st, sc, kp, k0, k0..split, buf, ks);
+        lp.span::<COST, FORM, true>(&st, sc, kp, k0, split..end, buf, ks);
         if end < st.horizon {
             // The last d commands are the next chunk's u[k - d] for its first d steps.
             buf.copy_within(CHUNK * w..(CHUNK + d) * w, 0);
@@ -903,13 +935,12 @@ struct LeanLoop<L, const N: usize> {
     u_b_prev: L,
     sums: Sums<L>,
     tu: L,
-    kf: L,
 }
 
 impl<L: Lane, const N: usize> LeanLoop<L, N> {
-    /// Steps `ks` of the chunk starting at `k0`; `ACC`: inside the cost window. Two steps an
-    /// iteration: the register allocator then alternates the carried values between two sets
-    /// of registers instead of copying them back every step.
+    /// Steps `ks` of the chunk starting at `k0`, whose sample indices are `kf`; `ACC`: inside the
+    /// cost window. Two steps an iteration: the register allocator then alternates the carried
+    /// values between two sets of registers instead of copying them back every step.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn span<const COST: u32, const FORM: u8, const ACC: bool>(
@@ -920,21 +951,27 @@ impl<L: Lane, const N: usize> LeanLoop<L, N> {
         k0: usize,
         ks: std::ops::Range<usize>,
         buf: &mut [f32],
+        kf: &[f32],
     ) {
         let mut j = ks.start - k0;
         let end = ks.end - k0;
+        debug_assert!(end <= kf.len());
+        // SAFETY (the index reads below): j < end <= kf.len().
         while j + 2 <= end {
-            self.step::<COST, FORM, ACC>(st, sc, kp, j, buf);
-            self.step::<COST, FORM, ACC>(st, sc, kp, j + 1, buf);
+            self.step::<COST, FORM, ACC>(st, sc, kp, j, buf, unsafe { *kf.get_unchecked(j) });
+            let k1 = unsafe { *kf.get_unchecked(j + 1) };
+            self.step::<COST, FORM, ACC>(st, sc, kp, j + 1, buf, k1);
             j += 2;
         }
         if j < end {
-            self.step::<COST, FORM, ACC>(st, sc, kp, j, buf);
+            self.step::<COST, FORM, ACC>(st, sc, kp, j, buf, unsafe { *kf.get_unchecked(j) });
         }
     }
 
-    /// Step j of the chunk: `group`'s loop body for the lean forms.
+    /// Step j of the chunk, sample index `kf`: `group`'s loop body for the lean forms. The index
+    /// comes from a table, not a counter: a broadcast load instead of an add a step.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn step<const COST: u32, const FORM: u8, const ACC: bool>(
         &mut self,
         st: &Setup<L>,
@@ -942,18 +979,20 @@ impl<L: Lane, const N: usize> LeanLoop<L, N> {
         kp: L,
         j: usize,
         buf: &mut [f32],
+        kf: f32,
     ) {
         let w = L::WIDTH;
         let d = st.d;
         let paper = COST == layout::COST_PAPER || COST == layout::COST_PAPER_NEG_ERROR;
         let mut unused = L::zero();
         // `front` reads neither the reference samples nor k on the lean forms.
-        let (e, fall, u) = front::<L, N, FORM>(
+        let kf = L::splat(kf);
+        let (e, fall, u) = front::<L, N, FORM, true>(
             st,
             sc,
             &[],
             0,
-            (st.fixed.0, st.fixed.1),
+            (L::splat_each(&st.fixed_s[0]), st.fixed.1),
             kp,
             &self.x,
             &mut self.c,
@@ -961,10 +1000,10 @@ impl<L: Lane, const N: usize> LeanLoop<L, N> {
         );
         let ae = e.abs();
         if paper {
-            self.tu = self.tu.min_where(self.kf, ae.lt(st.fixed.2));
+            self.tu = self.tu.min_where(kf, ae.lt(L::splat_each(&st.fixed_s[2])));
         }
         if ACC {
-            self.sums.add::<COST>(e, ae, u, fall, self.kf);
+            self.sums.add::<COST>(e, ae, u, fall, kf);
         }
         debug_assert!((d + j + 1) * w <= buf.len());
         // SAFETY: j < CHUNK, and the buffer holds d + CHUNK slots of w floats.
@@ -975,7 +1014,6 @@ impl<L: Lane, const N: usize> LeanLoop<L, N> {
         };
         plant_step::<L, N, FORM>(sc, &mut self.x, self.u_b_prev, u_b);
         self.u_b_prev = u_b;
-        self.kf = (self.kf + L::splat(1.0)).uniform();
     }
 }
 
@@ -1041,10 +1079,10 @@ fn all_metrics<L: Lane, const N: usize, const FORM: u8>(
     out: &mut [StepMetrics],
     s: &mut Scratch,
 ) {
-    s.ring.resize(ring_len(sc.delay) * L::WIDTH, 0.0);
+    let ring = s.ring(ring_len(sc.delay) * L::WIDTH);
     for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
         let (kp, kd, ki) = g.group::<L>(c, o.len());
-        let m = metrics_group::<L, N, FORM>(sc, refs, kp, kd, ki, &mut s.ring);
+        let m = metrics_group::<L, N, FORM>(sc, refs, kp, kd, ki, ring);
         let n = o.len();
         o.copy_from_slice(&m[..n]);
     }
@@ -1100,7 +1138,7 @@ fn metrics_group<L: Lane, const N: usize, const FORM: u8>(
         let y = dot(&sc.c, &x);
         let mut y_front = y_prev;
         let (e, fall, u) =
-            front::<L, N, FORM>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_front);
+            front::<L, N, FORM, false>(&st, sc, refs, k, (rv, sv), kp, &x, &mut c, &mut y_front);
 
         let ae = e.abs();
         tu = tu.min_where(kf, ae.lt(band));

@@ -27,6 +27,16 @@ pub trait Lane:
 
     fn splat(v: f32) -> Self;
 
+    /// `splat(*v)`, loaded again at each use: for a loop's scalar constants, which then stay in
+    /// memory and leave the registers to the values the loop carries. (A splat the compiler
+    /// hoists out of the loop holds a register for the whole loop; with two groups interleaved
+    /// that made the register allocator spill carried sums instead, a store and a load a step.)
+    /// One broadcast load on AVX-512, where a load costs far less than a spilled store.
+    #[inline(always)]
+    fn splat_each(v: &f32) -> Self {
+        Self::splat(*v)
+    }
+
     #[inline(always)]
     fn zero() -> Self {
         Self::splat(0.0)
@@ -298,6 +308,12 @@ impl<L: Lane> Lane for Pair<L> {
     }
 
     #[inline(always)]
+    fn splat_each(v: &f32) -> Self {
+        let s = L::splat_each(v);
+        Pair(s, s)
+    }
+
+    #[inline(always)]
     fn load(src: &[f32], fill: f32) -> Self {
         let n = src.len().min(L::WIDTH);
         Pair(L::load(&src[..n], fill), L::load(&src[n..], fill))
@@ -420,6 +436,24 @@ mod x86 {
         };
     }
 
+    /// VBROADCASTSS from memory as an opaque instruction (not `pure`), so that the compiler
+    /// keeps it at its use instead of hoisting it out of the loop (`Lane::splat_each`).
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn broadcast_each(v: &f32) -> __m512 {
+        let r: __m512;
+        // SAFETY: reads the one f32 behind a reference; the caller has AVX-512F.
+        unsafe {
+            std::arch::asm!(
+                "vbroadcastss {r}, dword ptr [{p}]",
+                p = in(reg) v,
+                r = lateout(zmm_reg) r,
+                options(readonly, nostack, preserves_flags),
+            );
+        }
+        r
+    }
+
     binop!(F32x16, Add, add, _mm512_add_ps);
     binop!(F32x16, Sub, sub, _mm512_sub_ps);
     binop!(F32x16, Mul, mul, _mm512_mul_ps);
@@ -468,6 +502,11 @@ mod x86 {
         #[inline(always)]
         fn splat(v: f32) -> Self {
             F32x16(unsafe { _mm512_set1_ps(v) })
+        }
+
+        #[inline(always)]
+        fn splat_each(v: &f32) -> Self {
+            F32x16(unsafe { broadcast_each(v) })
         }
 
         #[inline(always)]

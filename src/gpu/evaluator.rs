@@ -17,6 +17,7 @@
 
 use std::collections::BTreeMap;
 use std::sync::mpsc;
+use std::time::{Duration, Instant};
 
 use bytemuck::{Pod, Zeroable};
 
@@ -651,13 +652,22 @@ impl GpuEvaluator {
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::Gpu(format!("waiting for the device: {}", one_line(e))))?;
-        match rx.try_recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(Error::Gpu(format!("reading results back: {}", one_line(e)))),
-            Err(_) => return Err(Error::Gpu("the results never arrived".into())),
+        // The map callback runs in whichever thread polls the device: where threads share it,
+        // another thread's poll may have taken the callback and not yet run it when this poll
+        // returns, so wait a little for it, polling again, before calling it lost.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mapped = loop {
+            device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| Error::Gpu(format!("waiting for the device: {}", one_line(e))))?;
+            match rx.recv_timeout(Duration::from_millis(5)) {
+                Ok(r) => break r,
+                Err(mpsc::RecvTimeoutError::Timeout) if Instant::now() < deadline => {}
+                Err(_) => return Err(Error::Gpu("the results never arrived".into())),
+            }
+        };
+        if let Err(e) = mapped {
+            return Err(Error::Gpu(format!("reading results back: {}", one_line(e))));
         }
         {
             let view = slice

@@ -676,6 +676,46 @@ fn long_delays_are_exact() {
     parity("delay_d1000_shared", &problem, &pop, Some(200));
 }
 
+/// Threads sharing one device each get their own results, bit for bit as from one thread: the
+/// map callback of one thread's read may run in another thread's poll. (Before the read-back
+/// waited for that, this failed 3 runs in 3 with "the results never arrived", and the suite
+/// failed about one run in three on a cold shader cache.)
+#[test]
+fn threads_sharing_a_device_all_read_back() {
+    let Some(ctx) = gpu() else { return };
+    let problem = Problem::single(paper(0.1, 100, Controller::default()));
+    let pops: Vec<Vec<Population>> = (0..8u64)
+        .map(|t| (0..60).map(|i| population(8 + i % 5, 100 + t)).collect())
+        .collect();
+    // One thread first: what each evaluation must give, bit for bit.
+    let mut ev = GpuEvaluator::new(ctx, &problem).unwrap();
+    let want: Vec<Vec<Vec<f32>>> = pops
+        .iter()
+        .map(|ps| {
+            ps.iter()
+                .map(|p| {
+                    let mut out = vec![0.0; p.len()];
+                    ev.evaluate(p, &mut out).unwrap();
+                    out
+                })
+                .collect()
+        })
+        .collect();
+    std::thread::scope(|s| {
+        for (ps, want) in pops.iter().zip(&want) {
+            let problem = &problem;
+            s.spawn(move || {
+                let mut ev = GpuEvaluator::new(ctx, problem).unwrap();
+                for (p, w) in ps.iter().zip(want) {
+                    let mut out = vec![0.0; p.len()];
+                    ev.evaluate(p, &mut out).unwrap();
+                    assert_eq!(&out, w);
+                }
+            });
+        }
+    });
+}
+
 /// More chunks than one, a last partial chunk, and one evaluator reused across population sizes.
 #[test]
 fn forced_small_chunks_and_reuse() {

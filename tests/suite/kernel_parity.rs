@@ -131,6 +131,18 @@ fn isa_costs(isa: Isa, sc: &Scenario, gains: &[Gains], lean: bool) -> (Vec<f64>,
     (out.iter().map(|&c| c as f64).collect(), mc)
 }
 
+/// The cost pass's costs (as f64) are the metrics pass's, bit for bit.
+fn same_bits(costs: &[f64], from_metrics: &[f32], what: &str) {
+    assert_eq!(costs.len(), from_metrics.len());
+    for (i, (a, b)) in costs.iter().zip(from_metrics).enumerate() {
+        assert_eq!(
+            (*a as f32).to_bits(),
+            b.to_bits(),
+            "{what}, individual {i}: cost {a}, metrics cost {b}"
+        );
+    }
+}
+
 /// Every instruction set this CPU has (the portable lanes, AVX2 + FMA, AVX-512) and both loops
 /// (the lean one the paper's scenario qualifies for, and the general one) agree with f64 on the
 /// box, and each one's metrics pass returns its cost pass's costs bit for bit. CI runs on
@@ -147,14 +159,34 @@ fn every_instruction_set_and_both_loops_agree() {
             let (costs, from_metrics) = isa_costs(isa, &sc, &gains, lean);
             let edge = compare_costs(&sc, &gains, &costs, 1e-4);
             assert!(edge < 30, "{isa:?} lean {lean}: {edge} t_u edges");
-            for (i, (a, b)) in costs.iter().zip(&from_metrics).enumerate() {
-                assert_eq!(
-                    (*a as f32).to_bits(),
-                    b.to_bits(),
-                    "{isa:?} lean {lean}, individual {i}: cost {a}, metrics cost {b}"
-                );
-            }
+            same_bits(&costs, &from_metrics, &format!("{isa:?} lean {lean}"));
         }
+    }
+}
+
+/// Limits that are not symmetric leave the one-instruction clamp of the lean loop for the loop
+/// that clamps in two: still the lean plant forms, and on every instruction set the costs agree
+/// with f64 and with the metrics pass bit for bit.
+#[test]
+fn asymmetric_limits_agree_on_every_instruction_set() {
+    let gains = random_gains(1500, 29);
+    let c = Controller {
+        u_min: -3.0,
+        u_max: 6.0,
+        ..Controller::default()
+    };
+    let sc = scenario_with(DelayMode::Exact, c, 0.1, 200);
+    assert!(sc.params(0, 1.0).flags & layout::FLAG_LEAN != 0);
+    let stable: Vec<Gains> = gains
+        .into_iter()
+        .filter(|g| ibl_gpu::robust::is_stable(&sc, *g))
+        .collect();
+    assert!(stable.len() > 200, "{} stable", stable.len());
+    for isa in Isa::available() {
+        let (costs, from_metrics) = isa_costs(isa, &sc, &stable, true);
+        let edge = compare_costs(&sc, &stable, &costs, 1e-4);
+        assert!(edge < 30, "{isa:?}: {edge} t_u edges");
+        same_bits(&costs, &from_metrics, &format!("{isa:?}"));
     }
 }
 
@@ -191,13 +223,11 @@ fn lean_buffer_chunks_and_window_split_are_exact() {
             assert!(sc.plant.d > 128, "d = {}", sc.plant.d);
         }
         let (costs, from_metrics) = isa_costs(Isa::detect(), &sc, &gains, true);
-        for (i, (a, b)) in costs.iter().zip(&from_metrics).enumerate() {
-            assert_eq!(
-                (*a as f32).to_bits(),
-                b.to_bits(),
-                "Ts {ts} P {horizon} window {start}, individual {i}: {a} vs {b}"
-            );
-        }
+        same_bits(
+            &costs,
+            &from_metrics,
+            &format!("Ts {ts} P {horizon} window {start}"),
+        );
         // Against f64 where the loop is stable (unstable ones are chaotic: SPEC section 4).
         let (stable, stable_costs): (Vec<Gains>, Vec<f64>) = gains
             .iter()
