@@ -343,6 +343,34 @@ fn reproduce_reports_every_reading() {
     assert!(!v["verdict"].as_array().unwrap().is_empty());
 }
 
+/// On a machine without a desktop session (no XDG_RUNTIME_DIR) probing the Vulkan adapters
+/// prints nothing: Mesa's device-select layer used to make libwayland print
+/// "error: XDG_RUNTIME_DIR is invalid or not set in the environment." on every probe.
+#[test]
+fn headless_adapter_probe_is_quiet() {
+    if super::gpu_parity::gpu().is_none() {
+        return;
+    }
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
+        .args([
+            "tune",
+            "--pop",
+            "64",
+            "--generations",
+            "2",
+            "--device",
+            "gpu",
+            "--quiet",
+        ])
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("NODEVICE_SELECT")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("XDG_RUNTIME_DIR"), "{err}");
+}
+
 #[test]
 fn bench_reports_each_size() {
     let v = json(&[
