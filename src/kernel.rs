@@ -476,8 +476,7 @@ struct Setup<L: Lane> {
 }
 
 #[inline(always)]
-fn setup<L: Lane>(sc: &ScenarioParams, kp: L, kd: L, ki: L, ring: &mut [f32]) -> Setup<L> {
-    ring.fill(0.0);
+fn setup<L: Lane>(sc: &ScenarioParams, kp: L, kd: L, ki: L, ring: &[f32]) -> Setup<L> {
     let kdg = kd * L::splat(sc.d_gain);
     let kits = ki * L::splat(sc.ts);
     Setup {
@@ -742,6 +741,7 @@ fn group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     ki: L,
     ring: &mut [f32],
 ) -> L {
+    ring.fill(0.0);
     let st = setup(sc, kp, kd, ki, ring);
     let zero = L::zero();
     let one = L::splat(1.0);
@@ -903,6 +903,9 @@ fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     let w = L::WIDTH;
     let d = st.d;
     debug_assert!(buf.len() >= (d + CHUNK) * w);
+    // Only the first d slots are read before they are written: the inputs before time 0.
+    // (Zeroing the whole buffer, 16 KiB a group, took a tenth of the time at P = 100.)
+    buf[..d * w].fill(0.0);
     let mut lp = LeanLoop {
         x: [L::zero(); N],
         c: Controller::new(),
@@ -1100,6 +1103,7 @@ fn metrics_group<L: Lane, const N: usize, const FORM: u8>(
     ki: L,
     ring: &mut [f32],
 ) -> [StepMetrics; MAX_WIDTH] {
+    ring.fill(0.0);
     let st = setup(sc, kp, kd, ki, ring);
     let zero = L::zero();
     let one = L::splat(1.0);

@@ -72,6 +72,9 @@ pub struct ModernGa {
     pub(super) scratch: Scratch,
 }
 
+/// The largest elite `select_elite` keeps in a sorted buffer during one scan.
+const ELITE_BUFFER: usize = 128;
+
 /// Random words per offspring pair, one array each (see [`tap`]).
 const WORDS: usize = 8;
 
@@ -82,8 +85,10 @@ pub struct Scratch {
     best: Vec<(f32, u32)>,
     idx: Vec<u32>,
     words: [Vec<u64>; WORDS],
-    /// Tournament keys: cost order above index.
+    /// Every individual's key, cost order above index (`order_key`): tournaments and elites.
     keys: Vec<u64>,
+    /// Keys being partitioned for a large elite.
+    sel: Vec<u64>,
     p1: Vec<u32>,
     p2: Vec<u32>,
     a: Vec<f32>,
@@ -314,14 +319,15 @@ fn child_gene(
 }
 
 impl ModernGa {
-    /// The `e` lowest costs, best first, ties by index (deterministic), into `scratch.idx`.
+    /// The `e` lowest costs, best first, ties by index (deterministic), into `scratch.idx`;
+    /// above [`ELITE_BUFFER`] from `scratch.keys`.
     fn select_elite(&mut self, costs: &[f32], e: usize) {
         let s = &mut self.scratch;
         s.idx.clear();
         if e == 0 {
             return;
         }
-        if e <= 128 {
+        if e <= ELITE_BUFFER {
             // One pass with a sorted buffer. Indices rise during the scan, so a cost equal to
             // the buffer's worst never displaces it (ties by index).
             s.best.clear();
@@ -337,16 +343,33 @@ impl ModernGa {
             }
             s.idx.extend(s.best.iter().map(|b| b.1));
         } else {
-            s.idx.extend(0..costs.len() as u32);
-            let cmp = |a: &u32, b: &u32| {
-                costs[*a as usize]
-                    .total_cmp(&costs[*b as usize])
-                    .then(a.cmp(b))
-            };
-            s.idx.select_nth_unstable_by(e - 1, cmp);
-            s.idx.truncate(e);
-            s.idx.sort_unstable_by(cmp);
+            // The same order on the keys `fill_keys` made: plain integers partition several
+            // times faster than indices compared through the costs.
+            s.sel.clear();
+            s.sel.extend_from_slice(&s.keys);
+            s.sel.select_nth_unstable(e - 1);
+            s.sel.truncate(e);
+            s.sel.sort_unstable();
+            s.idx.extend(s.sel.iter().map(|&k| k as u32));
         }
+    }
+
+    /// Whether this generation needs `scratch.keys`: for the pairwise tournament or an elite
+    /// too large for the insertion buffer of `select_elite`.
+    fn needs_keys(&self, e: usize) -> bool {
+        self.tournament == 2 || e > ELITE_BUFFER
+    }
+
+    /// `scratch.keys` for these costs.
+    fn fill_keys(&mut self, costs: &[f32]) {
+        let keys = &mut self.scratch.keys;
+        keys.clear();
+        keys.extend(
+            costs
+                .iter()
+                .enumerate()
+                .map(|(i, &c)| ((order_key(c) as u64) << 32) | i as u64),
+        );
     }
 
     /// Parents of every pair: tournaments of size `k` (2: from the pre-drawn words).
@@ -356,15 +379,8 @@ impl ModernGa {
         s.p1.clear();
         s.p2.clear();
         if self.tournament == 2 {
-            // Each individual as one integer, cost key above index: the better of two is the
-            // smaller integer (ties: the lower index), and `min` has no branch to mispredict.
-            s.keys.clear();
-            s.keys.extend(
-                costs
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &c)| ((order_key(c) as u64) << 32) | i as u64),
-            );
+            // Each individual as one integer (`fill_keys`): the better of two is the smaller
+            // integer (ties: the lower index), and `min` has no branch to mispredict.
             let keys = &s.keys;
             let pick = |w: u64| {
                 let (i, j) = (((w >> 32) * n) >> 32, ((w & 0xffff_ffff) * n) >> 32);
@@ -412,6 +428,9 @@ impl Strategy for ModernGa {
         let n = pop.len();
         let b = ctx.bounds;
         let e = self.elite.min(n - 1);
+        if self.needs_keys(e) {
+            self.fill_keys(costs);
+        }
         self.select_elite(costs, e);
         for j in 0..DIM {
             let (src, dst) = (gene(pop, j), gene_mut(next, j));

@@ -182,6 +182,46 @@ fn elitism_never_loses_the_best() {
     }
 }
 
+/// The modern GA's elites are the e lowest costs, best first, ties by the lower index, in the
+/// first e slots of the next generation: for the one-scan buffer (e <= 128) and for the
+/// partition of integer keys (larger e), with repeated costs, an infinity and a NaN.
+#[test]
+fn modern_elites_are_the_lowest_costs_best_first() {
+    use ibl_gpu::ga::{Context, Draws, Strategy};
+    let n = 5000;
+    let gains: Vec<Gains> = (0..n)
+        .map(|i| Gains::new(i as f64 * 1e-3, 0.5, 0.25))
+        .collect();
+    let pop = Population::from_gains(&gains);
+    // Costs with many ties (i mod 97), one infinity and one NaN (last in total order).
+    let mut costs: Vec<f32> = (0..n).map(|i| ((i * 7919) % 97) as f32 * 0.5).collect();
+    costs[3] = f32::INFINITY;
+    costs[10] = f32::NAN;
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)));
+    let b32 = Bounds::PAPER.f32_box();
+    let ctx = Context {
+        bounds: &b32,
+        handling: BoundHandling::Clamp,
+        generation: 0,
+        generations: 10,
+    };
+    for elite in [1, 37, 128, 129, 700, n - 1] {
+        let cfg = GaConfig {
+            elite: Some(elite),
+            ..modern(n, 10, 1)
+        };
+        let mut ga = cfg.strategy().unwrap();
+        let mut next = Population::default();
+        ibl_gpu::ga::resize(&mut next, n);
+        ga.breed(&ctx, &pop, &costs, &mut next, &mut Draws::new(1));
+        assert_eq!(next.len(), n);
+        for (slot, &i) in order[..elite].iter().enumerate() {
+            assert_eq!(next.kp[slot], pop.kp[i], "elite {elite}, slot {slot}");
+        }
+    }
+}
+
 #[test]
 fn proportional_reproduction_follows_spec_section_5() {
     let costs = [4.0f32, 1.0, 2.0, f32::INFINITY, 8.0, 1.0, 3.0];
