@@ -187,7 +187,7 @@ fn elitism_never_loses_the_best() {
 /// partition of integer keys (larger e), with repeated costs, an infinity and a NaN.
 #[test]
 fn modern_elites_are_the_lowest_costs_best_first() {
-    use ibl_gpu::ga::{Context, Draws, Strategy};
+    use ibl_gpu::ga::{Context, Draws};
     let n = 5000;
     let gains: Vec<Gains> = (0..n)
         .map(|i| Gains::new(i as f64 * 1e-3, 0.5, 0.25))
