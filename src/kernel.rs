@@ -19,7 +19,7 @@ pub fn ring_len(delay: u32) -> usize {
 }
 
 /// Scratch a thread reuses across groups: the delay line, `ring_len * width` floats, and the
-/// lean loop's sample indices as f32.
+/// lean loop's sample indices of one chunk as f32.
 #[derive(Default)]
 pub struct Scratch {
     ring: Vec<Line>,
@@ -339,17 +339,13 @@ fn costs<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     } else {
         ring_len(sc.delay)
     };
-    let horizon = sc.horizon as usize;
-    if s.ks.len() < horizon {
-        // f32(k) is exact below 2^24 > MAX_HORIZON.
-        s.ks = (0..horizon).map(|k| k as f32).collect();
-    }
-    let ks = std::mem::take(&mut s.ks);
+    s.ks.resize(CHUNK, 0.0);
+    let mut ks = std::mem::take(&mut s.ks);
     let ring = s.ring(slots * L::WIDTH);
     for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
         let (kp, kd, ki) = g.group::<L>(c, o.len());
         let cost = if fast_lean::<FORM>(sc) {
-            lean_group::<L, N, COST, FORM>(sc, kp, kd, ki, ring, &ks)
+            lean_group::<L, N, COST, FORM>(sc, kp, kd, ki, ring, &mut ks)
         } else {
             group::<L, N, COST, FORM>(sc, refs, kp, kd, ki, ring)
         };
@@ -897,7 +893,7 @@ fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     kd: L,
     ki: L,
     buf: &mut [f32],
-    ks: &[f32],
+    ks: &mut [f32],
 ) -> L {
     let st = setup(sc, kp, kd, ki, buf);
     let w = L::WIDTH;
@@ -913,13 +909,17 @@ fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
         sums: Sums::new(pen_start::<L, FORM>(sc, &st)),
         tu: L::splat(st.horizon as f32),
     };
-    debug_assert!(ks.len() >= st.horizon);
+    debug_assert_eq!(ks.len(), CHUNK);
     let window = sc.window_start as usize;
     let mut k0 = 0;
     while k0 < st.horizon {
         let end = (k0 + CHUNK).min(st.horizon);
         let split = window.clamp(k0, end);
-        let ks = &ks[k0..end];
+        // The chunk's sample indices as f32 (exact below 2^24 > MAX_HORIZON), which the steps
+        // read as broadcast loads; one chunk's worth, so the table does not grow with P.
+        for (j, v) in ks.iter_mut().enumerate() {
+            *v = (k0 + j) as f32;
+        }
         lp.span::<COST, FORM, false>(&st, sc, kp, k0, k0..split, buf, ks);
         lp.span::<COST, FORM, true>(&st, sc, kp, k0, split..end, buf, ks);
         if end < st.horizon {
