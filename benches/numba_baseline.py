@@ -41,13 +41,13 @@ def discretise(ts):
         return e[:2, :2], e[:2, 2]
 
     phi, _ = pair(ts)
-    _, gamma_b = pair(ts - tau)
-    e_rest, g_tau = pair(tau)
-    gamma_a = pair(ts - tau)[0] @ g_tau
+    phi_rest, gamma_b = pair(ts - tau)
+    _, g_tau = pair(tau)
+    gamma_a = phi_rest @ g_tau
     return phi, gamma_a, gamma_b, d
 
 
-@njit(parallel=True, fastmath=True, cache=False)
+@njit(parallel=True, fastmath=True)
 def costs(kp, kd, ki, phi, ga, gb, d, horizon, ts, out):
     n = kp.shape[0]
     groups = (n + LANES - 1) // LANES

@@ -23,7 +23,7 @@ pub fn ring_len(delay: u32) -> usize {
 #[derive(Default)]
 pub struct Scratch {
     ring: Vec<Line>,
-    ks: Vec<f32>,
+    kf: Vec<f32>,
 }
 
 /// One cache line of floats: the delay line's stores and loads of a 16-lane group then never
@@ -339,19 +339,19 @@ fn costs<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     } else {
         ring_len(sc.delay)
     };
-    s.ks.resize(CHUNK, 0.0);
-    let mut ks = std::mem::take(&mut s.ks);
+    s.kf.resize(CHUNK, 0.0);
+    let mut kf = std::mem::take(&mut s.kf);
     let ring = s.ring(slots * L::WIDTH);
     for (c, o) in out.chunks_mut(L::WIDTH).enumerate() {
         let (kp, kd, ki) = g.group::<L>(c, o.len());
         let cost = if fast_lean::<FORM>(sc) {
-            lean_group::<L, N, COST, FORM>(sc, kp, kd, ki, ring, &mut ks)
+            lean_group::<L, N, COST, FORM>(sc, kp, kd, ki, ring, &mut kf)
         } else {
             group::<L, N, COST, FORM>(sc, refs, kp, kd, ki, ring)
         };
         cost.store(o);
     }
-    s.ks = ks;
+    s.kf = kf;
 }
 
 impl Gains<'_> {
@@ -434,14 +434,14 @@ fn reference<L: Lane>(sc: &ScenarioParams, refs: &[f32], k: usize, fixed: &(L, L
 /// The step reference's (r, beta r, band |r|), hoisted out of the loop.
 #[inline(always)]
 fn fixed_reference<L: Lane>(sc: &ScenarioParams) -> (L, L, L) {
-    let [r, s, band] = fixed_scalars(sc);
-    (L::splat(r), L::splat(s), L::splat(band))
+    let r = sc.ref_amplitude;
+    (L::splat(r), L::splat(sc.beta * r), L::splat(band_of(sc)))
 }
 
+/// J's t_u band for the step reference, band |r|.
 #[inline(always)]
-fn fixed_scalars(sc: &ScenarioParams) -> [f32; 3] {
-    let r = sc.ref_amplitude;
-    [r, sc.beta * r, sc.band * r.abs()]
+fn band_of(sc: &ScenarioParams) -> f32 {
+    sc.band * sc.ref_amplitude.abs()
 }
 
 /// The loop state every variant shares, hoisted from the scenario.
@@ -461,11 +461,10 @@ struct Setup<L: Lane> {
     dmax: L,
     neg_off: L,
     fixed: (L, L, L),
-    /// -c, for the lean loop's error r - c . x; with `fixed_s` (r, beta r, band) and `u_max_s`
-    /// scalars for `Lane::splat_each`.
+    /// -c, for the lean loop's error r - c . x, and the step's t_u band: scalars for
+    /// `Lane::splat_each`.
     neg_c: [f32; 4],
-    fixed_s: [f32; 3],
-    u_max_s: f32,
+    band: f32,
     /// kp + kd' + ki Ts and -kd': the lean loop's PID (`front`).
     k_sum: L,
     neg_kdg: L,
@@ -494,8 +493,7 @@ fn setup<L: Lane>(sc: &ScenarioParams, kp: L, kd: L, ki: L, ring: &[f32]) -> Set
         neg_off: L::splat(-sc.damper_off),
         fixed: fixed_reference(sc),
         neg_c: sc.c.map(|v| -v),
-        fixed_s: fixed_scalars(sc),
-        u_max_s: sc.u_max,
+        band: band_of(sc),
         k_sum: kp + kdg + kits,
         neg_kdg: L::zero() - kdg,
     }
@@ -698,7 +696,7 @@ fn front<L: Lane, const N: usize, const FORM: u8, const SYM: bool>(
         // fused step from e to the command, the rest made a step early.
         let v = st.k_sum.mul_add(e, c.q);
         let u = if SYM {
-            v.clamp_symmetric(st.u_min, L::splat_each(&st.u_max_s))
+            v.clamp_symmetric(st.u_min, L::splat_each(&sc.u_max))
         } else {
             v.max(st.u_min).min(st.u_max)
         };
@@ -893,7 +891,7 @@ fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
     kd: L,
     ki: L,
     buf: &mut [f32],
-    ks: &mut [f32],
+    kf: &mut [f32],
 ) -> L {
     let st = setup(sc, kp, kd, ki, buf);
     let w = L::WIDTH;
@@ -909,7 +907,7 @@ fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
         sums: Sums::new(pen_start::<L, FORM>(sc, &st)),
         tu: L::splat(st.horizon as f32),
     };
-    debug_assert_eq!(ks.len(), CHUNK);
+    debug_assert_eq!(kf.len(), CHUNK);
     let window = sc.window_start as usize;
     let mut k0 = 0;
     while k0 < st.horizon {
@@ -917,11 +915,11 @@ fn lean_group<L: Lane, const N: usize, const COST: u32, const FORM: u8>(
         let split = window.clamp(k0, end);
         // The chunk's sample indices as f32 (exact below 2^24 > MAX_HORIZON), which the steps
         // read as broadcast loads; one chunk's worth, so the table does not grow with P.
-        for (j, v) in ks.iter_mut().enumerate() {
+        for (j, v) in kf.iter_mut().enumerate() {
             *v = (k0 + j) as f32;
         }
-        lp.span::<COST, FORM, false>(&st, sc, kp, k0, k0..split, buf, ks);
-        lp.span::<COST, FORM, true>(&st, sc, kp, k0, split..end, buf, ks);
+        lp.span::<COST, FORM, false>(&st, sc, kp, k0, k0..split, buf, kf);
+        lp.span::<COST, FORM, true>(&st, sc, kp, k0, split..end, buf, kf);
         if end < st.horizon {
             // The last d commands are the next chunk's u[k - d] for its first d steps.
             buf.copy_within(CHUNK * w..(CHUNK + d) * w, 0);
@@ -995,7 +993,7 @@ impl<L: Lane, const N: usize> LeanLoop<L, N> {
             sc,
             &[],
             0,
-            (L::splat_each(&st.fixed_s[0]), st.fixed.1),
+            (L::splat_each(&sc.ref_amplitude), st.fixed.1),
             kp,
             &self.x,
             &mut self.c,
@@ -1003,7 +1001,7 @@ impl<L: Lane, const N: usize> LeanLoop<L, N> {
         );
         let ae = e.abs();
         if paper {
-            self.tu = self.tu.min_where(kf, ae.lt(L::splat_each(&st.fixed_s[2])));
+            self.tu = self.tu.min_where(kf, ae.lt(L::splat_each(&st.band)));
         }
         if ACC {
             self.sums.add::<COST>(e, ae, u, fall, kf);

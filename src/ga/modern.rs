@@ -345,6 +345,7 @@ impl ModernGa {
         } else {
             // The same order on the keys `fill_keys` made: plain integers partition several
             // times faster than indices compared through the costs.
+            debug_assert_eq!(s.keys.len(), costs.len());
             s.sel.clear();
             s.sel.extend_from_slice(&s.keys);
             s.sel.select_nth_unstable(e - 1);
