@@ -1,10 +1,14 @@
-//! ARX models A(q) y = B(q) u + e (the paper's eq. 2/3, MATLAB's `arx`):
+//! ARX models as MATLAB's `arx` defines them (the paper's eq. 2/3):
 //!
-//! y[k] + a1 y[k-1] + ... + a_na y[k-na] = b1 u[k-nk] + ... + b_nb u[k-nk-nb+1] (+ c) + e[k]
+//! A(q) y = B(q) u(k - nk) + e:
+//! y[k] + a1 y[k-1] + ... + a_na y[k-na] = b1 u[k-nk] + ... + b_nb u[k-nk-nb+1] + e[k]
 //!
-//! estimated by linear least squares (nalgebra SVD), with the orders chosen over a range by AIC
-//! on the one-step prediction error (MATLAB's `arxstruc`/`selstruc` with 'aic'), all orders
-//! compared on the same rows.
+//! with no intercept, so the rest levels must be removed first (`--offset initial` or `mean`).
+//! A model of orders [na nb nk] is the least-squares solution over the samples whose regressors
+//! are all measured, k >= max(na, nk + nb - 1), as MATLAB's time-domain `arx` computes it. The
+//! delay nk is chosen as `delayest` does (ARX[2 2 nk] for every nk in range, the smallest loss),
+//! then na and nb by AIC over their ranges at that delay (`arxstruc`/`selstruc` with 'aic'), all
+//! orders compared on the same rows.
 
 use std::ops::RangeInclusive;
 use std::str::FromStr;
@@ -25,8 +29,12 @@ pub struct ArxOrders {
 
 impl ArxOrders {
     /// First sample whose regressors are all inside the record.
-    fn first_row(self) -> usize {
+    pub fn first_row(self) -> usize {
         self.na.max(self.nk + self.nb - 1)
+    }
+
+    pub fn n_params(self) -> usize {
+        self.na + self.nb
     }
 }
 
@@ -34,24 +42,22 @@ impl ArxOrders {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Arx {
     pub orders: ArxOrders,
-    /// a1..a_na.
+    /// a1..a_na (A(q) = 1 + a1 q^-1 + ...).
     pub a: Vec<f64>,
-    /// b1..b_nb.
+    /// b1..b_nb (B(q) q^-nk = b1 q^-nk + ...).
     pub b: Vec<f64>,
-    /// Equation constant c (estimated when the data keep an output level), else 0.
-    pub c: f64,
     pub ts: f64,
 }
 
 impl Arx {
-    pub fn n_params(&self, with_constant: bool) -> usize {
-        self.orders.na + self.orders.nb + usize::from(with_constant)
+    pub fn n_params(&self) -> usize {
+        self.orders.n_params()
     }
 
-    /// Output level at rest for the constant input `u`, or None for a pole at z = 1.
+    /// Output level at rest for the constant input `u`, B(1) / A(1) u, or None for a pole at z = 1.
     pub fn rest(&self, u: f64) -> Option<f64> {
         let a1 = 1.0 + self.a.iter().sum::<f64>();
-        (a1.abs() > 1e-12).then(|| (self.b.iter().sum::<f64>() * u + self.c) / a1)
+        (a1.abs() > 1e-12).then(|| self.b.iter().sum::<f64>() * u / a1)
     }
 
     /// Simulation (output-error) response to `u`, the past held at rest at `u_init`.
@@ -60,7 +66,7 @@ impl Arx {
         let at = |v: &[f64], j: isize, rest: f64| if j < 0 { rest } else { v[j as usize] };
         let mut y: Vec<f64> = Vec::with_capacity(u.len());
         for k in 0..u.len() as isize {
-            let mut acc = self.c;
+            let mut acc = 0.0;
             for (i, ai) in self.a.iter().enumerate() {
                 acc -= ai * at(&y, k - 1 - i as isize, y0);
             }
@@ -76,7 +82,7 @@ impl Arx {
     pub fn predict(&self, u: &[f64], y: &[f64]) -> Vec<f64> {
         (self.orders.first_row()..y.len())
             .map(|k| {
-                let mut acc = self.c;
+                let mut acc = 0.0;
                 for (i, ai) in self.a.iter().enumerate() {
                     acc -= ai * y[k - 1 - i];
                 }
@@ -87,23 +93,77 @@ impl Arx {
             })
             .collect()
     }
+
+    /// The prediction errors e[k] = A(q) y[k] - B(q) u[k - nk], k >= first_row: the residuals of
+    /// an ARX model, whose noise model is 1/A (what MATLAB's `resid` tests).
+    pub fn residuals(&self, u: &[f64], y: &[f64]) -> Vec<f64> {
+        let first = self.orders.first_row();
+        y[first.min(y.len())..]
+            .iter()
+            .zip(self.predict(u, y))
+            .map(|(a, b)| a - b)
+            .collect()
+    }
 }
 
-/// Estimates the ARX model of `orders` from rows `first..` (at least the orders' first row).
-fn estimate(
-    u: &[f64],
-    y: &[f64],
-    orders: ArxOrders,
-    constant: bool,
-    first: usize,
-    ts: f64,
-) -> Result<(Arx, f64)> {
+/// One regressor column: -y[k - lag] or u[k - lag].
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Reg {
+    Y(usize),
+    U(usize),
+}
+
+/// Phi^T Phi, Phi^T y and y^T y over rows `first..`, for the columns `regs`.
+fn gram(u: &[f64], y: &[f64], regs: &[Reg], first: usize) -> (DMatrix<f64>, DVector<f64>, f64) {
+    let p = regs.len();
+    let mut g = vec![0.0; p * p];
+    let mut r = vec![0.0; p];
+    let mut yty = 0.0;
+    let mut row = vec![0.0; p];
+    for k in first..y.len() {
+        for (v, reg) in row.iter_mut().zip(regs) {
+            *v = match *reg {
+                Reg::Y(l) => -y[k - l],
+                Reg::U(l) => u[k - l],
+            };
+        }
+        let yk = y[k];
+        yty += yk * yk;
+        for i in 0..p {
+            r[i] += row[i] * yk;
+            for j in i..p {
+                g[i * p + j] += row[i] * row[j];
+            }
+        }
+    }
+    let g = DMatrix::from_fn(p, p, |i, j| g[i.min(j) * p + i.max(j)]);
+    (g, DVector::from_vec(r), yty)
+}
+
+/// The mean squared prediction error of the least-squares solution on the sub-system `idx` of a
+/// Gram matrix, over `rows` rows: (y^T y - theta^T r) / rows.
+fn gram_loss(g: &DMatrix<f64>, r: &DVector<f64>, yty: f64, idx: &[usize], rows: usize) -> f64 {
+    let gs = DMatrix::from_fn(idx.len(), idx.len(), |i, j| g[(idx[i], idx[j])]);
+    let rs = DVector::from_fn(idx.len(), |i, _| r[idx[i]]);
+    let svd = gs.svd(true, true);
+    let smax = svd.singular_values.max();
+    let theta = match svd.solve(&rs, smax * 1e-13) {
+        Ok(t) => t,
+        Err(_) => return f64::INFINITY,
+    };
+    ((yty - theta.dot(&rs)) / rows as f64).max(0.0)
+}
+
+/// Least-squares ARX of fixed orders over the rows k >= max(na, nk + nb - 1), as MATLAB's `arx`:
+/// the regression matrix is solved by SVD (not through the normal equations, which square its
+/// condition number).
+pub fn fit(u: &[f64], y: &[f64], orders: ArxOrders, ts: f64) -> Result<Arx> {
     let ArxOrders { na, nb, nk } = orders;
     if nb == 0 {
         return Err(Error::invalid("ARX orders", "nb must be >= 1"));
     }
-    let first = first.max(orders.first_row());
-    let p = na + nb + usize::from(constant);
+    let first = orders.first_row();
+    let p = na + nb;
     if y.len() < first + p {
         return Err(Error::invalid(
             "ARX orders",
@@ -119,32 +179,22 @@ fn estimate(
         let k = r + first;
         if c < na {
             -y[k - 1 - c]
-        } else if c < na + nb {
-            u[k - nk - (c - na)]
         } else {
-            1.0
+            u[k - nk - (c - na)]
         }
     });
     let rhs = DVector::from_iterator(rows, y[first..].iter().copied());
-    let svd = phi.clone().svd(true, true);
+    let svd = phi.svd(true, true);
     let smax = svd.singular_values.max();
     let theta = svd
         .solve(&rhs, smax * 1e-12)
         .map_err(|e| Error::invalid("ARX", e.to_string()))?;
-    let loss = (rhs - &phi * &theta).norm_squared() / rows as f64;
-    let arx = Arx {
+    Ok(Arx {
         orders,
         a: theta.rows(0, na).iter().copied().collect(),
         b: theta.rows(na, nb).iter().copied().collect(),
-        c: if constant { theta[na + nb] } else { 0.0 },
         ts,
-    };
-    Ok((arx, loss))
-}
-
-/// Least-squares ARX of fixed orders on all usable rows. `constant` adds the equation constant c.
-pub fn fit(u: &[f64], y: &[f64], orders: ArxOrders, constant: bool, ts: f64) -> Result<Arx> {
-    estimate(u, y, orders, constant, 0, ts).map(|r| r.0)
+    })
 }
 
 /// Ranges of orders for the search.
@@ -152,6 +202,7 @@ pub fn fit(u: &[f64], y: &[f64], orders: ArxOrders, constant: bool, ts: f64) -> 
 pub struct ArxSearch {
     pub na: RangeInclusive<usize>,
     pub nb: RangeInclusive<usize>,
+    /// The delays `delayest` compares (MATLAB's default 0..20).
     pub nk: RangeInclusive<usize>,
 }
 
@@ -160,14 +211,14 @@ impl Default for ArxSearch {
         ArxSearch {
             na: 1..=4,
             nb: 1..=4,
-            nk: 0..=10,
+            nk: 0..=20,
         }
     }
 }
 
 impl FromStr for ArxSearch {
     type Err = Error;
-    /// "NA,NB,NK", each a number or a range "LO:HI", e.g. "2,2,1" or "1:4,1:4,0:10".
+    /// "NA,NB,NK", each a number or a range "LO:HI", e.g. "2,2,1" or "1:4,1:4,0:20".
     fn from_str(s: &str) -> Result<Self> {
         let bad = |why: String| {
             Error::invalid(
@@ -221,46 +272,80 @@ pub struct ArxCandidate {
     pub aic: f64,
 }
 
-/// The orders in `search` that a record of `len` samples supports with at least twice as many
-/// rows as parameters, all counted from the same first row.
-pub fn supported_orders(len: usize, search: &ArxSearch, constant: bool) -> Vec<ArxOrders> {
-    let all: Vec<ArxOrders> = search
-        .na
-        .clone()
-        .flat_map(|na| {
-            search
-                .nb
-                .clone()
-                .flat_map(move |nb| search.nk.clone().map(move |nk| ArxOrders { na, nb, nk }))
-        })
-        .collect();
-    let n_par = |o: &ArxOrders| o.na + o.nb + usize::from(constant);
-    let supported = |o: &ArxOrders, first: usize| len >= first + 2 * n_par(o);
-    let all: Vec<ArxOrders> = all
-        .into_iter()
-        .filter(|o| supported(o, o.first_row()))
-        .collect();
-    let first = all.iter().map(|o| o.first_row()).max().unwrap_or(0);
-    all.into_iter().filter(|o| supported(o, first)).collect()
+/// What the search did: the delay comparison, the orders tried, the model, and notes (an order
+/// on the edge of its range).
+#[derive(Debug, Clone, Serialize)]
+pub struct ArxResult {
+    pub model: Arx,
+    /// (nk, loss of ARX[2 2 nk]) as `delayest` compares them; empty for a single nk.
+    pub delays: Vec<(usize, f64)>,
+    pub tried: Vec<ArxCandidate>,
+    pub notes: Vec<String>,
 }
 
-/// Tries every order in `search` that the record can support (at least twice as many rows as
-/// parameters) on the same rows and returns the model with the lowest AIC (N ln V + 2 np) and
-/// every candidate tried.
-pub fn search(
+/// The first row every candidate of `search` can use, and the widest order it tries.
+fn common_first(search: &ArxSearch) -> usize {
+    let nb_max = *search.nb.end();
+    let na_max = *search.na.end();
+    let delay_b = if search.nk.start() == search.nk.end() {
+        nb_max
+    } else {
+        nb_max.max(2)
+    };
+    let delay_a = if search.nk.start() == search.nk.end() {
+        na_max
+    } else {
+        na_max.max(2)
+    };
+    delay_a.max(search.nk.end() + delay_b - 1)
+}
+
+/// Whether a record of `len` samples supports the search (at least twice as many rows as the
+/// largest model's parameters, on the common rows).
+pub fn supported(len: usize, search: &ArxSearch) -> bool {
+    let first = common_first(search);
+    let p = (search.na.end() + search.nb.end()).max(4);
+    len >= first + 2 * p
+}
+
+/// MATLAB's `delayest`: the nk in `range` whose ARX[2 2 nk] has the smallest loss on the rows
+/// from `first`. Losses equal to rounding (a record without noise, where ARX[2 2 nk-1] with
+/// b1 = 0 fits as well) go to the larger delay.
+fn delayest(
     u: &[f64],
     y: &[f64],
-    search: &ArxSearch,
-    constant: bool,
-    ts: f64,
-) -> Result<(Arx, Vec<ArxCandidate>)> {
-    let all = supported_orders(y.len(), search, constant);
-    let first = all.iter().map(|o| o.first_row()).max().unwrap_or(0);
-    if all.is_empty() {
+    range: RangeInclusive<usize>,
+    first: usize,
+) -> (usize, Vec<(usize, f64)>) {
+    let rows = y.len() - first;
+    let losses: Vec<(usize, f64)> = range
+        .collect::<Vec<_>>()
+        .par_iter()
+        .map(|&nk| {
+            let regs = [Reg::Y(1), Reg::Y(2), Reg::U(nk), Reg::U(nk + 1)];
+            let (g, r, yty) = gram(u, y, &regs, first);
+            (nk, gram_loss(&g, &r, yty, &[0, 1, 2, 3], rows))
+        })
+        .collect();
+    let min = losses.iter().map(|l| l.1).fold(f64::INFINITY, f64::min);
+    let msq = y[first..].iter().map(|v| v * v).sum::<f64>() / rows as f64;
+    let nk = losses
+        .iter()
+        .filter(|l| l.1 <= min + 1e-10 * msq)
+        .map(|l| l.0)
+        .max()
+        .unwrap_or(0);
+    (nk, losses)
+}
+
+/// Chooses the delay as `delayest` does, then na and nb by AIC (N ln V + 2 np) on the common
+/// rows, and fits the chosen orders on their own rows.
+pub fn search(u: &[f64], y: &[f64], search: &ArxSearch, ts: f64) -> Result<ArxResult> {
+    if !supported(y.len(), search) {
         return Err(Error::invalid(
             "--arx",
             format!(
-                "the record's {} samples are too few for any ARX order in na {:?}, nb {:?}, nk {:?}",
+                "the record's {} samples are too few for the ARX orders na {:?}, nb {:?}, nk {:?}",
                 y.len(),
                 search.na,
                 search.nb,
@@ -268,21 +353,64 @@ pub fn search(
             ),
         ));
     }
-    let fits: Vec<(Arx, f64)> = all
-        .par_iter()
-        .map(|&o| estimate(u, y, o, constant, first, ts))
-        .collect::<Result<_>>()?;
-    let rows = (y.len() - first) as f64;
-    let tried: Vec<ArxCandidate> = fits
-        .iter()
-        .map(|(m, loss)| ArxCandidate {
-            orders: m.orders,
-            loss: *loss,
-            aic: rows * loss.max(f64::MIN_POSITIVE).ln() + 2.0 * m.n_params(constant) as f64,
-        })
+    let first = common_first(search);
+    let rows = y.len() - first;
+    let (nk, delays) = if search.nk.start() == search.nk.end() {
+        (*search.nk.start(), Vec::new())
+    } else {
+        delayest(u, y, search.nk.clone(), first)
+    };
+    let na_max = *search.na.end();
+    let nb_max = *search.nb.end();
+    let regs: Vec<Reg> = (1..=na_max)
+        .map(Reg::Y)
+        .chain((0..nb_max).map(|i| Reg::U(nk + i)))
         .collect();
+    let (g, r, yty) = gram(u, y, &regs, first);
+    let mut tried = Vec::new();
+    for na in search.na.clone() {
+        for nb in search.nb.clone() {
+            let idx: Vec<usize> = (0..na).chain(na_max..na_max + nb).collect();
+            let loss = gram_loss(&g, &r, yty, &idx, rows);
+            let np = na + nb;
+            tried.push(ArxCandidate {
+                orders: ArxOrders { na, nb, nk },
+                loss,
+                aic: rows as f64 * loss.max(f64::MIN_POSITIVE).ln() + 2.0 * np as f64,
+            });
+        }
+    }
     let best = (0..tried.len())
         .min_by(|&a, &b| tried[a].aic.total_cmp(&tried[b].aic))
         .ok_or_else(|| Error::invalid("--arx", "no order to try"))?;
-    Ok((fits[best].0.clone(), tried))
+    let orders = tried[best].orders;
+    let model = fit(u, y, orders, ts)?;
+    let mut notes = Vec::new();
+    let mut edge = |what: &str, v: usize, r: &RangeInclusive<usize>, low_too: bool| {
+        if r.start() == r.end() {
+            return;
+        }
+        if v == *r.end() {
+            notes.push(format!(
+                "ARX {what} = {v} is the top of the searched range {}:{} (widen it with --arx)",
+                r.start(),
+                r.end()
+            ));
+        } else if low_too && v == *r.start() && *r.start() > 0 {
+            notes.push(format!(
+                "ARX {what} = {v} is the bottom of the searched range {}:{} (widen it with --arx)",
+                r.start(),
+                r.end()
+            ));
+        }
+    };
+    edge("na", orders.na, &search.na, false);
+    edge("nb", orders.nb, &search.nb, false);
+    edge("nk", orders.nk, &search.nk, true);
+    Ok(ArxResult {
+        model,
+        delays,
+        tried,
+        notes,
+    })
 }

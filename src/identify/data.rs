@@ -1,26 +1,34 @@
-//! Step-response records: CSV loading, validation and the preprocessing of the paper's section 3.1
-//! (window, offset removal, drift removal, zero-phase low-pass filtering).
+//! Input/output records: loading (CSV in the layouts labs write, MATLAB MAT-files), validation
+//! and the preprocessing of the paper's section 3.1 (window, offset removal, drift removal,
+//! zero-phase low-pass filtering). The input may be anything sampled: a step, PRBS, a chirp.
 //!
 //! Sampling must be uniform: a record whose sample intervals differ by more than
 //! [`UNIFORM_TOLERANCE`] is refused (not resampled), because every model is simulated with an exact
 //! zero-order hold at one sample time and a resampled record would no longer be the measured one.
 
-use std::io::Read;
+use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
 
 use serde::Serialize;
 
 use crate::error::{Error, Result, positive};
+use crate::io::table::{self, Format, Layout};
+use crate::io::{mat, table::human_bytes};
 
 /// Largest relative deviation of one sample interval from the mean interval that still counts as
 /// uniform sampling. Times printed with a few decimals carry rounding of that order.
 pub const UNIFORM_TOLERANCE: f64 = 0.01;
 
-/// Fewest samples a record may have: one at rest before the step and two after it.
+/// Fewest samples a record may have: one at rest before the input changes and two after it.
 pub const MIN_SAMPLES: usize = 3;
 
 /// Header names that hold sample indices rather than times.
 const INDEX_NAMES: [&str; 8] = ["sample", "samples", "k", "n", "index", "idx", "num", "step"];
+
+/// MAT-file variable names tried, in order, when none is given.
+const TIME_NAMES: [&str; 2] = ["t", "time"];
+const INPUT_NAMES: [&str; 2] = ["u", "input"];
+const OUTPUT_NAMES: [&str; 2] = ["y", "output"];
 
 /// Unit of the time column.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
@@ -44,9 +52,10 @@ impl TimeUnit {
     }
 }
 
-/// Which columns hold what. A column is named by its header; `None` takes the default position
-/// (time, input, output = columns 1, 2, 3; with `ts` and a two-column file, input and output =
-/// columns 1, 2 and the row number is the sample index).
+/// Which columns hold what. A column is named by its header (or by its 1-based position, the
+/// only way in a file without a header); `None` takes the default: in a CSV time, input, output
+/// = columns 1, 2, 3 (with `ts` and two columns, input and output = columns 1, 2 and the row
+/// number is the sample index); in a MAT-file the first of t/time, u/input, y/output present.
 #[derive(Debug, Clone, Default)]
 pub struct LoadOptions {
     pub time: Option<String>,
@@ -56,6 +65,8 @@ pub struct LoadOptions {
     /// seconds.
     pub ts: Option<f64>,
     pub time_unit: TimeUnit,
+    /// Delimiter, decimal mark and header of a CSV.
+    pub format: Format,
 }
 
 /// A uniformly sampled input/output record, times in seconds.
@@ -153,132 +164,49 @@ fn check_time(t: &[f64], at: impl Fn(usize) -> String) -> Result<f64> {
     Ok((t[t.len() - 1] - t[0]) / (t.len() - 1) as f64)
 }
 
-/// Reads a CSV file with a header line.
-pub fn load_csv(path: &Path, opts: &LoadOptions) -> Result<Record> {
+/// Reads a record from a CSV or (by its `.mat` name or its header) a MATLAB MAT-file.
+pub fn load(path: &Path, opts: &LoadOptions) -> Result<Record> {
     let name = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|e| Error::input(&name, e.to_string()))?;
+    let mat_name = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mat"));
+    let mut head = [0u8; 20];
+    let looks_mat = std::fs::File::open(path)
+        .and_then(|mut f| f.read(&mut head))
+        .map(|n| mat::is_mat(&head[..n]))
+        .unwrap_or(false);
+    if mat_name || looks_mat {
+        return load_mat(path, opts);
+    }
+    let file = table::open(path)?;
     read_csv(file, &name, opts)
 }
 
-/// Reads CSV text with a header line; `source` names it in messages.
+/// Reads a CSV record (see [`load`]).
+pub fn load_csv(path: &Path, opts: &LoadOptions) -> Result<Record> {
+    let name = path.display().to_string();
+    read_csv(table::open(path)?, &name, opts)
+}
+
+/// Reads CSV text; `source` names it in messages.
 pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<Record> {
+    read_table(BufReader::new(reader), source, opts)
+}
+
+fn read_table(reader: impl BufRead, source: &str, opts: &LoadOptions) -> Result<Record> {
     let fail = |reason: String| Error::input(source, reason);
     if let Some(ts) = opts.ts {
         positive("--ts", ts).map_err(|e| fail(e.to_string()))?;
     }
-    let mut rdr = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .trim(csv::Trim::All)
-        .comment(Some(b'#'))
-        .from_reader(reader);
-    let headers: Vec<String> = rdr
-        .headers()
-        .map_err(|e| fail(csv_reason(&e)))?
-        .iter()
-        .map(str::to_string)
-        .collect();
-    if headers.is_empty() || headers.iter().all(String::is_empty) {
-        return Err(fail(
-            "empty file: expected a header line and data rows".into(),
-        ));
-    }
-    let find = |wanted: &str| -> Result<usize> {
-        headers
-            .iter()
-            .position(|h| h == wanted)
-            .or_else(|| headers.iter().position(|h| h.eq_ignore_ascii_case(wanted)))
-            .ok_or_else(|| {
-                fail(format!(
-                    "no column '{wanted}' (columns: {})",
-                    headers.join(", ")
-                ))
-            })
+    let mut has_time = true;
+    let mut select = |l: &Layout| -> Result<Vec<usize>> {
+        let cols = pick_columns(l, opts).map_err(fail)?;
+        has_time = cols.0.is_some();
+        Ok(cols.0.into_iter().chain([cols.1, cols.2]).collect())
     };
-    let by_position = |i: usize, role: &str| -> Result<usize> {
-        if i < headers.len() {
-            Ok(i)
-        } else {
-            Err(fail(format!(
-                "no {role} column: {} column(s) ({}), name it with --{role}-col",
-                headers.len(),
-                headers.join(", ")
-            )))
-        }
-    };
-    // Two columns and a sample time: the rows are the samples.
-    let row_index_time = opts.time.is_none() && opts.ts.is_some() && headers.len() == 2;
-    let time_col = match (&opts.time, row_index_time) {
-        (Some(name), _) => Some(find(name)?),
-        (None, true) => None,
-        (None, false) => Some(by_position(0, "time")?),
-    };
-    let shift = usize::from(time_col.is_some());
-    let input_col = match &opts.input {
-        Some(name) => find(name)?,
-        None => by_position(shift, "input")?,
-    };
-    let output_col = match &opts.output {
-        Some(name) => find(name)?,
-        None => by_position(shift + 1, "output")?,
-    };
-    if let Some(tc) = time_col {
-        let index_like = INDEX_NAMES
-            .iter()
-            .any(|n| headers[tc].eq_ignore_ascii_case(n));
-        if index_like && opts.ts.is_none() {
-            return Err(fail(format!(
-                "column '{}' holds sample indices: give the sample time with --ts",
-                headers[tc]
-            )));
-        }
-    }
-    if input_col == output_col || Some(input_col) == time_col || Some(output_col) == time_col {
-        return Err(fail(
-            "the time, input and output columns must be different".into(),
-        ));
-    }
-
-    let mut t = Vec::new();
-    let mut u = Vec::new();
-    let mut y = Vec::new();
-    let mut lines = Vec::new();
-    let mut record = csv::StringRecord::new();
-    loop {
-        match rdr.read_record(&mut record) {
-            Ok(false) => break,
-            Ok(true) => {}
-            Err(e) => return Err(fail(csv_reason(&e))),
-        }
-        let line = record.position().map_or(0, |p| p.line());
-        let cell = |col: usize| -> Result<f64> {
-            let text = record.get(col).unwrap_or("");
-            let v: f64 = text.parse().map_err(|_| {
-                fail(format!(
-                    "line {line}, column '{}': '{text}' is not a number",
-                    headers[col]
-                ))
-            })?;
-            if !v.is_finite() {
-                return Err(fail(format!(
-                    "line {line}, column '{}': {text} is not a finite number",
-                    headers[col]
-                )));
-            }
-            Ok(v)
-        };
-        let time = match time_col {
-            Some(tc) => cell(tc)?,
-            None => t.len() as f64,
-        };
-        t.push(match opts.ts {
-            Some(ts) => time * ts,
-            None => time * opts.time_unit.seconds(),
-        });
-        u.push(cell(input_col)?);
-        y.push(cell(output_col)?);
-        lines.push(line);
-    }
-    match t.len() {
+    let tab = table::read(reader, source, &opts.format, &mut select)?;
+    let n = tab.rows();
+    match n {
         0 => return Err(fail("no data rows after the header".into())),
         n if n < MIN_SAMPLES => {
             return Err(fail(format!(
@@ -287,7 +215,224 @@ pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<R
         }
         _ => {}
     }
+    let mut columns = tab.columns.into_iter();
+    let raw_t = if has_time { columns.next() } else { None };
+    let u = columns.next().expect("the input column was selected");
+    let y = columns.next().expect("the output column was selected");
+    let scale = opts.ts.unwrap_or(opts.time_unit.seconds());
+    let t: Vec<f64> = match raw_t {
+        Some(t) => t.into_iter().map(|v| v * scale).collect(),
+        None => (0..n).map(|k| k as f64 * scale).collect(),
+    };
+    let lines = &tab.lines;
     let ts = check_time(&t, |i| format!("line {}", lines[i])).map_err(|e| match e {
+        Error::Invalid { reason, .. } => fail(reason),
+        other => other,
+    })?;
+    let k = usize::from(has_time);
+    Ok(Record {
+        t,
+        u,
+        y,
+        ts,
+        input_name: tab.selected[k].clone(),
+        output_name: tab.selected[k + 1].clone(),
+    })
+}
+
+/// (time, input, output) column indices for a table's layout.
+fn pick_columns(
+    l: &Layout,
+    opts: &LoadOptions,
+) -> std::result::Result<(Option<usize>, usize, usize), String> {
+    let listing = || match l.names {
+        Some(n) => n.join(", "),
+        None => format!("{} unnamed", l.width),
+    };
+    let find = |wanted: &str, role: &str| -> std::result::Result<usize, String> {
+        if let Some(names) = l.names {
+            if let Some(i) = names
+                .iter()
+                .position(|h| h == wanted)
+                .or_else(|| names.iter().position(|h| h.eq_ignore_ascii_case(wanted)))
+            {
+                return Ok(i);
+            }
+        }
+        match wanted.trim().parse::<usize>() {
+            Ok(p) if (1..=l.width).contains(&p) => Ok(p - 1),
+            Ok(p) => Err(format!(
+                "--{role}-col {p}: the file has {} column(s)",
+                l.width
+            )),
+            Err(_) if l.names.is_none() => Err(format!(
+                "has no header (line {} holds numbers), so columns go by position: --{role}-col N, not '{wanted}' (or add a header line)",
+                l.first_line
+            )),
+            Err(_) => Err(format!("no column '{wanted}' (columns: {})", listing())),
+        }
+    };
+    let by_position = |i: usize, role: &str| -> std::result::Result<usize, String> {
+        if i < l.width {
+            Ok(i)
+        } else {
+            Err(format!(
+                "no {role} column: {} column(s) ({}), name it with --{role}-col",
+                l.width,
+                listing()
+            ))
+        }
+    };
+    // Two columns and a sample time: the rows are the samples.
+    let row_index_time = opts.time.is_none() && opts.ts.is_some() && l.width == 2;
+    let time_col = match (&opts.time, row_index_time) {
+        (Some(name), _) => Some(find(name, "time")?),
+        (None, true) => None,
+        (None, false) => Some(by_position(0, "time")?),
+    };
+    let shift = usize::from(time_col.is_some());
+    let input_col = match &opts.input {
+        Some(name) => find(name, "input")?,
+        None => by_position(shift, "input")?,
+    };
+    let output_col = match &opts.output {
+        Some(name) => find(name, "output")?,
+        None => by_position(shift + 1, "output")?,
+    };
+    if let (Some(tc), Some(names)) = (time_col, l.names) {
+        let index_like = INDEX_NAMES
+            .iter()
+            .any(|n| names[tc].eq_ignore_ascii_case(n));
+        if index_like && opts.ts.is_none() {
+            return Err(format!(
+                "column '{}' holds sample indices: give the sample time with --ts",
+                names[tc]
+            ));
+        }
+    }
+    if input_col == output_col || Some(input_col) == time_col || Some(output_col) == time_col {
+        return Err("the time, input and output columns must be different".into());
+    }
+    Ok((time_col, input_col, output_col))
+}
+
+/// Reads a record from a MATLAB Level 5 MAT-file: vectors named by the options or the defaults
+/// t/time, u/input, y/output; with `ts` and no time named, the samples are the vectors' elements.
+pub fn load_mat(path: &Path, opts: &LoadOptions) -> Result<Record> {
+    let source = path.display().to_string();
+    let vars = mat::read(path)?;
+    record_from_mat(&vars, &source, opts)
+}
+
+/// The record held by a MAT-file's variables (see [`load_mat`]).
+pub fn record_from_mat(vars: &[mat::Variable], source: &str, opts: &LoadOptions) -> Result<Record> {
+    let fail = |reason: String| Error::input(source, reason);
+    if let Some(ts) = opts.ts {
+        positive("--ts", ts).map_err(|e| fail(e.to_string()))?;
+    }
+    let listing = || {
+        if vars.is_empty() {
+            "none".to_string()
+        } else {
+            vars.iter()
+                .map(|v| format!("{} ({})", v.name, v.shape()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    };
+    let lookup = |name: &str| {
+        vars.iter()
+            .find(|v| v.name == name)
+            .or_else(|| vars.iter().find(|v| v.name.eq_ignore_ascii_case(name)))
+    };
+    let pick = |given: &Option<String>, defaults: &[&str], role: &str| {
+        let found = match given {
+            Some(n) => lookup(n),
+            None => defaults.iter().find_map(|d| lookup(d)),
+        };
+        found.ok_or_else(|| {
+            let wanted = match given {
+                Some(n) => format!("'{n}'"),
+                None => defaults.join(" or "),
+            };
+            fail(format!(
+                "no numeric variable {wanted} for the {role} (numeric arrays: {}; structs, cells and objects such as iddata are not read: save the signals as vectors)",
+                listing()
+            ))
+        })
+    };
+    let time = if opts.time.is_none() && opts.ts.is_some() {
+        None
+    } else {
+        match pick(&opts.time, &TIME_NAMES, "time") {
+            Ok(v) => Some(v),
+            Err(_) if opts.time.is_none() => {
+                return Err(fail(format!(
+                    "no time vector (t or time; numeric arrays: {}): name it with --time-col or give the sample time with --ts",
+                    listing()
+                )));
+            }
+            Err(e) => return Err(e),
+        }
+    };
+    let input = pick(&opts.input, &INPUT_NAMES, "input")?;
+    let output = pick(&opts.output, &OUTPUT_NAMES, "output")?;
+    let vector = |v: &mat::Variable| -> Result<Vec<f64>> {
+        if v.complex {
+            return Err(fail(format!("variable '{}' is complex", v.name)));
+        }
+        let data = v.vector().ok_or_else(|| {
+            fail(format!(
+                "variable '{}' is a {} array, not a vector",
+                v.name,
+                v.shape()
+            ))
+        })?;
+        if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+            return Err(fail(format!(
+                "variable '{}', element {}: {} is not a finite number",
+                v.name,
+                i + 1,
+                data[i]
+            )));
+        }
+        Ok(data.to_vec())
+    };
+    let u = vector(input)?;
+    let y = vector(output)?;
+    let n = u.len();
+    if y.len() != n {
+        return Err(fail(format!(
+            "'{}' has {} elements and '{}' {}",
+            input.name,
+            n,
+            output.name,
+            y.len()
+        )));
+    }
+    let scale = opts.ts.unwrap_or(opts.time_unit.seconds());
+    let t: Vec<f64> = match time {
+        Some(tv) => {
+            let t = vector(tv)?;
+            if t.len() != n {
+                return Err(fail(format!(
+                    "'{}' has {} elements and '{}' {}",
+                    tv.name,
+                    t.len(),
+                    input.name,
+                    n
+                )));
+            }
+            t.into_iter().map(|v| v * scale).collect()
+        }
+        None => (0..n).map(|k| k as f64 * scale).collect(),
+    };
+    if n < MIN_SAMPLES {
+        return Err(fail(format!(
+            "{n} sample(s); identification needs at least {MIN_SAMPLES}"
+        )));
+    }
+    let ts = check_time(&t, |i| format!("element {}", i + 1)).map_err(|e| match e {
         Error::Invalid { reason, .. } => fail(reason),
         other => other,
     })?;
@@ -296,40 +441,44 @@ pub fn read_csv(reader: impl Read, source: &str, opts: &LoadOptions) -> Result<R
         u,
         y,
         ts,
-        input_name: headers[input_col].clone(),
-        output_name: headers[output_col].clone(),
+        input_name: input.name.clone(),
+        output_name: output.name.clone(),
     })
 }
 
-fn csv_reason(e: &csv::Error) -> String {
-    match e.kind() {
-        csv::ErrorKind::UnequalLengths {
-            pos,
-            expected_len,
-            len,
-        } => format!(
-            "line {}: {len} field(s), expected {expected_len}",
-            pos.as_ref().map_or(0, |p| p.line())
-        ),
-        csv::ErrorKind::Utf8 { pos, .. } => {
+/// Bytes of working memory identification needs per sample (record copies, model outputs,
+/// residuals, the refinement's Jacobian and the ARX regressors), an upper estimate.
+pub const BYTES_PER_SAMPLE: u64 = 512;
+
+/// Fails, naming the sizes, when identifying `samples` samples would need more memory than the
+/// system has available.
+pub fn check_memory(samples: usize, source: &str) -> Result<()> {
+    let need = samples as u64 * BYTES_PER_SAMPLE;
+    if let Some(avail) = table::available_memory()
+        && need > avail
+    {
+        return Err(Error::input(
+            source,
             format!(
-                "line {}: not valid UTF-8",
-                pos.as_ref().map_or(0, |p| p.line())
-            )
-        }
-        _ => e.to_string(),
+                "{samples} samples need about {} of memory to identify, more than the {} available",
+                human_bytes(need),
+                human_bytes(avail)
+            ),
+        ));
     }
+    Ok(())
 }
 
 /// How the rest levels are removed before fitting.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Offset {
-    /// Subtract the levels before the input step: the record then starts at rest near 0.
+    /// Subtract the levels before the input first changes: the record then starts at rest near 0.
     #[default]
     Initial,
-    /// Subtract the means (the paper's "mean value of the data should be zero"); the fit then
-    /// estimates a constant output level, because a step response's mean is not its rest level.
+    /// Subtract the means (the paper's "mean value of the data should be zero"); the process fits
+    /// then estimate a constant output level, because a step response's mean is not its rest
+    /// level (ARX has none: MATLAB's `arx` on mean-removed data).
     Mean,
     /// Keep the data as they are and estimate the output level.
     None,
@@ -349,13 +498,13 @@ pub struct Preprocess {
     /// Keep samples with from <= t <= to (seconds, the record's time axis).
     pub from: Option<f64>,
     pub to: Option<f64>,
-    /// Subtract the straight line fitted to the output before the input step.
+    /// Subtract the straight line fitted to the output before the input first changes.
     pub detrend: bool,
     pub offset: Offset,
     pub lowpass: Option<Lowpass>,
     /// With [`Offset::Initial`]: trust the removed rest level instead of estimating a residual
-    /// output level in the fit. The rest level from a few noisy samples before the step biases the
-    /// gain, so by default every fit estimates it.
+    /// output level in the fit. The rest level from a few noisy samples before the first change
+    /// biases the gain, so by default every process fit estimates it.
     pub fixed_level: bool,
 }
 
@@ -369,10 +518,13 @@ pub struct Prepared {
     pub ts: f64,
     /// The input level before the first sample: the models start at rest at this level.
     pub u_init: f64,
-    /// Whether the fit estimates a constant output level (all but `initial` with `fixed_level`).
+    /// Whether the process fits estimate a constant output level (all but `initial` with
+    /// `fixed_level`).
     pub fit_level: bool,
-    /// First sample whose input differs from the initial level (the step).
-    pub step_index: usize,
+    /// First sample whose input differs from the initial level (by a tenth of its range).
+    pub first_change: usize,
+    /// How the rest levels were removed.
+    pub offset: Offset,
     /// Levels subtracted from u and y.
     pub u_offset: f64,
     pub y_offset: f64,
@@ -389,14 +541,52 @@ impl Prepared {
         self.y.is_empty()
     }
 
-    /// Duration from the step to the last sample.
-    pub fn span_after_step(&self) -> f64 {
-        (self.len() - self.step_index) as f64 * self.ts
+    /// Duration from the first input change to the last sample.
+    pub fn span_after_first_change(&self) -> f64 {
+        (self.len() - self.first_change) as f64 * self.ts
+    }
+
+    /// The first `n` samples, with the same offsets and rest (the estimation part of a split).
+    pub fn head(&self, n: usize) -> Result<Prepared> {
+        if n >= self.len() || n < MIN_SAMPLES {
+            return Err(Error::invalid(
+                "--split",
+                format!(
+                    "{n} estimation samples of {}; each part needs at least {MIN_SAMPLES}",
+                    self.len()
+                ),
+            ));
+        }
+        if self.first_change >= n {
+            return Err(Error::invalid(
+                "--split",
+                format!(
+                    "the input first changes at sample {}, after the {n} estimation samples: nothing to identify from",
+                    self.first_change
+                ),
+            ));
+        }
+        let mut p = self.clone();
+        p.t.truncate(n);
+        p.u.truncate(n);
+        p.y.truncate(n);
+        Ok(p)
     }
 }
 
-/// Applies `pp` to `rec`. Fails on an empty window, a constant input, or a low-pass cut-off at or
-/// above the Nyquist frequency.
+/// Smallest range that is not a constant: a relative 1e-12 of the signal's magnitude.
+fn is_constant(v: &[f64]) -> Option<(f64, f64)> {
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    let range = hi - lo;
+    (range <= 1e-12 * hi.abs().max(lo.abs()).max(f64::MIN_POSITIVE)).then_some((lo, range))
+}
+
+/// Applies `pp` to `rec`. Fails on an empty window, a constant input (no excitation), a constant
+/// output (no response), or a low-pass cut-off at or above the Nyquist frequency.
 pub fn prepare(rec: &Record, pp: &Preprocess) -> Result<Prepared> {
     let from = pp.from.unwrap_or(f64::NEG_INFINITY);
     let to = pp.to.unwrap_or(f64::INFINITY);
@@ -424,33 +614,40 @@ pub fn prepare(rec: &Record, pp: &Preprocess) -> Result<Prepared> {
     let mut u: Vec<f64> = keep.iter().map(|&i| rec.u[i]).collect();
     let mut y: Vec<f64> = keep.iter().map(|&i| rec.y[i]).collect();
 
-    let (lo, hi) = u
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        });
-    let range = hi - lo;
-    if range <= 1e-12 * hi.abs().max(lo.abs()).max(f64::MIN_POSITIVE) {
+    if let Some((lo, _)) = is_constant(&u) {
         return Err(Error::invalid(
-            format!("input column '{}'", rec.input_name),
+            format!("input '{}'", rec.input_name),
             format!(
-                "constant ({lo}) over the {} samples used: a step response needs a change in the input, with at least one sample before it",
+                "constant ({lo}) over the {} samples used: no excitation (identification needs the input to change, with at least one sample before the change)",
                 u.len()
             ),
         ));
     }
-    // A tenth of the swing marks the step, so that measurement noise on the input does not.
-    let step_index = u
+    if let Some((lo, _)) = is_constant(&y) {
+        return Err(Error::invalid(
+            format!("output '{}'", rec.output_name),
+            format!(
+                "constant ({lo}) over the {} samples used: no response to identify a model from",
+                y.len()
+            ),
+        ));
+    }
+    let range = u.iter().fold(f64::NEG_INFINITY, |a, &v| a.max(v))
+        - u.iter().fold(f64::INFINITY, |a, &v| a.min(v));
+    // A tenth of the swing marks the first change, so that measurement noise on the input does not.
+    let first_change = u
         .iter()
         .position(|&v| (v - u[0]).abs() > 0.1 * range)
         .unwrap_or(u.len());
-    let pre = step_index;
+    let pre = first_change;
 
     if pp.detrend {
         if pre < 3 {
             return Err(Error::invalid(
                 "--detrend",
-                format!("needs at least 3 samples before the input step at sample {step_index}"),
+                format!(
+                    "needs at least 3 samples before the input first changes at sample {first_change}"
+                ),
             ));
         }
         let (a, b) = line_fit(&t[..pre], &y[..pre]);
@@ -496,7 +693,8 @@ pub fn prepare(rec: &Record, pp: &Preprocess) -> Result<Prepared> {
         ts: rec.ts,
         u_init,
         fit_level: !(pp.fixed_level && pp.offset == Offset::Initial),
-        step_index,
+        first_change,
+        offset: pp.offset,
         u_offset,
         y_offset,
         input_name: rec.input_name.clone(),

@@ -1,14 +1,18 @@
-//! Process models (MATLAB `idproc`: P1D, P1DZ, P2D, P2DZ, P2DU, P3D) fitted to a sampled record.
+//! Process models (MATLAB `idproc`: P1D, P1DZ, P2D, P2DZ, P2DU, P3D) fitted to a sampled record
+//! of any input: steps, PRBS, chirps, multi-step sequences.
 //!
-//! Every candidate is simulated exactly for the record's own input: the model's state space is
-//! discretised at the record's Ts with [`DelayMode::Exact`] (fractional ZOH delay) and stepped as
-//! x[k+1] = Phi x + Gamma_a u[k-d-1] + Gamma_b u[k-d], the input before the first sample held at the
-//! rest level.
+//! A candidate is the plant's own realisation ([`Plant::state_space`], the one every simulator
+//! steps) sampled by [`discretise`] with the exact zero-order hold and fractional delay
+//! (docs/model.md section 2), and simulated for the record's input with the input before the
+//! first sample held at the rest level and the state at rest there.
 //!
 //! The gain (and a zero's Kp Tz, and the output level when it is estimated) enter the output
 //! linearly, so they are solved by least squares for every candidate (variable projection) and the
 //! searches run over the time constants and the delay only: first a batch of low-discrepancy
-//! candidates (rayon, all cores), then Levenberg-Marquardt from the best few.
+//! candidates (rayon, all cores), then Levenberg-Marquardt from the best few. On a long record the
+//! batch scores candidates on a window of it ([`Search::window`] samples from just before the
+//! first input change) and the refinement then runs on the whole record, so the cost of the global
+//! search does not grow with the record.
 
 use std::fmt;
 use std::str::FromStr;
@@ -21,7 +25,11 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::identify::data::Prepared;
 use crate::plant::discretise::{DelayMode, MAX_DELAY_SAMPLES, discretise};
-use crate::plant::model::{MAX_ORDER, Plant, StateSpace};
+use crate::plant::model::{MAX_ORDER, Plant};
+use crate::sim::sim64;
+
+/// Most candidates one global search may score (its memory is 16 bytes a candidate).
+pub const MAX_CANDIDATES: usize = 1 << 22;
 
 /// A process-model structure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
@@ -79,6 +87,16 @@ impl Structure {
     pub fn n_nonlinear(self) -> usize {
         self.n_lags() + 1
     }
+
+    /// Every free parameter: gain, lags, delay, the zero, and the output level when it is fitted.
+    pub fn n_params(self, fit_level: bool) -> usize {
+        self.n_nonlinear() + n_linear(self, fit_level)
+    }
+}
+
+/// Gain, Kp Tz for a zero, the level when estimated.
+fn n_linear(s: Structure, fit_level: bool) -> usize {
+    1 + usize::from(s.has_zero()) + usize::from(fit_level)
 }
 
 impl fmt::Display for Structure {
@@ -111,6 +129,8 @@ pub struct Search {
     pub starts: usize,
     /// Upper end of the delay search in seconds; `None` estimates it from the data.
     pub max_delay: Option<f64>,
+    /// Most samples the global search scores candidates on (the refinement uses every sample).
+    pub window: usize,
 }
 
 impl Default for Search {
@@ -119,7 +139,50 @@ impl Default for Search {
             candidates: 4096,
             starts: 4,
             max_delay: None,
+            window: 20_000,
         }
+    }
+}
+
+impl Search {
+    /// Fails on settings no search can run with, or whose memory is beyond [`MAX_CANDIDATES`].
+    pub fn validate(&self) -> Result<()> {
+        if self.candidates == 0 || self.starts == 0 {
+            return Err(Error::invalid(
+                "search",
+                "candidates and starts must be >= 1",
+            ));
+        }
+        if self.candidates > MAX_CANDIDATES {
+            return Err(Error::invalid(
+                "--candidates",
+                format!(
+                    "{} is above the supported {MAX_CANDIDATES} (the search keeps 16 bytes a candidate)",
+                    self.candidates
+                ),
+            ));
+        }
+        if self.starts > self.candidates {
+            return Err(Error::invalid(
+                "--starts",
+                format!(
+                    "{} refinements from {} candidates",
+                    self.starts, self.candidates
+                ),
+            ));
+        }
+        if self.window < 16 {
+            return Err(Error::invalid(
+                "search window",
+                format!("{} samples; at least 16", self.window),
+            ));
+        }
+        if let Some(m) = self.max_delay
+            && !(m.is_finite() && m >= 0.0)
+        {
+            return Err(Error::invalid("--max-delay", format!("{m} must be >= 0")));
+        }
+        Ok(())
     }
 }
 
@@ -129,7 +192,7 @@ pub struct ProcessFit {
     pub plant: Plant,
     /// Estimated constant output level (when the preprocessing leaves one), else `None`.
     pub level: Option<f64>,
-    /// Model output on the record.
+    /// Model output on the record, from the shared simulator ([`simulate`]).
     pub yhat: Vec<f64>,
     pub sse: f64,
     /// Free parameters: gain, lags, delay, zero, level.
@@ -155,56 +218,64 @@ const ZETA_LO: f64 = 0.05;
 /// P2DU is the underdamped pair: with Zeta > 1 it would duplicate P2D.
 const ZETA_HI: f64 = 1.0;
 
-/// The fitting problem: a structure on a record.
-struct Fitter<'a> {
-    s: Structure,
-    data: &'a Prepared,
-    bounds: Bounds,
+/// The samples one stage of the fit sees: the input (its deviation from `u_init` drives the
+/// model; before the first sample it is at rest) and the output.
+struct Slice<'a> {
+    u: &'a [f64],
+    y: &'a [f64],
+    u_init: f64,
     yty: f64,
     sum_y: f64,
-    /// The input deviation from rest with `pad` zeros in front, so that the delayed input needs
-    /// no branch: u(k - d) = vpad[pad + k - d].
-    vpad: Vec<f64>,
-    pad: usize,
 }
 
-/// One simulation of the unit-gain model: the last lag's output and that lag's input at every
-/// sample (the output's rate is (feed - last) / T_last).
-struct Signals {
-    last: Vec<f64>,
-    feed: Vec<f64>,
-}
-
-impl Signals {
-    fn new(n: usize) -> Self {
-        Signals {
-            last: vec![0.0; n],
-            feed: vec![0.0; n],
+impl<'a> Slice<'a> {
+    fn new(u: &'a [f64], y: &'a [f64], u_init: f64) -> Self {
+        Slice {
+            u,
+            y,
+            u_init,
+            yty: y.iter().map(|v| v * v).sum(),
+            sum_y: y.iter().sum(),
         }
+    }
+
+    fn len(&self) -> usize {
+        self.y.len()
     }
 }
 
-/// The sampled model, stepped with fixed-size arrays (orders <= MAX_ORDER).
-struct Stepper {
+/// A candidate sampled by [`discretise`], in fixed-size arrays for the search's inner loop: the
+/// unit-gain model's state update, its output row c, and the rows of its output rate
+/// c A x + c B u(t - L) (the zero's basis).
+struct Sampled {
     n: usize,
     phi: [[f64; MAX_ORDER]; MAX_ORDER],
     ga: [f64; MAX_ORDER],
     gb: [f64; MAX_ORDER],
+    c: [f64; MAX_ORDER],
+    cv: [f64; MAX_ORDER],
+    cb: f64,
     d: usize,
-    tau: f64,
 }
 
-impl Stepper {
-    fn new(ss: &StateSpace, ts: f64) -> Option<Stepper> {
-        let dm = discretise(ss, ts, DelayMode::Exact).ok()?;
+impl Sampled {
+    fn new(plant: &Plant, ts: f64) -> Option<Sampled> {
+        let ss = plant.state_space().ok()?;
+        let dm = discretise(&ss, ts, DelayMode::Exact).ok()?;
         let n = dm.order();
-        let mut st = Stepper {
+        if n > MAX_ORDER {
+            return None;
+        }
+        let cv = dm.c.transpose() * &dm.a_continuous;
+        let mut st = Sampled {
             n,
             phi: [[0.0; MAX_ORDER]; MAX_ORDER],
             ga: [0.0; MAX_ORDER],
             gb: [0.0; MAX_ORDER],
+            c: [0.0; MAX_ORDER],
+            cv: [0.0; MAX_ORDER],
+            cb: ss.c.dot(&ss.b),
             d: dm.d,
-            tau: dm.tau,
         };
         for i in 0..n {
             for j in 0..n {
@@ -212,125 +283,107 @@ impl Stepper {
             }
             st.ga[i] = dm.gamma_a[i];
             st.gb[i] = dm.gamma_b[i];
+            st.c[i] = dm.c[i];
+            st.cv[i] = cv[i];
         }
         Some(st)
     }
 
-    /// Steps the state over the record's input deviation `v` (0 before the first sample) and calls
-    /// `out(k, x[k], v(t_k - delay))` at every sample.
-    fn run(&self, v: &[f64], mut out: impl FnMut(usize, &[f64; MAX_ORDER], f64)) {
-        let n = self.n;
-        let at = |j: isize| if j < 0 { 0.0 } else { v[j as usize] };
-        let mut x = [0.0; MAX_ORDER];
-        for k in 0..v.len() {
-            let kd = k as isize - self.d as isize;
-            let (ua, ub) = (at(kd - 1), at(kd));
-            // The held input at t_k - delay: u[k-d-1] inside a fractional delay, else u[k-d].
-            out(k, &x, if self.tau > 0.0 { ua } else { ub });
-            let mut nx = [0.0; MAX_ORDER];
-            for (i, nxi) in nx.iter_mut().enumerate().take(n) {
-                let row = self.phi[i][..n].iter().zip(&x[..n]);
-                *nxi = row.fold(self.ga[i] * ua + self.gb[i] * ub, |acc, (p, xj)| {
-                    acc + p * xj
-                });
-            }
-            x = nx;
-        }
-    }
-
-    /// The fast path of the searches: fills `last[k]` with the last state and `feed[k]` with the
-    /// last lag's input (the state before it, or the delayed input for order 1). `vpad` is the
-    /// input deviation with `pad` >= last.len() + 1 zeros in front.
-    fn run_into(&self, vpad: &[f64], pad: usize, last: &mut [f64], feed: &mut [f64]) {
+    /// Steps the unit-gain model over `sl` and calls `emit(k, s0, s1)` at every sample with
+    /// s0 = c x[k] (the response to the input's deviation from rest) and, when `ZERO`, its rate
+    /// s1 = c A x[k] + c B u[k-d-1]: the held input just before t_k - L (docs/model.md section 2).
+    fn run<const ZERO: bool>(&self, sl: &Slice, emit: impl FnMut(usize, f64, f64)) {
         match self.n {
-            1 => self.run_n::<1>(vpad, pad, last, feed),
-            2 => self.run_n::<2>(vpad, pad, last, feed),
-            3 => self.run_n::<3>(vpad, pad, last, feed),
-            _ => self.run_n::<MAX_ORDER>(vpad, pad, last, feed),
+            1 => self.run_n::<1, ZERO>(sl, emit),
+            2 => self.run_n::<2, ZERO>(sl, emit),
+            3 => self.run_n::<3, ZERO>(sl, emit),
+            _ => self.run_n::<MAX_ORDER, ZERO>(sl, emit),
         }
     }
 
-    fn run_n<const N: usize>(&self, vpad: &[f64], pad: usize, last: &mut [f64], feed: &mut [f64]) {
-        let len = last.len();
-        debug_assert!(pad > len && vpad.len() == pad + len);
+    fn run_n<const N: usize, const ZERO: bool>(
+        &self,
+        sl: &Slice,
+        mut emit: impl FnMut(usize, f64, f64),
+    ) {
         let mut phi = [[0.0; N]; N];
-        let mut ga = [0.0; N];
-        let mut gb = [0.0; N];
+        let (mut ga, mut gb, mut c, mut cv) = ([0.0; N], [0.0; N], [0.0; N], [0.0; N]);
         for i in 0..N {
             phi[i].copy_from_slice(&self.phi[i][..N]);
             ga[i] = self.ga[i];
             gb[i] = self.gb[i];
+            c[i] = self.c[i];
+            cv[i] = self.cv[i];
         }
-        // A delay past the record's end sees only the rest before it.
-        let d = self.d.min(len);
-        let fractional = self.tau > 0.0;
+        let (u, u0, len, d) = (sl.u, sl.u_init, sl.len(), self.d);
         let mut x = [0.0; N];
-        for k in 0..len {
-            let base = pad + k - d;
-            let (ua, ub) = (vpad[base - 1], vpad[base]);
-            last[k] = x[N - 1];
-            feed[k] = if N > 1 {
-                x[N.saturating_sub(2)]
-            } else if fractional {
-                ua
+        let mut step = |k: usize, x: &mut [f64; N], ua: f64, ub: f64| {
+            let s0 = dot(&c, x);
+            let s1 = if ZERO {
+                dot(&cv, x) + self.cb * ua
             } else {
-                ub
+                0.0
             };
+            emit(k, s0, s1);
             let mut nx = [0.0; N];
             for (i, nxi) in nx.iter_mut().enumerate() {
                 let mut acc = ga[i] * ua + gb[i] * ub;
-                for (p, xj) in phi[i].iter().zip(&x) {
+                for (p, xj) in phi[i].iter().zip(x.iter()) {
                     acc += p * xj;
                 }
                 *nxi = acc;
             }
-            x = nx;
+            *x = nx;
+        };
+        // Samples whose delayed inputs lie before the record see the rest (deviation 0).
+        let head = (d + 1).min(len);
+        for k in 0..head {
+            let ub = if k == d { u[0] - u0 } else { 0.0 };
+            step(k, &mut x, 0.0, ub);
+        }
+        for k in head..len {
+            step(k, &mut x, u[k - d - 1] - u0, u[k - d] - u0);
         }
     }
 }
 
-/// Unit-DC-gain state space of a structure, well conditioned: a cascade of first-order lags
-/// x_i' = (x_{i-1} - x_i) / T_i (x_0 = u) for real poles, a scaled pair for P2DU. The output is
-/// the last state.
-fn unit_state_space(s: Structure, lags: &[f64], delay: f64) -> StateSpace {
-    let n = s.order();
-    let mut a = DMatrix::zeros(n, n);
-    let mut b = DVector::zeros(n);
-    if s == Structure::P2DU {
-        // x1 = Tw y', x2 = y (the output last, like the cascade): Tw^2 y'' + 2 zeta Tw y' + y = u.
-        let (tw, zeta) = (lags[0], lags[1]);
-        a[(0, 0)] = -2.0 * zeta / tw;
-        a[(0, 1)] = -1.0 / tw;
-        a[(1, 0)] = 1.0 / tw;
-        b[0] = 1.0 / tw;
-    } else {
-        for i in 0..n {
-            a[(i, i)] = -1.0 / lags[i];
-            if i > 0 {
-                a[(i, i - 1)] = 1.0 / lags[i];
-            }
-        }
-        b[0] = 1.0 / lags[0];
-    }
-    let mut c = DVector::zeros(n);
-    c[n - 1] = 1.0;
-    StateSpace { a, b, c, delay }
+fn dot<const N: usize>(a: &[f64; N], b: &[f64; N]) -> f64 {
+    a.iter().zip(b).map(|(p, q)| p * q).sum()
+}
+
+/// The fitting problem: a structure on a record.
+struct Fitter<'a> {
+    s: Structure,
+    ts: f64,
+    fit_level: bool,
+    bounds: Bounds,
+    full: Slice<'a>,
+    window: Slice<'a>,
+    /// Whether `window` is the whole record.
+    whole: bool,
 }
 
 impl<'a> Fitter<'a> {
     fn new(s: Structure, data: &'a Prepared, search: &Search) -> Result<Self> {
         let ts = data.ts;
-        let span = data.span_after_step().max(ts);
+        let span = data.span_after_first_change().max(ts);
         let record = data.len() as f64 * ts;
         let td_max = match search.max_delay {
-            Some(m) if m.is_finite() && m >= 0.0 => m,
-            Some(m) => return Err(Error::invalid("--max-delay", format!("{m} must be >= 0"))),
+            Some(m) => m,
             None => estimate_max_delay(data),
         };
         let td_limit = (record.max(td_max)).min(MAX_DELAY_SAMPLES as f64 * ts);
+        // Before the first change the input is at rest, so a window starting there starts at rest.
+        let n = data.len();
+        let start = data
+            .first_change
+            .saturating_sub(search.window / 10)
+            .min(n.saturating_sub(search.window));
+        let end = (start + search.window).min(n);
         Ok(Fitter {
             s,
-            data,
+            ts,
+            fit_level: data.fit_level,
             bounds: Bounds {
                 t_lo: 0.1 * ts,
                 t_hi: 3.0 * span,
@@ -339,12 +392,9 @@ impl<'a> Fitter<'a> {
                 t_max: 1e3 * span,
                 td_limit,
             },
-            yty: data.y.iter().map(|v| v * v).sum(),
-            sum_y: data.y.iter().sum(),
-            vpad: std::iter::repeat_n(0.0, data.len() + 1)
-                .chain(data.u.iter().map(|u| u - data.u_init))
-                .collect(),
-            pad: data.len() + 1,
+            full: Slice::new(&data.u, &data.y, data.u_init),
+            window: Slice::new(&data.u[start..end], &data.y[start..end], data.u_init),
+            whole: start == 0 && end == n,
         })
     }
 
@@ -358,7 +408,7 @@ impl<'a> Fitter<'a> {
             .map(|j| {
                 let h = halton(i + 1, PRIMES[j]);
                 if j == nl {
-                    h * b.td_max / self.data.ts
+                    h * b.td_max / self.ts
                 } else if self.s == Structure::P2DU && j == 1 {
                     ZETA_LO.ln() + h * (ZETA_HI.ln() - ZETA_LO.ln())
                 } else {
@@ -382,131 +432,18 @@ impl<'a> Fitter<'a> {
                 }
             })
             .collect();
-        let td = (theta[nl].abs() * self.data.ts).min(b.td_limit);
+        let td = (theta[nl].abs() * self.ts).min(b.td_limit);
         (lags, td)
     }
 
-    /// Number of linear parameters: gain, Kp Tz for a zero, the level when estimated.
-    fn n_linear(&self) -> usize {
-        1 + usize::from(self.s.has_zero()) + usize::from(self.data.fit_level)
-    }
-
-    /// Simulates the unit-gain model for `theta` into `sig`; returns the last lag's time constant
-    /// (the zero's basis is the output rate, (feed - last) / T_last).
-    fn simulate(&self, theta: &[f64], sig: &mut Signals) -> Option<f64> {
-        let (lags, td) = self.decode(theta);
-        let st = Stepper::new(&unit_state_space(self.s, &lags, td), self.data.ts)?;
-        st.run_into(&self.vpad, self.pad, &mut sig.last, &mut sig.feed);
-        Some(lags[self.s.order() - 1])
-    }
-
-    /// The normal equations G beta = r of the linear parameters, columns
-    /// [s0 = last + u_init, (s1 = rate), (1 for the level)].
-    fn normal_equations(&self, sig: &Signals, t_last: f64) -> (DMatrix<f64>, DVector<f64>) {
-        let y = &self.data.y;
-        let u0 = self.data.u_init;
-        let zero = self.s.has_zero();
-        let (mut s00, mut s0, mut s0y) = (0.0, 0.0, 0.0);
-        let (mut s01, mut s11, mut s1, mut s1y) = (0.0, 0.0, 0.0, 0.0);
-        if zero {
-            for ((l, f), yk) in sig.last.iter().zip(&sig.feed).zip(y) {
-                let c0 = l + u0;
-                let c1 = (f - l) / t_last;
-                s00 += c0 * c0;
-                s0 += c0;
-                s0y += c0 * yk;
-                s01 += c0 * c1;
-                s11 += c1 * c1;
-                s1 += c1;
-                s1y += c1 * yk;
-            }
-        } else {
-            for (l, yk) in sig.last.iter().zip(y) {
-                let c0 = l + u0;
-                s00 += c0 * c0;
-                s0 += c0;
-                s0y += c0 * yk;
-            }
-        }
-        // Rows of (column . column) and (column . y) for the columns in use.
-        let mut rows: Vec<([f64; 3], f64)> = vec![([s00, s01, s0], s0y)];
-        if zero {
-            rows.push(([s01, s11, s1], s1y));
-        }
-        if self.data.fit_level {
-            rows.push(([s0, s1, y.len() as f64], self.sum_y));
-        }
-        let used: Vec<usize> = std::iter::once(0)
-            .chain(zero.then_some(1))
-            .chain(self.data.fit_level.then_some(2))
-            .collect();
-        let p = used.len();
-        let g = DMatrix::from_fn(p, p, |i, j| rows[i].0[used[j]]);
-        let r = DVector::from_fn(p, |i, _| rows[i].1);
-        (g, r)
-    }
-
-    /// Least-squares linear parameters and the model output for `theta`.
-    fn project(&self, theta: &[f64]) -> Option<(Vec<f64>, Vec<f64>)> {
-        let mut sig = Signals::new(self.data.len());
-        let t_last = self.simulate(theta, &mut sig)?;
-        let (g, r) = self.normal_equations(&sig, t_last);
-        let beta = solve_small(&g, &r)?;
-        let u0 = self.data.u_init;
-        let zero = self.s.has_zero();
-        let level = if self.data.fit_level {
-            beta[beta.len() - 1]
-        } else {
-            0.0
-        };
-        let b1 = if zero { beta[1] } else { 0.0 };
-        let yhat: Vec<f64> = sig
-            .last
-            .iter()
-            .zip(&sig.feed)
-            .map(|(l, f)| beta[0] * (l + u0) + b1 * (f - l) / t_last + level)
-            .collect();
-        if yhat.iter().any(|v| !v.is_finite()) {
-            return None;
-        }
-        Some((beta.iter().copied().collect(), yhat))
-    }
-
-    /// Sum of squared errors of `theta` at its projection, SSE = y^T y - beta^T r, without
-    /// forming the model output.
-    fn batch_cost(&self, theta: &[f64], sig: &mut Signals) -> f64 {
-        let Some(t_last) = self.simulate(theta, sig) else {
-            return f64::INFINITY;
-        };
-        let (g, r) = self.normal_equations(sig, t_last);
-        match solve_small(&g, &r) {
-            Some(beta) => {
-                let sse = self.yty - beta.dot(&r);
-                if sse.is_finite() {
-                    sse.max(0.0)
-                } else {
-                    f64::INFINITY
-                }
-            }
-            None => f64::INFINITY,
-        }
-    }
-
-    /// The plant, the level and the sorted lags for `theta` and its linear parameters.
-    fn plant(&self, theta: &[f64], beta: &[f64]) -> (Plant, Option<f64>) {
+    /// The plant of `theta` with gain `kp` and zero `tz` (ignored by structures without one).
+    fn plant(&self, theta: &[f64], kp: f64, tz: f64) -> Plant {
         let (mut lags, td) = self.decode(theta);
-        let kp = beta[0];
-        let tz = if self.s.has_zero() {
-            beta[1] / beta[0]
-        } else {
-            0.0
-        };
-        let level = self.data.fit_level.then(|| beta[beta.len() - 1]);
         if self.s != Structure::P2DU {
             // A cascade of lags is symmetric in them; report the slowest first.
             lags.sort_by(|a, b| b.total_cmp(a));
         }
-        let plant = match self.s {
+        match self.s {
             Structure::P1D => Plant::P1D {
                 kp,
                 tp1: lags[0],
@@ -544,9 +481,144 @@ impl<'a> Fitter<'a> {
                 tp3: lags[2],
                 td,
             },
-        };
-        (plant, level)
+        }
     }
+
+    /// The unit-gain model of `theta`, sampled; its zero (if any) is left to the rate basis.
+    fn sampled(&self, theta: &[f64]) -> Option<Sampled> {
+        Sampled::new(&self.plant(theta, 1.0, 0.0), self.ts)
+    }
+
+    fn n_linear(&self) -> usize {
+        n_linear(self.s, self.fit_level)
+    }
+
+    /// The normal equations G beta = r of the linear parameters from the sums of the columns
+    /// [c0 = s0 + u_init, (c1 = s1), (1)] and their products with y.
+    fn normal_equations(&self, m: &Moments, sl: &Slice) -> (DMatrix<f64>, DVector<f64>) {
+        let zero = self.s.has_zero();
+        let rows: [([f64; 3], f64); 3] = [
+            ([m.s00, m.s01, m.s0], m.s0y),
+            ([m.s01, m.s11, m.s1], m.s1y),
+            ([m.s0, m.s1, sl.len() as f64], sl.sum_y),
+        ];
+        let used: Vec<usize> = std::iter::once(0)
+            .chain(zero.then_some(1))
+            .chain(self.fit_level.then_some(2))
+            .collect();
+        let p = used.len();
+        let g = DMatrix::from_fn(p, p, |i, j| rows[used[i]].0[used[j]]);
+        let r = DVector::from_fn(p, |i, _| rows[used[i]].1);
+        (g, r)
+    }
+
+    /// The column sums for `theta` on `sl`, without storing the columns.
+    fn moments(&self, st: &Sampled, sl: &Slice) -> Moments {
+        let mut m = Moments::default();
+        let u0 = sl.u_init;
+        let y = sl.y;
+        if self.s.has_zero() {
+            st.run::<true>(sl, |k, s0, s1| {
+                let c0 = s0 + u0;
+                m.s00 += c0 * c0;
+                m.s0 += c0;
+                m.s0y += c0 * y[k];
+                m.s01 += c0 * s1;
+                m.s11 += s1 * s1;
+                m.s1 += s1;
+                m.s1y += s1 * y[k];
+            });
+        } else {
+            st.run::<false>(sl, |k, s0, _| {
+                let c0 = s0 + u0;
+                m.s00 += c0 * c0;
+                m.s0 += c0;
+                m.s0y += c0 * y[k];
+            });
+        }
+        m
+    }
+
+    /// Sum of squared errors of `theta` at its projection, SSE = y^T y - beta^T r, without
+    /// forming the model output.
+    fn batch_cost(&self, theta: &[f64], sl: &Slice) -> f64 {
+        let Some(st) = self.sampled(theta) else {
+            return f64::INFINITY;
+        };
+        let (g, r) = self.normal_equations(&self.moments(&st, sl), sl);
+        match solve_small(&g, &r) {
+            Some(beta) => {
+                let sse = sl.yty - beta.dot(&r);
+                if sse.is_finite() {
+                    sse.max(0.0)
+                } else {
+                    f64::INFINITY
+                }
+            }
+            None => f64::INFINITY,
+        }
+    }
+
+    /// Least-squares linear parameters for `theta` on `sl` and the residuals y - yhat there.
+    fn project(&self, theta: &[f64], sl: &Slice) -> Option<(Vec<f64>, DVector<f64>)> {
+        let st = self.sampled(theta)?;
+        let n = sl.len();
+        let mut c0 = vec![0.0; n];
+        let mut c1 = if self.s.has_zero() {
+            vec![0.0; n]
+        } else {
+            Vec::new()
+        };
+        let u0 = sl.u_init;
+        if self.s.has_zero() {
+            st.run::<true>(sl, |k, s0, s1| {
+                c0[k] = s0 + u0;
+                c1[k] = s1;
+            });
+        } else {
+            st.run::<false>(sl, |k, s0, _| c0[k] = s0 + u0);
+        }
+        let mut m = Moments::default();
+        for (k, &a) in c0.iter().enumerate() {
+            m.s00 += a * a;
+            m.s0 += a;
+            m.s0y += a * sl.y[k];
+        }
+        for (k, &b) in c1.iter().enumerate() {
+            m.s01 += c0[k] * b;
+            m.s11 += b * b;
+            m.s1 += b;
+            m.s1y += b * sl.y[k];
+        }
+        let (g, r) = self.normal_equations(&m, sl);
+        let beta = solve_small(&g, &r)?;
+        let level = if self.fit_level {
+            beta[beta.len() - 1]
+        } else {
+            0.0
+        };
+        let b1 = if self.s.has_zero() { beta[1] } else { 0.0 };
+        let resid = DVector::from_fn(n, |k, _| {
+            let zero_part = if c1.is_empty() { 0.0 } else { b1 * c1[k] };
+            sl.y[k] - (beta[0] * c0[k] + zero_part + level)
+        });
+        if resid.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some((beta.iter().copied().collect(), resid))
+    }
+}
+
+/// Sums of the regression columns: c0 = s0 + u_init, c1 = s1 (the zero's basis), and y.
+#[derive(Debug, Default, Clone, Copy)]
+struct Moments {
+    s00: f64,
+    s0: f64,
+    s0y: f64,
+    s01: f64,
+    s11: f64,
+    s1: f64,
+    s1y: f64,
 }
 
 /// Solves the small normal equations G beta = r by SVD, dropping directions the data do not
@@ -575,23 +647,26 @@ fn halton(mut i: usize, b: usize) -> f64 {
     x
 }
 
-/// An upper bound for the delay: the time from the step to where the output first covers 20 % of
-/// its largest excursion (no response can start after it), plus two samples; at least 2 Ts.
+/// An upper bound for the delay: the time from the first input change to where the output first
+/// covers 20 % of its largest excursion from rest (no response can start after it), plus two
+/// samples; at least 2 Ts.
 fn estimate_max_delay(d: &Prepared) -> f64 {
-    let pre = d.step_index.max(1);
+    let first = d.first_change.min(d.len() - 1);
+    let pre = first.max(1);
     let rest = d.y[..pre].iter().sum::<f64>() / pre as f64;
-    let peak = d.y[d.step_index..]
+    let peak = d.y[first..]
         .iter()
         .fold(0.0f64, |m, v| m.max((v - rest).abs()));
-    let k20 = (d.step_index..d.len())
+    let k20 = (first..d.len())
         .find(|&k| (d.y[k] - rest).abs() >= 0.2 * peak)
         .unwrap_or(d.len());
-    ((k20 - d.step_index) as f64 * d.ts + 2.0 * d.ts).max(2.0 * d.ts)
+    ((k20 - first) as f64 * d.ts + 2.0 * d.ts).max(2.0 * d.ts)
 }
 
-/// Levenberg-Marquardt over the nonlinear parameters, the linear ones projected out.
+/// Levenberg-Marquardt over the nonlinear parameters on one slice, the linear ones projected out.
 struct Refine<'f, 'a> {
     fit: &'f Fitter<'a>,
+    sl: &'f Slice<'a>,
     theta: DVector<f64>,
     /// Residuals at `theta` (None when the model cannot be simulated there).
     resid: Option<DVector<f64>>,
@@ -600,11 +675,7 @@ struct Refine<'f, 'a> {
 
 impl Refine<'_, '_> {
     fn residuals_at(&self, theta: &[f64]) -> Option<DVector<f64>> {
-        let (_, yhat) = self.fit.project(theta)?;
-        Some(DVector::from_iterator(
-            yhat.len(),
-            self.fit.data.y.iter().zip(&yhat).map(|(y, h)| y - h),
-        ))
+        self.fit.project(theta, self.sl).map(|p| p.1)
     }
 }
 
@@ -628,9 +699,10 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Refine<'_, '_> {
     }
 
     fn jacobian(&self) -> Option<DMatrix<f64>> {
-        // Central differences; the simulation is exact to rounding, so steps of 1e-6 in log time
-        // constants and in delay samples give derivatives good to about 1e-8.
-        let m = self.fit.data.len();
+        // Central differences of the residuals (whose sign is the negated model's): the
+        // simulation is exact to rounding, so steps of 1e-6 in log time constants and in delay
+        // samples give derivatives good to about 1e-8.
+        let m = self.sl.len();
         let n = self.theta.len();
         let mut jac = DMatrix::zeros(m, n);
         let mut th = self.theta.as_slice().to_vec();
@@ -648,96 +720,116 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Refine<'_, '_> {
     }
 }
 
+/// Refines `start` on `sl` with at most `patience` (n + 1) evaluations; returns (theta, SSE,
+/// evaluations), never worse than the start.
+fn refine(fit: &Fitter, sl: &Slice, start: &[f64], patience: usize) -> (Vec<f64>, f64, usize) {
+    let lm = LevenbergMarquardt::new()
+        .with_ftol(1e-12)
+        .with_xtol(1e-10)
+        .with_gtol(1e-12)
+        .with_patience(patience);
+    let theta = DVector::from_vec(start.to_vec());
+    let mut problem = Refine {
+        fit,
+        sl,
+        theta: theta.clone(),
+        resid: None,
+        evaluations: 0,
+    };
+    problem.set_params(&theta);
+    let start_sse = problem
+        .resid
+        .as_ref()
+        .map_or(f64::INFINITY, |r| r.norm_squared());
+    let (done, _report) = lm.minimize(problem);
+    let sse = done
+        .resid
+        .as_ref()
+        .map_or(f64::INFINITY, |r| r.norm_squared());
+    if sse.is_finite() && sse <= start_sse {
+        (done.theta.as_slice().to_vec(), sse, done.evaluations)
+    } else {
+        (start.to_vec(), start_sse, done.evaluations)
+    }
+}
+
 /// Fits structure `s` to `data`.
 pub fn fit(s: Structure, data: &Prepared, search: &Search) -> Result<ProcessFit> {
-    if search.candidates == 0 || search.starts == 0 {
-        return Err(Error::invalid(
-            "search",
-            "candidates and starts must be >= 1",
-        ));
-    }
+    search.validate()?;
     let fitter = Fitter::new(s, data, search)?;
-    let thetas: Vec<Vec<f64>> = (0..search.candidates)
-        .map(|i| fitter.candidate(i))
+    let costs: Vec<f64> = (0..search.candidates)
+        .into_par_iter()
+        .map(|i| fitter.batch_cost(&fitter.candidate(i), &fitter.window))
         .collect();
-    let costs: Vec<f64> = thetas
-        .par_iter()
-        .map_init(
-            || Signals::new(data.len()),
-            |sig, th| fitter.batch_cost(th, sig),
-        )
-        .collect();
-
-    let mut order: Vec<usize> = (0..thetas.len())
-        .filter(|&i| costs[i].is_finite())
-        .collect();
+    let mut order: Vec<usize> = (0..costs.len()).filter(|&i| costs[i].is_finite()).collect();
     order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]));
-    let starts = distinct_starts(&fitter, &thetas, &order, search.starts);
+    let starts = distinct_starts(&fitter, &order, search.starts);
     if starts.is_empty() {
         return Err(Error::invalid(
             s.name(),
             "no candidate of the global search could be simulated on this record",
         ));
     }
-
-    let lm = LevenbergMarquardt::new()
-        .with_ftol(1e-12)
-        .with_xtol(1e-10)
-        .with_gtol(1e-12)
-        .with_patience(25);
-    let refined: Vec<(Vec<f64>, f64, usize)> = starts
+    let first: Vec<(Vec<f64>, f64, usize)> = starts
         .par_iter()
-        .map(|&i| {
-            let theta = DVector::from_vec(thetas[i].clone());
-            let mut problem = Refine {
-                fit: &fitter,
-                theta: theta.clone(),
-                resid: None,
-                evaluations: 0,
-            };
-            problem.set_params(&theta);
-            let (done, _report) = lm.minimize(problem);
-            let sse = done
-                .resid
-                .as_ref()
-                .map_or(f64::INFINITY, |r| r.norm_squared());
-            // LM never returns worse than its start; keep the start when it could not move.
-            if sse.is_finite() && sse <= costs[i] * (1.0 + 1e-9) + 1e-300 {
-                (done.theta.as_slice().to_vec(), sse, done.evaluations)
-            } else {
-                (thetas[i].clone(), costs[i], done.evaluations)
-            }
-        })
+        .map(|&i| refine(&fitter, &fitter.window, &fitter.candidate(i), 25))
         .collect();
-    let evals: usize = refined.iter().map(|r| r.2).sum();
-    let (theta, _, _) = refined
+    let mut evals: usize = first.iter().map(|r| r.2).sum();
+    let mut best = pick(first);
+    if !fitter.whole {
+        // The window found the basin and its optimum; from there Gauss-Newton steps on the whole
+        // record converge in a few iterations.
+        let finals: Vec<(Vec<f64>, f64, usize)> = best
+            .iter()
+            .take(1)
+            .map(|r| refine(&fitter, &fitter.full, &r.0, 3))
+            .collect();
+        evals += finals.iter().map(|r| r.2).sum::<usize>();
+        best = pick(finals);
+    }
+    let theta = best
         .into_iter()
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .expect("starts is not empty");
-    let (beta, yhat) = fitter
-        .project(&theta)
+        .next()
+        .map(|r| r.0)
         .ok_or_else(|| Error::invalid(s.name(), "the refined model cannot be simulated"))?;
-    let sse: f64 = data.y.iter().zip(&yhat).map(|(y, h)| (y - h).powi(2)).sum();
-    let (plant, level) = fitter.plant(&theta, &beta);
+    let (beta, resid) = fitter
+        .project(&theta, &fitter.full)
+        .ok_or_else(|| Error::invalid(s.name(), "the refined model cannot be simulated"))?;
+    let kp = beta[0];
+    let tz = if s.has_zero() { beta[1] / beta[0] } else { 0.0 };
+    let level = data.fit_level.then(|| beta[beta.len() - 1]);
+    let plant = fitter.plant(&theta, kp, tz);
+    let yhat: Vec<f64> = simulate(&plant, data.ts, &data.u, data.u_init)
+        .map_err(|e| Error::invalid(s.name(), format!("the fitted model {e}")))?
+        .into_iter()
+        .map(|v| v + level.unwrap_or(0.0))
+        .collect();
     Ok(ProcessFit {
         plant,
         level,
         yhat,
-        sse,
+        sse: resid.norm_squared(),
         n_params: s.n_nonlinear() + fitter.n_linear(),
         evaluations: search.candidates + evals,
     })
 }
 
+/// Refinement results, best (lowest finite SSE) first.
+fn pick(mut r: Vec<(Vec<f64>, f64, usize)>) -> Vec<(Vec<f64>, f64, usize)> {
+    r.retain(|x| x.1.is_finite());
+    r.sort_by(|a, b| a.1.total_cmp(&b.1));
+    r
+}
+
 /// The best `want` candidates (in `order`) that are not within a tenth of the search box of a
 /// better one, so that the refinements explore different basins.
-fn distinct_starts(f: &Fitter, thetas: &[Vec<f64>], order: &[usize], want: usize) -> Vec<usize> {
+fn distinct_starts(f: &Fitter, order: &[usize], want: usize) -> Vec<usize> {
     let b = f.bounds;
     let nl = f.s.n_lags();
     let scale: Vec<f64> = (0..=nl)
         .map(|j| {
             if j == nl {
-                (b.td_max / f.data.ts).max(1.0)
+                (b.td_max / f.ts).max(1.0)
             } else if f.s == Structure::P2DU && j == 1 {
                 ZETA_HI.ln() - ZETA_LO.ln()
             } else {
@@ -745,131 +837,39 @@ fn distinct_starts(f: &Fitter, thetas: &[Vec<f64>], order: &[usize], want: usize
             }
         })
         .collect();
-    let mut chosen: Vec<usize> = Vec::new();
+    let mut chosen: Vec<(usize, Vec<f64>)> = Vec::new();
     for &i in order {
-        let far = chosen.iter().all(|&c| {
-            let d2: f64 = (0..=nl)
-                .map(|j| ((thetas[i][j] - thetas[c][j]) / scale[j]).powi(2))
-                .sum();
+        let th = f.candidate(i);
+        let far = chosen.iter().all(|(_, c)| {
+            let d2: f64 = (0..=nl).map(|j| ((th[j] - c[j]) / scale[j]).powi(2)).sum();
             d2.sqrt() > 0.1
         });
         if far {
-            chosen.push(i);
+            chosen.push((i, th));
             if chosen.len() == want {
                 break;
             }
         }
     }
-    chosen
+    chosen.into_iter().map(|c| c.0).collect()
 }
 
 /// Open-loop response of `plant` to the sampled input `u` (held over each interval) at sample
 /// time `ts`, starting at rest at the input level `u_init`: the state is at equilibrium and the
-/// input before the first sample is `u_init`. Fails for a plant the models refuse, or for an
-/// integrating plant with `u_init != 0` (it has no rest).
+/// input before the first sample is `u_init`. The plant's realisation, its exact sampling and the
+/// stepping are the simulators' own ([`Plant::state_space`], [`discretise`], [`sim64::open_loop`]).
+/// Fails for a plant the models refuse, or for an integrating plant with `u_init != 0` (it has no
+/// rest).
 pub fn simulate(plant: &Plant, ts: f64, u: &[f64], u_init: f64) -> Result<Vec<f64>> {
-    let v: Vec<f64> = u.iter().map(|x| x - u_init).collect();
-    let mut y = vec![0.0; u.len()];
-    let unit = |s: Structure, lags: &[f64], td: f64| unit_state_space(s, lags, td);
-    // P1DZ has a direct feedthrough, which the transfer-function path refuses: y = Kp (s0 + Tz s0').
-    let (ss, kp, tz, s) = match *plant {
-        Plant::P1D { kp, tp1, td } => (
-            unit(Structure::P1D, &[tp1], td),
-            kp,
-            0.0,
-            Some(Structure::P1D),
-        ),
-        Plant::P1DZ { kp, tp1, tz, td } => (
-            unit(Structure::P1DZ, &[tp1], td),
-            kp,
-            tz,
-            Some(Structure::P1DZ),
-        ),
-        Plant::P2D { kp, tp1, tp2, td } => (
-            unit(Structure::P2D, &[tp1, tp2], td),
-            kp,
-            0.0,
-            Some(Structure::P2D),
-        ),
-        Plant::P2DZ {
-            kp,
-            tp1,
-            tp2,
-            tz,
-            td,
-        } => (
-            unit(Structure::P2DZ, &[tp1, tp2], td),
-            kp,
-            tz,
-            Some(Structure::P2DZ),
-        ),
-        Plant::P2DU { kp, tw, zeta, td } => (
-            unit(Structure::P2DU, &[tw, zeta], td),
-            kp,
-            0.0,
-            Some(Structure::P2DU),
-        ),
-        Plant::P3D {
-            kp,
-            tp1,
-            tp2,
-            tp3,
-            td,
-        } => (
-            unit(Structure::P3D, &[tp1, tp2, tp3], td),
-            kp,
-            0.0,
-            Some(Structure::P3D),
-        ),
-        Plant::Tf { .. } => (plant.state_space()?, 1.0, 0.0, None),
-    };
-    // Validate the parameters the way every other path does (the P1DZ zero aside).
-    match plant {
-        Plant::P1DZ { kp, tp1, tz, td } => {
-            Plant::P1D {
-                kp: *kp,
-                tp1: *tp1,
-                td: *td,
-            }
-            .transfer_function()?;
-            crate::error::finite("Tz", *tz)?;
-        }
-        p => {
-            p.transfer_function()?;
-        }
+    let ss = plant.state_space()?;
+    if u_init != 0.0 && !plant.transfer_function()?.dc_gain().is_finite() {
+        return Err(Error::invalid(
+            "plant",
+            "an integrating plant has no rest at a nonzero input",
+        ));
     }
-    let dc = match s {
-        Some(_) => 1.0,
-        None => {
-            let g = plant.transfer_function()?.dc_gain();
-            if u_init != 0.0 && !g.is_finite() {
-                return Err(Error::invalid(
-                    "plant",
-                    "an integrating plant has no rest at a nonzero input",
-                ));
-            }
-            if u_init == 0.0 { 0.0 } else { g }
-        }
-    };
-    let st = Stepper::new(&ss, ts)
-        .ok_or_else(|| Error::invalid("plant", format!("cannot be discretised at Ts = {ts}")))?;
-    let n = st.n;
-    let zero_lag = match *plant {
-        Plant::P1DZ { tp1, .. } => tp1,
-        Plant::P2DZ { tp2, .. } => tp2,
-        _ => 1.0,
-    };
-    let c = ss.c.clone();
-    st.run(&v, |k, x, u_del| {
-        let s0 = (0..n).map(|i| c[i] * x[i]).sum::<f64>();
-        let mut out = s0 + dc * u_init;
-        if tz != 0.0 {
-            let feed = if n == 1 { u_del } else { x[n - 2] };
-            out += tz * (feed - x[n - 1]) / zero_lag;
-        }
-        y[k] = kp * out;
-    });
-    Ok(y)
+    let p = discretise(&ss, ts, DelayMode::Exact)?;
+    Ok(sim64::open_loop(&p, u, u_init))
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@ use serde_json::{Value, json};
 
 use crate::error::Result;
 use crate::identify::data::Prepared;
-use crate::identify::{Fitted, Identification, Model};
+use crate::identify::{Arx, Fitted, Identification, Model, resid};
 use crate::io::plot::{Panel, Series, draw};
 use crate::plant::model::Plant;
 
@@ -144,16 +144,12 @@ pub fn parameters(m: &Fitted, data: &Prepared) -> String {
         }
         Model::Arx(a) => {
             let list = |v: &[f64]| v.iter().map(|x| fmt_num(*x)).collect::<Vec<_>>().join(" ");
-            let mut s = format!(
+            format!(
                 "A=[1 {}]  B=[{}]  nk={}",
                 list(&a.a),
                 list(&a.b),
                 a.orders.nk
-            );
-            if a.c != 0.0 {
-                let _ = write!(s, "  c={}", fmt_num(a.c));
-            }
-            s
+            )
         }
     }
 }
@@ -221,41 +217,101 @@ fn fmt_num(v: f64) -> String {
     }
 }
 
+/// "white, indep." or which residual test fails.
+fn resid_verdict(m: &Fitted) -> String {
+    match &m.residuals {
+        None => "-".into(),
+        Some(r) => match (r.whiteness.pass, r.independence.pass) {
+            (true, true) => "pass".into(),
+            (false, true) => "not white".into(),
+            (true, false) => "corr. with u".into(),
+            (false, false) => "fail both".into(),
+        },
+    }
+}
+
 /// The text table: one line per model, the winner marked with '*'.
 pub fn table(id: &Identification, data: &Prepared) -> String {
     let mut out = String::new();
+    let val = id.validation.is_some();
+    let fmt_fit = |f: f64| {
+        if f.is_finite() {
+            format!("{f:.3}")
+        } else {
+            "unstable".into()
+        }
+    };
     let _ = writeln!(
         out,
-        "{:<14} {:>9} {:>12} {:>12} {:>12} {:>3}  parameters",
-        "model", "fit %", "MSE", "FPE", "AIC", "np"
+        "{:<14} {:>9}{} {:>12} {:>12} {:>12} {:>3} {:>12}  parameters",
+        "model",
+        "fit %",
+        if val {
+            format!(" {:>9}", "val. fit %")
+        } else {
+            String::new()
+        },
+        "MSE",
+        "FPE",
+        "AIC",
+        "np",
+        "residuals"
     );
     for (i, m) in id.models.iter().enumerate() {
         let mark = if i == id.winner { " *" } else { "" };
         let s = &m.stats;
-        let fit = if s.fit_percent.is_finite() {
-            format!("{:.3}", s.fit_percent)
-        } else {
-            "unstable".into()
+        let vcol = match (&m.validation, val) {
+            (Some(v), _) => format!(" {:>10}", fmt_fit(v.stats.fit_percent)),
+            (None, true) => format!(" {:>10}", "-"),
+            (None, false) => String::new(),
         };
         let _ = writeln!(
             out,
-            "{:<14} {:>9} {:>12.5e} {:>12.5e} {:>12.3} {:>3}  {}",
+            "{:<14} {:>9}{} {:>12.5e} {:>12.5e} {:>12.3} {:>3} {:>12}  {}",
             format!("{}{mark}", m.name),
-            fit,
+            fmt_fit(s.fit_percent),
+            vcol,
             s.mse,
             s.fpe,
             s.aic,
             s.n_params,
+            resid_verdict(m),
             parameters(m, data)
         );
     }
     for n in &id.notes {
         let _ = writeln!(out, "note: {n}");
     }
+    let on = match &id.validation {
+        Some(v) => format!(
+            "* winner by fit % on the validation data ({} samples{}); fit, MSE, FPE and AIC from the simulated output on the {} estimation samples",
+            v.y.len(),
+            if v.kind == "split" {
+                ", the rest of the record"
+            } else {
+                ", a second record"
+            },
+            id.estimation_samples
+        ),
+        None => format!(
+            "* winner by {} (fit, MSE, FPE and AIC from the simulated output)",
+            id.select.name()
+        ),
+    };
+    let _ = writeln!(out, "{on}");
     let _ = writeln!(
         out,
-        "* winner by {} (fit, MSE, FPE and AIC from the simulated output)",
-        id.select.name()
+        "residuals: Ljung-Box whiteness and the input cross-correlation test at the {} % level, {} lags, on the {} data",
+        resid::ALPHA * 100.0,
+        id.models
+            .iter()
+            .find_map(|m| m.residuals.as_ref().map(|r| r.lags))
+            .unwrap_or(resid::DEFAULT_LAGS),
+        if id.validation.is_some() {
+            "validation"
+        } else {
+            "estimation"
+        }
     );
     out
 }
@@ -267,11 +323,7 @@ fn model_json(m: &Fitted, winner: bool) -> Value {
             Value::Null,
             *level,
         ),
-        Model::Arx(a) => (
-            Value::Null,
-            serde_json::to_value(a).unwrap_or(Value::Null),
-            None,
-        ),
+        Model::Arx(a) => (Value::Null, arx_json(a), None),
     };
     json!({
         "name": m.name,
@@ -285,6 +337,53 @@ fn model_json(m: &Fitted, winner: bool) -> Value {
         "aic": finite_or_null(m.stats.aic),
         "parameters": m.stats.n_params,
         "evaluations": m.evaluations,
+        "validation": m.validation.as_ref().map(|v| json!({
+            "fit_percent": finite_or_null(v.stats.fit_percent),
+            "mse": finite_or_null(v.stats.mse),
+            "samples": v.stats.samples,
+            "level": v.level,
+        })),
+        "residuals": m.residuals.as_ref().map(resid_json),
+    })
+}
+
+fn resid_json(r: &resid::Analysis) -> Value {
+    let test = |t: &resid::Test| {
+        json!({
+            "statistic": finite_or_null(t.statistic),
+            "dof": t.dof,
+            "p_value": finite_or_null(t.p_value),
+            "pass": t.pass,
+        })
+    };
+    json!({
+        "samples": r.samples,
+        "lags": r.lags,
+        "autocorrelation": r.autocorrelation,
+        "cross_correlation": r.cross_correlation,
+        "auto_band": r.auto_band,
+        "cross_band": r.cross_band,
+        "whiteness": test(&r.whiteness),
+        "independence": test(&r.independence),
+        "pass": r.pass(),
+    })
+}
+
+/// An ARX model as MATLAB's idpoly writes it: A = [1 a1 ...], B = [0 ... 0 b1 ...] (nk leading
+/// zeros), with the orders and the sample time.
+pub fn arx_json(a: &Arx) -> Value {
+    let mut b = vec![0.0; a.orders.nk];
+    b.extend(&a.b);
+    let mut av = vec![1.0];
+    av.extend(&a.a);
+    json!({
+        "type": "ARX",
+        "A": av,
+        "B": b,
+        "na": a.orders.na,
+        "nb": a.orders.nb,
+        "nk": a.orders.nk,
+        "Ts": a.ts,
     })
 }
 
@@ -298,9 +397,10 @@ fn data_json(data: &Prepared) -> Value {
         "ts": data.ts,
         "t_start": data.t[0],
         "t_end": data.t[data.len() - 1],
-        "step_index": data.step_index,
+        "first_change": data.first_change,
         "input": data.input_name,
         "output": data.output_name,
+        "offset": data.offset,
         "input_offset": data.u_offset,
         "output_offset": data.y_offset,
         "input_rest": data.u_init,
@@ -312,64 +412,183 @@ pub fn to_json(id: &Identification, data: &Prepared) -> Value {
     json!({
         "command": "identify",
         "data": data_json(data),
-        "select": id.select,
+        "estimation_samples": id.estimation_samples,
+        "validation": id.validation.as_ref().map(|v| json!({
+            "kind": v.kind,
+            "samples": v.y.len(),
+            "start": v.start,
+        })),
+        "select": if id.chosen_on_validation { json!("validation fit") } else { json!(id.select) },
         "winner": id.models[id.winner].name,
         "models": id.models.iter().enumerate().map(|(i, m)| model_json(m, i == id.winner)).collect::<Vec<_>>(),
-        "arx_orders_tried": id.arx_tried,
+        "arx_delays": id.arx.as_ref().map(|a| a.delays.iter().map(|(nk, loss)| json!({"nk": nk, "loss": loss})).collect::<Vec<_>>()),
+        "arx_orders_tried": id.arx.as_ref().map(|a| a.tried.clone()),
         "notes": id.notes,
     })
 }
 
-/// The `--out` object: the chosen plant (which `--plant FILE` reads) with its figures of merit.
-pub fn model_file(m: &Fitted, plant: &Plant, id: &Identification, data: &Prepared) -> Value {
-    json!({
-        "plant": plant,
+/// The `--out` object of one model. A process model is the plant `--plant FILE` reads, with its
+/// figures of merit; an ARX model is a discrete model under `discrete_model`, which the commands
+/// that simulate refuse (they need a continuous plant).
+pub fn model_file(m: &Fitted, id: &Identification, data: &Prepared) -> Value {
+    let mut v = json!({
         "structure": m.name,
         "winner": id.models[id.winner].name == m.name,
         "fit_percent": finite_or_null(m.stats.fit_percent),
+        "validation_fit_percent": m.validation.as_ref().map(|v| finite_or_null(v.stats.fit_percent)),
         "mse": finite_or_null(m.stats.mse),
         "fpe": finite_or_null(m.stats.fpe),
         "aic": finite_or_null(m.stats.aic),
+        "residuals_pass": m.residuals.as_ref().map(|r| r.pass()),
         "gain_unit": gain_unit(data),
         "data": data_json(data),
-    })
+    });
+    match &m.model {
+        Model::Process { plant, level } => {
+            v["plant"] = serde_json::to_value(plant).unwrap_or(Value::Null);
+            v["level"] = json!(level);
+        }
+        Model::Arx(a) => {
+            v["discrete_model"] = arx_json(a);
+        }
+    }
+    v
 }
 
-/// Data against every model's output, then the residuals y - yhat.
+/// At most `max` points of (x, y): the minimum and maximum of each bucket, so that a long
+/// record draws as it looks.
+fn thin(x: &[f64], y: &[f64], max: usize) -> (Vec<f64>, Vec<f64>) {
+    let n = x.len().min(y.len());
+    if n <= max {
+        return (x[..n].to_vec(), y[..n].to_vec());
+    }
+    let buckets = (max / 2).max(1);
+    let mut xs = Vec::with_capacity(2 * buckets);
+    let mut ys = Vec::with_capacity(2 * buckets);
+    for b in 0..buckets {
+        let lo = b * n / buckets;
+        let hi = ((b + 1) * n / buckets).max(lo + 1);
+        let (mut imin, mut imax) = (lo, lo);
+        for i in lo..hi {
+            if y[i] < y[imin] {
+                imin = i;
+            }
+            if y[i] > y[imax] {
+                imax = i;
+            }
+        }
+        for i in [imin.min(imax), imin.max(imax)] {
+            xs.push(x[i]);
+            ys.push(y[i]);
+        }
+    }
+    (xs, ys)
+}
+
+const PLOT_POINTS: usize = 4000;
+
+fn series(name: impl Into<String>, x: &[f64], y: &[f64], color: usize) -> Series {
+    let (xs, ys) = thin(x, y, PLOT_POINTS);
+    Series::new(name, &xs, &ys, color)
+}
+
+/// Data against every model's output, the residuals y - yhat, and the residual analysis: the
+/// autocorrelation and the cross-correlation with past inputs, each with its 99 % band. On
+/// validation data when there are some.
 pub fn plot(path: &Path, id: &Identification, data: &Prepared) -> Result<()> {
-    let mut fits = vec![Series::new(
-        format!("data {}", data.output_name),
-        &data.t,
-        &data.y,
-        7,
-    )];
-    let mut resid = Vec::new();
+    let (t, y, yhat_of): (&[f64], &[f64], Box<dyn Fn(&Fitted) -> Vec<f64>>) = match &id.validation {
+        Some(v) => (
+            &v.t,
+            &v.y,
+            Box::new(|m: &Fitted| {
+                m.validation
+                    .as_ref()
+                    .map_or_else(Vec::new, |c| c.yhat.clone())
+            }),
+        ),
+        None => (
+            &data.t[..],
+            &data.y[..],
+            Box::new(|m: &Fitted| m.yhat.clone()),
+        ),
+    };
+    let which = if id.validation.is_some() {
+        "validation data"
+    } else {
+        "estimation data"
+    };
+    let mut fits = vec![series(format!("data {}", data.output_name), t, y, 7)];
+    let mut resid_series = Vec::new();
+    let mut auto = Vec::new();
+    let mut cross = Vec::new();
+    let mut band = (0.0f64, 0.0f64, 0usize);
     for (i, m) in id.models.iter().enumerate() {
         let mark = if i == id.winner { " *" } else { "" };
-        let label = format!("{}{mark} ({:.2} %)", m.name, m.stats.fit_percent);
-        fits.push(Series::new(&label, &data.t, &m.yhat, i).dashed());
-        let r: Vec<f64> = data.y.iter().zip(&m.yhat).map(|(a, b)| a - b).collect();
-        resid.push(Series::new(m.name.clone(), &data.t, &r, i));
+        let yh = yhat_of(m);
+        let fit = match (&m.validation, id.validation.is_some()) {
+            (Some(v), true) => v.stats.fit_percent,
+            _ => m.stats.fit_percent,
+        };
+        fits.push(series(format!("{}{mark} ({fit:.2} %)", m.name), t, &yh, i).dashed());
+        let r: Vec<f64> = y.iter().zip(&yh).map(|(a, b)| a - b).collect();
+        resid_series.push(series(m.name.clone(), t, &r, i));
+        if let Some(a) = &m.residuals {
+            let lags: Vec<f64> = (0..=a.lags).map(|k| k as f64).collect();
+            let verdict = if a.pass() { "pass" } else { "fail" };
+            auto.push(Series::new(
+                format!("{} (p = {:.3}, {verdict})", m.name, a.whiteness.p_value),
+                &lags[1..],
+                &a.autocorrelation[1..],
+                i,
+            ));
+            cross.push(Series::new(
+                format!("{} (p = {:.3})", m.name, a.independence.p_value),
+                &lags,
+                &a.cross_correlation,
+                i,
+            ));
+            band = (band.0.max(a.auto_band), band.1.max(a.cross_band), a.lags);
+        }
     }
-    draw(
-        path,
-        &[
-            Panel {
-                title: "Measured and model outputs (offsets removed)".into(),
-                x_label: "t / s".into(),
-                y_label: data.output_name.clone(),
-                series: fits,
-                log_y: false,
-            },
-            Panel {
-                title: "Residuals y - yhat".into(),
-                x_label: "t / s".into(),
-                y_label: data.output_name.clone(),
-                series: resid,
-                log_y: false,
-            },
-        ],
-    )
+    let mut panels = vec![
+        Panel {
+            title: format!("Measured and model outputs, {which} (offsets removed)"),
+            x_label: "t / s".into(),
+            y_label: data.output_name.clone(),
+            series: fits,
+            log_y: false,
+        },
+        Panel {
+            title: format!("Residuals y - yhat, {which}"),
+            x_label: "t / s".into(),
+            y_label: data.output_name.clone(),
+            series: resid_series,
+            log_y: false,
+        },
+    ];
+    if !auto.is_empty() {
+        let ends = [0.0, band.2 as f64];
+        let line = |name: &str, v: f64| Series::new(name, &ends, &[v, v], 7).dashed();
+        auto.push(line("99 % band", band.0));
+        auto.push(line("", -band.0));
+        cross.push(line("99 % band", band.1));
+        cross.push(line("", -band.1));
+        panels.push(Panel {
+            title: "Autocorrelation of the residuals (lags 1..M)".into(),
+            x_label: "lag / samples".into(),
+            y_label: "r_e".into(),
+            series: auto,
+            log_y: false,
+        });
+        panels.push(Panel {
+            title: "Cross-correlation of the residuals with past inputs".into(),
+            x_label: "lag / samples".into(),
+            y_label: "r_eu".into(),
+            series: cross,
+            log_y: false,
+        });
+    }
+    draw(path, &panels)
 }
 
 #[cfg(test)]

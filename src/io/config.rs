@@ -147,6 +147,12 @@ pub fn load_plant(path: &Path) -> Result<Plant> {
     let plant = if is_json(path) {
         let v: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| Error::input(&name, one_line(e)))?;
+        if v.get("discrete_model").is_some() {
+            return Err(Error::input(
+                &name,
+                "holds a discrete-time model (identify's ARX); this command needs a continuous plant: a process model file or a transfer function",
+            ));
+        }
         if v.get("plant").is_some() {
             serde_json::from_value::<Wrapped>(v).map(|w| w.plant)
         } else {

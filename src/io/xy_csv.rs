@@ -1,7 +1,9 @@
-//! Two-column numeric CSV files, (x, y) with x strictly increasing: the gait reference and the
-//! drive torque are both read this way.
+//! Two-column numeric tables, (x, y) with x strictly increasing: the gait reference and the
+//! drive torque are both read this way, through the shared table reader ([`crate::io::table`]:
+//! delimiter and decimal mark sniffed, header detected, `#` comments).
 
 use crate::error::{Error, Result};
+use crate::io::table::{self, Format};
 
 /// A file as read: its header's first field (lower case), if it has a header, and the rows.
 pub type Table = (Option<String>, Vec<(f64, f64)>);
@@ -12,52 +14,27 @@ pub struct Columns<'a> {
     pub y: &'a str,
 }
 
-/// An optional header row (its first field, lower case), then the (x, y) rows: `#` comments,
-/// blank lines and extra columns ignored, a UTF-8 byte-order mark tolerated; every number
-/// finite, x strictly increasing. Zero rows is not an error here: callers need different counts.
+/// An optional header row (its first field, lower case), then the (x, y) rows: extra columns
+/// ignored; every number finite, x strictly increasing. Zero rows is not an error here: callers
+/// need different counts.
 pub fn read(text: &str, source: &str, cols: Columns) -> Result<Table> {
     let err = |reason: String| Error::input(source, reason);
-    let mut rd = csv::ReaderBuilder::new()
-        .has_headers(false)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .comment(Some(b'#'))
-        .from_reader(text.trim_start_matches('\u{feff}').as_bytes());
-    let mut header: Option<String> = None;
-    let mut rows: Vec<(f64, f64)> = Vec::new();
-    for (idx, rec) in rd.records().enumerate() {
-        let rec = rec.map_err(|e| err(format!("not CSV: {e}")))?;
-        let line = rec.position().map_or(idx as u64 + 1, |p| p.line());
-        if rec.iter().all(|f| f.is_empty()) {
-            continue;
-        }
-        let first = rec.get(0).unwrap_or("");
-        if rows.is_empty() && header.is_none() && first.parse::<f64>().is_err() {
-            header = Some(first.to_ascii_lowercase());
-            continue;
-        }
-        if rec.len() < 2 {
-            return Err(err(format!(
-                "line {line}: needs two columns ({}, {}), found {}",
-                cols.x,
-                cols.y,
-                rec.len()
-            )));
-        }
-        let num = |i: usize, what: &str| -> Result<f64> {
-            let f = rec.get(i).unwrap_or("");
-            let v: f64 = f
-                .parse()
-                .map_err(|_| err(format!("line {line}: {what} '{f}' is not a number")))?;
-            if !v.is_finite() {
-                return Err(err(format!(
-                    "line {line}: {what} '{f}' is not a finite number"
-                )));
-            }
-            Ok(v)
-        };
-        let x = num(0, "first column")?;
-        let y = num(1, cols.y)?;
+    if text.trim_start_matches('\u{feff}').lines().all(|l| {
+        let t = l.trim();
+        t.is_empty() || t.starts_with('#')
+    }) {
+        return Ok((None, Vec::new()));
+    }
+    let fmt = Format {
+        flexible: true,
+        expect: Some(format!("two columns ({}, {})", cols.x, cols.y)),
+        ..Format::default()
+    };
+    let t = table::read_str(text, source, &fmt, &mut |_| Ok(vec![0, 1]))?;
+    let header = t.names.as_ref().map(|n| n[0].to_ascii_lowercase());
+    let mut rows: Vec<(f64, f64)> = Vec::with_capacity(t.rows());
+    for (i, &line) in t.lines.iter().enumerate() {
+        let (x, y) = (t.columns[0][i], t.columns[1][i]);
         if let Some(&(p, _)) = rows.last()
             && x <= p
         {

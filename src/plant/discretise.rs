@@ -2,6 +2,10 @@
 //!
 //! With L = d Ts + tau (0 <= tau < Ts) and a piecewise-constant input, exactly:
 //! x[k+1] = Phi x[k] + Gamma_a u[k-d-1] + Gamma_b u[k-d].
+//!
+//! A direct feedthrough D (a biproper plant) is sampled as the output just before the input
+//! changes at t_k, y[k] = C x[k] + D u[k-d-1], and carried as one more state z[k+1] = u[k-d], so
+//! that every simulator steps a strictly proper sampled system (docs/model.md section 2).
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -118,6 +122,11 @@ pub fn discretise(ss: &StateSpace, ts: f64, mode: DelayMode) -> Result<Discrete>
     } else {
         DVector::zeros(ss.a.nrows())
     };
+    let (phi, gamma_a, gamma_b, c, a_continuous) = if ss.feedthrough != 0.0 {
+        with_feedthrough_state(phi, gamma_a, gamma_b, ss)
+    } else {
+        (phi, gamma_a, gamma_b, ss.c.clone(), ss.a.clone())
+    };
     if phi
         .iter()
         .chain(gamma_a.iter())
@@ -133,10 +142,50 @@ pub fn discretise(ss: &StateSpace, ts: f64, mode: DelayMode) -> Result<Discrete>
         phi,
         gamma_a,
         gamma_b,
-        c: ss.c.clone(),
-        a_continuous: ss.a.clone(),
+        c,
+        a_continuous,
         d,
         tau,
         ts,
     })
+}
+
+type Sampled = (
+    DMatrix<f64>,
+    DVector<f64>,
+    DVector<f64>,
+    DVector<f64>,
+    DMatrix<f64>,
+);
+
+/// The sampled plant with the state z[k] = u[k-d-1] appended: z[k+1] = u[k-d] (Gamma_b's new
+/// entry 1), and y = C x + D z. The held input's value just before t_k - L is u[k-d-1] whether
+/// or not the delay has a fractional part, so the sampled output is continuous in the delay and
+/// never depends on the input computed from the same sample (no algebraic loop). The output rate
+/// the actuator sees stays C A x (z gets a zero row and column in the continuous A).
+fn with_feedthrough_state(
+    phi: DMatrix<f64>,
+    gamma_a: DVector<f64>,
+    gamma_b: DVector<f64>,
+    ss: &StateSpace,
+) -> Sampled {
+    let n = phi.nrows();
+    let grow = |m: &DMatrix<f64>| {
+        let mut g = DMatrix::zeros(n + 1, n + 1);
+        g.view_mut((0, 0), (n, n)).copy_from(m);
+        g
+    };
+    let extend = |v: &DVector<f64>, last: f64| {
+        let mut e = DVector::zeros(n + 1);
+        e.rows_mut(0, n).copy_from(v);
+        e[n] = last;
+        e
+    };
+    (
+        grow(&phi),
+        extend(&gamma_a, 0.0),
+        extend(&gamma_b, 1.0),
+        extend(&ss.c, ss.feedthrough),
+        grow(&ss.a),
+    )
 }

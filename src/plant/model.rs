@@ -98,22 +98,27 @@ impl Default for Plant {
     }
 }
 
-/// A transfer function with input delay, strictly proper, denominator normalised to be monic.
+/// A proper transfer function with input delay, denominator normalised to be monic:
+/// G(s) = direct + num(s) / den(s) with num/den strictly proper.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TransferFunction {
-    /// Descending powers, length n (degree n-1 at most, zero-padded).
+    /// Descending powers of the strictly proper part, length n (degree n-1 at most, zero-padded).
     pub num: Vec<f64>,
     /// Descending powers without the leading 1: s^n + den[0] s^{n-1} + ... + den[n-1].
     pub den: Vec<f64>,
+    /// The direct feedthrough G(infinity): nonzero for a biproper plant (P1DZ, say).
+    pub direct: f64,
     pub delay: f64,
 }
 
-/// Continuous state space x' = A x + B u(t - delay), y = C x.
+/// Continuous state space x' = A x + B u(t - delay), y = C x + feedthrough u(t - delay).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StateSpace {
     pub a: DMatrix<f64>,
     pub b: DVector<f64>,
     pub c: DVector<f64>,
+    /// D, nonzero only for a biproper plant; docs/model.md section 2 says how it is sampled.
+    pub feedthrough: f64,
     pub delay: f64,
 }
 
@@ -168,7 +173,7 @@ impl Plant {
         p
     }
 
-    /// Checks every parameter and returns the plant as a monic, strictly proper transfer function.
+    /// Checks every parameter and returns the plant as a monic, proper transfer function.
     pub fn transfer_function(&self) -> Result<TransferFunction> {
         let delay = non_negative("plant delay", finite("plant delay", self.delay())?)?;
         let (num, den): (Vec<f64>, Vec<f64>) = match *self {
@@ -213,8 +218,83 @@ impl Plant {
         TransferFunction::new(&num, &den, delay)
     }
 
+    /// The realisation every simulator and the identification fit step. A transfer function is
+    /// realised in controllable canonical form; a process model as the cascade it is written as
+    /// (see [`process_realisation`]), which stays well conditioned over wide time-constant ranges.
     pub fn state_space(&self) -> Result<StateSpace> {
-        Ok(self.transfer_function()?.state_space())
+        let tf = self.transfer_function()?;
+        let (lags, kp, tz) = match *self {
+            Plant::Tf { .. } => return Ok(tf.state_space()),
+            Plant::P1D { kp, tp1, .. } => (Lags::Real(vec![tp1]), kp, 0.0),
+            Plant::P1DZ { kp, tp1, tz, .. } => (Lags::Real(vec![tp1]), kp, tz),
+            Plant::P2D { kp, tp1, tp2, .. } => (Lags::Real(vec![tp1, tp2]), kp, 0.0),
+            Plant::P2DZ {
+                kp, tp1, tp2, tz, ..
+            } => (Lags::Real(vec![tp1, tp2]), kp, tz),
+            Plant::P3D {
+                kp, tp1, tp2, tp3, ..
+            } => (Lags::Real(vec![tp1, tp2, tp3]), kp, 0.0),
+            Plant::P2DU { kp, tw, zeta, .. } => (Lags::Underdamped { tw, zeta }, kp, 0.0),
+        };
+        Ok(process_realisation(&lags, kp, tz, tf.delay))
+    }
+}
+
+/// The lags of a process model: time constants of a cascade of first-order lags, or the
+/// underdamped pair Tw^2 s^2 + 2 Zeta Tw s + 1.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Lags {
+    Real(Vec<f64>),
+    Underdamped { tw: f64, zeta: f64 },
+}
+
+impl Lags {
+    pub fn order(&self) -> usize {
+        match self {
+            Lags::Real(t) => t.len(),
+            Lags::Underdamped { .. } => 2,
+        }
+    }
+}
+
+/// Kp (1 + Tz s) e^{-delay s} / lags(s), realised with unit-DC-gain states whose last is the
+/// lag cascade's output: x_1' = (u - x_1) / T_1, x_i' = (x_{i-1} - x_i) / T_i for real lags;
+/// x_1 = Tw y0', x_2 = y0 for the underdamped pair. The zero adds Tz times the output's rate,
+/// Tz C0 (A x + B u): a row on the state and, for order 1, a direct feedthrough.
+/// The parameters are not checked here ([`Plant::transfer_function`] does).
+pub fn process_realisation(lags: &Lags, kp: f64, tz: f64, delay: f64) -> StateSpace {
+    let n = lags.order();
+    let mut a = DMatrix::zeros(n, n);
+    let mut b = DVector::zeros(n);
+    match lags {
+        Lags::Underdamped { tw, zeta } => {
+            // Tw^2 y'' + 2 zeta Tw y' + y = u with x1 = Tw y', x2 = y.
+            a[(0, 0)] = -2.0 * zeta / tw;
+            a[(0, 1)] = -1.0 / tw;
+            a[(1, 0)] = 1.0 / tw;
+            b[0] = 1.0 / tw;
+        }
+        Lags::Real(t) => {
+            for i in 0..n {
+                a[(i, i)] = -1.0 / t[i];
+                if i > 0 {
+                    a[(i, i - 1)] = 1.0 / t[i];
+                }
+            }
+            b[0] = 1.0 / t[0];
+        }
+    }
+    let mut c0 = DVector::zeros(n);
+    c0[n - 1] = 1.0;
+    let rate_row = a.row(n - 1).transpose();
+    let c = (&c0 + rate_row * tz) * kp;
+    let feedthrough = kp * tz * b[n - 1];
+    StateSpace {
+        a,
+        b,
+        c,
+        feedthrough,
+        delay,
     }
 }
 
@@ -237,7 +317,8 @@ fn poly2(t1: f64, t2: f64) -> Vec<f64> {
 
 impl TransferFunction {
     /// Normalises `num/den` (descending powers) to a monic denominator. Fails unless the result is
-    /// strictly proper (a direct feedthrough would close an algebraic loop) and of order 1..=4.
+    /// proper and of order 1..=4; a biproper one (numerator degree = denominator degree) is
+    /// realised with one more state (docs/model.md section 2), so it may have order 3 at most.
     pub fn new(num: &[f64], den: &[f64], delay: f64) -> Result<Self> {
         let den: Vec<f64> = den.iter().copied().skip_while(|&c| c == 0.0).collect();
         let num: Vec<f64> = num.iter().copied().skip_while(|&c| c == 0.0).collect();
@@ -257,18 +338,40 @@ impl TransferFunction {
                 format!("order {n} is above the supported {MAX_ORDER}"),
             ));
         }
-        if num.len() > n {
+        if num.len() > n + 1 {
             return Err(Error::invalid(
                 "transfer function",
-                "must be strictly proper (numerator degree below denominator degree)",
+                "must be proper (numerator degree at most the denominator degree)",
+            ));
+        }
+        if num.len() == n + 1 && n + 1 > MAX_ORDER {
+            return Err(Error::invalid(
+                "transfer function",
+                format!(
+                    "a biproper transfer function of order {n} needs {} states; at most {MAX_ORDER} are supported",
+                    n + 1
+                ),
             ));
         }
         let lead = den[0];
+        let den: Vec<f64> = den[1..].iter().map(|c| c / lead).collect();
+        let mut num: Vec<f64> = num.iter().map(|c| c / lead).collect();
+        // Long division by the monic denominator splits off the feedthrough.
+        let direct = if num.len() == n + 1 {
+            let d = num.remove(0);
+            for (ni, di) in num.iter_mut().zip(&den) {
+                *ni -= d * di;
+            }
+            d
+        } else {
+            0.0
+        };
         let mut padded = vec![0.0; n - num.len()];
-        padded.extend(num.iter().map(|c| c / lead));
+        padded.extend(num);
         Ok(TransferFunction {
             num: padded,
-            den: den[1..].iter().map(|c| c / lead).collect(),
+            den,
+            direct,
             delay: non_negative("delay", delay)?,
         })
     }
@@ -279,7 +382,18 @@ impl TransferFunction {
 
     /// G(0), infinite for a pole at the origin.
     pub fn dc_gain(&self) -> f64 {
-        self.num[self.order() - 1] / self.den[self.order() - 1]
+        self.direct + self.num[self.order() - 1] / self.den[self.order() - 1]
+    }
+
+    /// The whole numerator over the monic denominator, descending powers, length n + 1:
+    /// direct (s^n + den) + num.
+    pub fn numerator(&self) -> Vec<f64> {
+        let mut out = vec![self.direct];
+        out.extend(self.den.iter().map(|d| self.direct * d));
+        for (o, ni) in out[1..].iter_mut().zip(&self.num) {
+            *o += ni;
+        }
+        out
     }
 
     /// Controllable canonical form: A is the companion matrix, B = e_n, C the numerator.
@@ -300,6 +414,7 @@ impl TransferFunction {
             a,
             b,
             c,
+            feedthrough: self.direct,
             delay: self.delay,
         }
     }

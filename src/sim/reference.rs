@@ -157,8 +157,9 @@ pub fn inverse_feedforward(
     horizon: usize,
 ) -> Result<Vec<f64>> {
     let n = tf.order();
-    let lead = tf.num.iter().position(|&c| c != 0.0).unwrap_or(n - 1);
-    let num: Vec<f64> = tf.num[lead..].to_vec();
+    let full = tf.numerator();
+    let lead = full.iter().position(|&c| c != 0.0).unwrap_or(n);
+    let num: Vec<f64> = full[lead..].to_vec();
     let m = num.len() - 1;
     if n - m > 3 {
         return Err(Error::invalid(

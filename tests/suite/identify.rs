@@ -521,7 +521,7 @@ fn window_cuts_the_record() {
     };
     let data = prepare(&rec, &pp).unwrap();
     assert_eq!(data.len(), 201);
-    assert_eq!(data.step_index, 25);
+    assert_eq!(data.first_change, 25);
     let Plant::P1D { kp, tp1, td } = plant_of(&fit_one(Structure::P1D, &data)) else {
         panic!()
     };
@@ -560,7 +560,6 @@ fn arx_recovers_exact_coefficients_without_noise() {
             nb: 2,
             nk: 1,
         },
-        false,
         1.0,
     )
     .unwrap();
@@ -589,7 +588,6 @@ fn arx_within_two_percent_with_noise_and_order_search() {
             nb: 2,
             nk: 1,
         },
-        false,
         1.0,
     )
     .unwrap();
@@ -600,16 +598,19 @@ fn arx_within_two_percent_with_noise_and_order_search() {
     {
         assert!(rel(*got, *want) < 0.02, "{got} vs {want}");
     }
-    // Every lower order (and a wrong delay) leaves structure in the residuals: AIC picks [2 2 1].
+    // delayest's ARX[2 2 nk] finds nk = 1 (nk = 0 puts a zero coefficient first and misses
+    // u[k-2]; nk = 2 misses u[k-1]); every lower order leaves structure in the residuals: AIC
+    // picks [2 2 1].
     let range = ArxSearch {
         na: 1..=2,
         nb: 1..=2,
         nk: 0..=2,
     };
-    let (best, tried) = arx::search(&u, &y, &range, false, 1.0).unwrap();
-    assert_eq!(tried.len(), 12);
+    let r = arx::search(&u, &y, &range, 1.0).unwrap();
+    assert_eq!(r.delays.len(), 3);
+    assert_eq!(r.tried.len(), 4);
     assert_eq!(
-        best.orders,
+        r.model.orders,
         ArxOrders {
             na: 2,
             nb: 2,
@@ -629,7 +630,6 @@ fn arx_fit_percent_by_hand() {
         },
         a: vec![-0.5],
         b: vec![1.0],
-        c: 0.0,
         ts: 1.0,
     };
     let u = [1.0; 4];
@@ -929,10 +929,41 @@ fn search_settings_are_validated() {
         ..Options::default()
     };
     assert!(identify::identify(&data, &opts).is_err());
-    // Four samples are too few for any default ARX order: the other models still run.
-    let id = identify::identify(&data, &Options::default()).unwrap();
-    assert_eq!(id.models.len(), 6);
-    assert!(id.notes[0].contains("ARX skipped"), "{:?}", id.notes);
+    // Four samples are too few for every model (P1D has 4 parameters with the level, and a
+    // model needs twice as many samples): each is skipped with a note, and then nothing is left.
+    let e = identify::identify(&data, &Options::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("too few for any"), "{e}");
+    // Eight samples carry P1D (and P1DZ with its 5 parameters needs 10): the rest is noted.
+    let n = 8;
+    let rec = Record::new(
+        (0..n).map(|k| k as f64 * 0.1).collect(),
+        (0..n).map(|k| if k > 0 { 1.0 } else { 0.0 }).collect(),
+        (0..n).map(|k| 1.0 - (-0.5 * k as f64).exp()).collect(),
+    )
+    .unwrap();
+    let data8 = prepare(&rec, &Preprocess::default()).unwrap();
+    let id = identify::identify(&data8, &Options::default()).unwrap();
+    assert_eq!(id.models.len(), 1, "{:?}", id.notes);
+    assert_eq!(id.models[0].name, "P1D");
+    assert!(
+        id.notes.iter().any(|n| n.contains("ARX skipped"))
+            && id.notes.iter().any(|n| n.contains("P1DZ has 5 parameters")),
+        "{:?}",
+        id.notes
+    );
+    let only_p3d = Options {
+        models: vec![ModelChoice::Process(Structure::P3D)],
+        ..Options::default()
+    };
+    let e = identify::identify(&data8, &only_p3d)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("P3D has 6 parameters") && e.contains("too few"),
+        "{e}"
+    );
     let arx_only = Options {
         models: vec![ModelChoice::Arx],
         ..Options::default()
