@@ -7,8 +7,8 @@
 //! A model of orders [na nb nk] is the least-squares solution over the samples whose regressors
 //! are all measured, k >= max(na, nk + nb - 1), as MATLAB's time-domain `arx` computes it. The
 //! delay nk is chosen as `delayest` does (ARX[2 2 nk] for every nk in range, the smallest loss),
-//! then na and nb by AIC over their ranges at that delay (`arxstruc`/`selstruc` with 'aic'), all
-//! orders compared on the same rows.
+//! then na and nb by AIC over their ranges at that delay (`arxstruc`/`selstruc` with 'aic'), each
+//! comparison on rows common to all its candidates.
 
 use std::ops::RangeInclusive;
 use std::str::FromStr;
@@ -283,29 +283,22 @@ pub struct ArxResult {
     pub notes: Vec<String>,
 }
 
-/// The first row every candidate of `search` can use, and the widest order it tries.
-fn common_first(search: &ArxSearch) -> usize {
-    let nb_max = *search.nb.end();
-    let na_max = *search.na.end();
-    let delay_b = if search.nk.start() == search.nk.end() {
-        nb_max
-    } else {
-        nb_max.max(2)
-    };
-    let delay_a = if search.nk.start() == search.nk.end() {
-        na_max
-    } else {
-        na_max.max(2)
-    };
-    delay_a.max(search.nk.end() + delay_b - 1)
+/// The first row `delayest` compares its ARX[2 2 nk] on.
+fn delay_first(search: &ArxSearch) -> usize {
+    2.max(search.nk.end() + 1)
 }
 
-/// Whether a record of `len` samples supports the search (at least twice as many rows as the
-/// largest model's parameters, on the common rows).
+/// The first row the orders at delay `nk` are compared on.
+fn order_first(search: &ArxSearch, nk: usize) -> usize {
+    (*search.na.end()).max(nk + search.nb.end() - 1)
+}
+
+/// Whether a record of `len` samples supports the search: at least twice as many rows as the
+/// largest model's parameters, for the delay comparison and for the orders at the largest delay.
 pub fn supported(len: usize, search: &ArxSearch) -> bool {
-    let first = common_first(search);
-    let p = (search.na.end() + search.nb.end()).max(4);
-    len >= first + 2 * p
+    let p = search.na.end() + search.nb.end();
+    let delays = search.nk.start() == search.nk.end() || len >= delay_first(search) + 8;
+    delays && len >= order_first(search, *search.nk.end()) + 2 * p
 }
 
 /// MATLAB's `delayest`: the nk in `range` whose ARX[2 2 nk] has the smallest loss on the rows
@@ -338,8 +331,9 @@ fn delayest(
     (nk, losses)
 }
 
-/// Chooses the delay as `delayest` does, then na and nb by AIC (N ln V + 2 np) on the common
-/// rows, and fits the chosen orders on their own rows.
+/// Chooses the delay as `delayest` does (on the rows every ARX[2 2 nk] of the range can use),
+/// then na and nb by AIC (N ln V + 2 np) on the rows every order at that delay can use, and fits
+/// the chosen orders on their own rows.
 pub fn search(u: &[f64], y: &[f64], search: &ArxSearch, ts: f64) -> Result<ArxResult> {
     if !supported(y.len(), search) {
         return Err(Error::invalid(
@@ -353,13 +347,13 @@ pub fn search(u: &[f64], y: &[f64], search: &ArxSearch, ts: f64) -> Result<ArxRe
             ),
         ));
     }
-    let first = common_first(search);
-    let rows = y.len() - first;
     let (nk, delays) = if search.nk.start() == search.nk.end() {
         (*search.nk.start(), Vec::new())
     } else {
-        delayest(u, y, search.nk.clone(), first)
+        delayest(u, y, search.nk.clone(), delay_first(search))
     };
+    let first = order_first(search, nk);
+    let rows = y.len() - first;
     let na_max = *search.na.end();
     let nb_max = *search.nb.end();
     let regs: Vec<Reg> = (1..=na_max)

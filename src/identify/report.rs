@@ -221,7 +221,7 @@ fn fmt_num(v: f64) -> String {
 fn resid_verdict(m: &Fitted) -> String {
     match &m.residuals {
         None => "-".into(),
-        Some(r) => match (r.whiteness.pass, r.independence.pass) {
+        Some(r) => match (r.whiteness.pass, r.independence.is_none_or(|t| t.pass)) {
             (true, true) => "pass".into(),
             (false, true) => "not white".into(),
             (true, false) => "corr. with u".into(),
@@ -364,7 +364,7 @@ fn resid_json(r: &resid::Analysis) -> Value {
         "auto_band": r.auto_band,
         "cross_band": r.cross_band,
         "whiteness": test(&r.whiteness),
-        "independence": test(&r.independence),
+        "independence": r.independence.as_ref().map(test),
         "pass": r.pass(),
     })
 }
@@ -541,8 +541,11 @@ pub fn plot(path: &Path, id: &Identification, data: &Prepared) -> Result<()> {
                 &a.autocorrelation[1..],
                 i,
             ));
+            let p = a
+                .independence
+                .map_or("-".to_string(), |t| format!("{:.3}", t.p_value));
             cross.push(Series::new(
-                format!("{} (p = {:.3})", m.name, a.independence.p_value),
+                format!("{} (p = {p})", m.name),
                 &lags,
                 &a.cross_correlation,
                 i,

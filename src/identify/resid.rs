@@ -55,13 +55,14 @@ pub struct Analysis {
     pub cross_band: f64,
     /// Ljung-Box on r_e(1..=M).
     pub whiteness: Test,
-    /// The chi-square test on r_eu(0..=M).
-    pub independence: Test,
+    /// The chi-square test on r_eu(0..=M); `None` when the input is constant over the residuals'
+    /// samples (nothing to correlate with).
+    pub independence: Option<Test>,
 }
 
 impl Analysis {
     pub fn pass(&self) -> bool {
-        self.whiteness.pass && self.independence.pass
+        self.whiteness.pass && self.independence.is_none_or(|t| t.pass)
     }
 }
 
@@ -101,7 +102,7 @@ fn test(statistic: f64, dof: usize) -> Test {
 
 /// Analyses residuals `e` against the inputs `u` aligned with them (u[t] is the input at the
 /// sample of e[t]), with `lags` lags (fewer when the record is short: at most N / 4).
-/// `None` for fewer than 8 samples or a residual or input that is constant.
+/// `None` for fewer than 8 samples or constant residuals.
 pub fn analyse(e: &[f64], u: &[f64], lags: usize) -> Option<Analysis> {
     let n = e.len();
     if n < 8 || u.len() != n {
@@ -112,13 +113,22 @@ pub fn analyse(e: &[f64], u: &[f64], lags: usize) -> Option<Analysis> {
     let u = centred(u);
     let re = covariance(&e, &e, m);
     let ru = covariance(&u, &u, m);
-    if !(re[0] > 0.0 && ru[0] > 0.0) || !re[0].is_finite() || !ru[0].is_finite() {
+    if !(re[0] > 0.0 && re[0].is_finite() && ru[0].is_finite()) {
         return None;
     }
+    let excited = ru[0] > 0.0;
     let rho_e: Vec<f64> = re.iter().map(|v| v / re[0]).collect();
-    let rho_u: Vec<f64> = ru.iter().map(|v| v / ru[0]).collect();
+    let rho_u: Vec<f64> = if excited {
+        ru.iter().map(|v| v / ru[0]).collect()
+    } else {
+        vec![0.0; m + 1]
+    };
     let scale = (re[0] * ru[0]).sqrt();
-    let cross: Vec<f64> = covariance(&e, &u, m).iter().map(|v| v / scale).collect();
+    let cross: Vec<f64> = if excited {
+        covariance(&e, &u, m).iter().map(|v| v / scale).collect()
+    } else {
+        vec![0.0; m + 1]
+    };
     let nf = n as f64;
 
     let q = nf
@@ -186,7 +196,7 @@ pub fn analyse(e: &[f64], u: &[f64], lags: usize) -> Option<Analysis> {
         auto_band: z / nf.sqrt(),
         cross_band: z * (p00.max(0.0) / nf).sqrt(),
         whiteness: test(q, m),
-        independence: test(zeta, rank),
+        independence: excited.then(|| test(zeta, rank)),
     })
 }
 

@@ -173,7 +173,8 @@ impl Plant {
         p
     }
 
-    /// Checks every parameter and returns the plant as a monic, proper transfer function.
+    /// Checks every parameter and returns the plant as a monic transfer function: strictly proper,
+    /// or biproper for a process model with a zero (P1DZ).
     pub fn transfer_function(&self) -> Result<TransferFunction> {
         let delay = non_negative("plant delay", finite("plant delay", self.delay())?)?;
         let (num, den): (Vec<f64>, Vec<f64>) = match *self {
@@ -215,86 +216,16 @@ impl Plant {
                 (num.clone(), den.clone())
             }
         };
-        TransferFunction::new(&num, &den, delay)
-    }
-
-    /// The realisation every simulator and the identification fit step. A transfer function is
-    /// realised in controllable canonical form; a process model as the cascade it is written as
-    /// (see [`process_realisation`]), which stays well conditioned over wide time-constant ranges.
-    pub fn state_space(&self) -> Result<StateSpace> {
-        let tf = self.transfer_function()?;
-        let (lags, kp, tz) = match *self {
-            Plant::Tf { .. } => return Ok(tf.state_space()),
-            Plant::P1D { kp, tp1, .. } => (Lags::Real(vec![tp1]), kp, 0.0),
-            Plant::P1DZ { kp, tp1, tz, .. } => (Lags::Real(vec![tp1]), kp, tz),
-            Plant::P2D { kp, tp1, tp2, .. } => (Lags::Real(vec![tp1, tp2]), kp, 0.0),
-            Plant::P2DZ {
-                kp, tp1, tp2, tz, ..
-            } => (Lags::Real(vec![tp1, tp2]), kp, tz),
-            Plant::P3D {
-                kp, tp1, tp2, tp3, ..
-            } => (Lags::Real(vec![tp1, tp2, tp3]), kp, 0.0),
-            Plant::P2DU { kp, tw, zeta, .. } => (Lags::Underdamped { tw, zeta }, kp, 0.0),
-        };
-        Ok(process_realisation(&lags, kp, tz, tf.delay))
-    }
-}
-
-/// The lags of a process model: time constants of a cascade of first-order lags, or the
-/// underdamped pair Tw^2 s^2 + 2 Zeta Tw s + 1.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Lags {
-    Real(Vec<f64>),
-    Underdamped { tw: f64, zeta: f64 },
-}
-
-impl Lags {
-    pub fn order(&self) -> usize {
         match self {
-            Lags::Real(t) => t.len(),
-            Lags::Underdamped { .. } => 2,
+            Plant::P1DZ { .. } | Plant::P2DZ { .. } => TransferFunction::proper(&num, &den, delay),
+            _ => TransferFunction::new(&num, &den, delay),
         }
     }
-}
 
-/// Kp (1 + Tz s) e^{-delay s} / lags(s), realised with unit-DC-gain states whose last is the
-/// lag cascade's output: x_1' = (u - x_1) / T_1, x_i' = (x_{i-1} - x_i) / T_i for real lags;
-/// x_1 = Tw y0', x_2 = y0 for the underdamped pair. The zero adds Tz times the output's rate,
-/// Tz C0 (A x + B u): a row on the state and, for order 1, a direct feedthrough.
-/// The parameters are not checked here ([`Plant::transfer_function`] does).
-pub fn process_realisation(lags: &Lags, kp: f64, tz: f64, delay: f64) -> StateSpace {
-    let n = lags.order();
-    let mut a = DMatrix::zeros(n, n);
-    let mut b = DVector::zeros(n);
-    match lags {
-        Lags::Underdamped { tw, zeta } => {
-            // Tw^2 y'' + 2 zeta Tw y' + y = u with x1 = Tw y', x2 = y.
-            a[(0, 0)] = -2.0 * zeta / tw;
-            a[(0, 1)] = -1.0 / tw;
-            a[(1, 0)] = 1.0 / tw;
-            b[0] = 1.0 / tw;
-        }
-        Lags::Real(t) => {
-            for i in 0..n {
-                a[(i, i)] = -1.0 / t[i];
-                if i > 0 {
-                    a[(i, i - 1)] = 1.0 / t[i];
-                }
-            }
-            b[0] = 1.0 / t[0];
-        }
-    }
-    let mut c0 = DVector::zeros(n);
-    c0[n - 1] = 1.0;
-    let rate_row = a.row(n - 1).transpose();
-    let c = (&c0 + rate_row * tz) * kp;
-    let feedthrough = kp * tz * b[n - 1];
-    StateSpace {
-        a,
-        b,
-        c,
-        feedthrough,
-        delay,
+    /// The realisation every simulator and the identification fit step: the transfer function in
+    /// controllable canonical form, with the direct feedthrough of a biproper process model.
+    pub fn state_space(&self) -> Result<StateSpace> {
+        Ok(self.transfer_function()?.state_space())
     }
 }
 
@@ -317,9 +248,24 @@ fn poly2(t1: f64, t2: f64) -> Vec<f64> {
 
 impl TransferFunction {
     /// Normalises `num/den` (descending powers) to a monic denominator. Fails unless the result is
-    /// proper and of order 1..=4; a biproper one (numerator degree = denominator degree) is
-    /// realised with one more state (docs/model.md section 2), so it may have order 3 at most.
+    /// strictly proper and of order 1..=4 (a transfer-function plant with a direct feedthrough is
+    /// refused; the process model P1DZ has one, see [`TransferFunction::proper`]).
     pub fn new(num: &[f64], den: &[f64], delay: f64) -> Result<Self> {
+        let tf = Self::proper(num, den, delay)?;
+        if tf.direct != 0.0 {
+            return Err(Error::invalid(
+                "transfer function",
+                "must be strictly proper (numerator degree below denominator degree)",
+            ));
+        }
+        Ok(tf)
+    }
+
+    /// As [`TransferFunction::new`], but a biproper function (numerator degree = denominator
+    /// degree) is split into its feedthrough and a strictly proper rest. The simulators sample the
+    /// feedthrough with one more state (docs/model.md section 2), so a biproper function may have
+    /// order 3 at most.
+    pub fn proper(num: &[f64], den: &[f64], delay: f64) -> Result<Self> {
         let den: Vec<f64> = den.iter().copied().skip_while(|&c| c == 0.0).collect();
         let num: Vec<f64> = num.iter().copied().skip_while(|&c| c == 0.0).collect();
         if den.len() < 2 {
