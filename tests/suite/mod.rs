@@ -9,6 +9,7 @@ mod discretisation;
 mod ga;
 mod gpu_parity;
 mod identify;
+mod identify_lab;
 mod kernel_parity;
 mod robust;
 mod shader_layout;
