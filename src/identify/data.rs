@@ -250,14 +250,13 @@ fn pick_columns(
         None => format!("{} unnamed", l.width),
     };
     let find = |wanted: &str, role: &str| -> std::result::Result<usize, String> {
-        if let Some(names) = l.names {
-            if let Some(i) = names
+        if let Some(names) = l.names
+            && let Some(i) = names
                 .iter()
                 .position(|h| h == wanted)
                 .or_else(|| names.iter().position(|h| h.eq_ignore_ascii_case(wanted)))
-            {
-                return Ok(i);
-            }
+        {
+            return Ok(i);
         }
         match wanted.trim().parse::<usize>() {
             Ok(p) if (1..=l.width).contains(&p) => Ok(p - 1),

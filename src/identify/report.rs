@@ -496,21 +496,19 @@ fn series(name: impl Into<String>, x: &[f64], y: &[f64], color: usize) -> Series
 /// autocorrelation and the cross-correlation with past inputs, each with its 99 % band. On
 /// validation data when there are some.
 pub fn plot(path: &Path, id: &Identification, data: &Prepared) -> Result<()> {
-    let (t, y, yhat_of): (&[f64], &[f64], Box<dyn Fn(&Fitted) -> Vec<f64>>) = match &id.validation {
-        Some(v) => (
-            &v.t,
-            &v.y,
-            Box::new(|m: &Fitted| {
-                m.validation
-                    .as_ref()
-                    .map_or_else(Vec::new, |c| c.yhat.clone())
-            }),
-        ),
-        None => (
-            &data.t[..],
-            &data.y[..],
-            Box::new(|m: &Fitted| m.yhat.clone()),
-        ),
+    let on_validation = id.validation.is_some();
+    let (t, y): (&[f64], &[f64]) = match &id.validation {
+        Some(v) => (&v.t, &v.y),
+        None => (&data.t, &data.y),
+    };
+    let yhat_of = |m: &Fitted| -> Vec<f64> {
+        if on_validation {
+            m.validation
+                .as_ref()
+                .map_or_else(Vec::new, |c| c.yhat.clone())
+        } else {
+            m.yhat.clone()
+        }
     };
     let which = if id.validation.is_some() {
         "validation data"

@@ -193,7 +193,7 @@ fn prbs(n: usize, rest: usize, hold: usize, u0: f64, amp: f64, seed: u64) -> Vec
     let mut level = u0;
     (0..n)
         .map(|k| {
-            if k >= rest && (k - rest) % hold == 0 {
+            if k >= rest && (k - rest).is_multiple_of(hold) {
                 level = if rng.random::<bool>() {
                     u0 + amp
                 } else {
@@ -491,7 +491,7 @@ fn mat_file(vars: &[(&str, &[f64])]) -> Vec<u8> {
         out.extend(ty.to_le_bytes());
         out.extend((bytes.len() as u32).to_le_bytes());
         out.extend(bytes);
-        while out.len() % 8 != 0 {
+        while !out.len().is_multiple_of(8) {
             out.push(0);
         }
     }
