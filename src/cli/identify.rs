@@ -287,6 +287,10 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
         v["version"] = ibl_gpu::VERSION.into();
         v["source"] = a.file.display().to_string().into();
         v["validate"] = a.validate.as_ref().map(|p| p.display().to_string()).into();
+        v["split"] = a.split.into();
+        v["options"] = serde_json::to_value(&opts)?;
+        v["preprocess"] = serde_json::to_value(&pp)?;
+        v["format"] = serde_json::to_value(&load_opts.format)?;
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }

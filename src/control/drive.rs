@@ -170,8 +170,7 @@ fn scaled(mut v: Vec<f64>, s: f64) -> Vec<f64> {
 
 pub fn load_csv(path: &Path, ts: f64, horizon: usize) -> Result<Vec<f64>> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Error::input(&name, format!("cannot read: {e}")))?;
+    let text = crate::io::table::read_text(path)?;
     parse_csv(&text, &name, ts, horizon)
 }
 

@@ -171,10 +171,11 @@ pub fn check_file_size(size: u64, factor: u64, source: &str) -> Result<()> {
 /// every 2 bytes of text, a digit and a separator).
 pub fn open(path: &Path) -> Result<BufReader<std::fs::File>> {
     let name = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|e| Error::input(&name, e.to_string()))?;
+    let file =
+        std::fs::File::open(path).map_err(|e| Error::input(&name, format!("cannot read: {e}")))?;
     let meta = file
         .metadata()
-        .map_err(|e| Error::input(&name, e.to_string()))?;
+        .map_err(|e| Error::input(&name, format!("cannot read: {e}")))?;
     if meta.is_dir() {
         return Err(Error::input(&name, "is a folder, not a file"));
     }

@@ -300,8 +300,7 @@ impl GaitReference {
     /// `stride_time` when that is given.
     pub fn load(path: &Path, axis: Axis, stride_time: Option<f64>, seam: Seam) -> Result<Self> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| Error::input(&name, format!("cannot read: {e}")))?;
+        let text = crate::io::table::read_text(path)?;
         let curve = parse_csv(&text, &name, axis)?;
         GaitReference::from_curve(curve, &name, stride_time, seam)
     }

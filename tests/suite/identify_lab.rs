@@ -1191,3 +1191,51 @@ fn readme_identify_commands_run_as_written() {
     let kp = v["plant"]["Kp"].as_f64().unwrap();
     assert!((kp - 21.635).abs() < 0.2, "{kp}");
 }
+
+#[test]
+fn the_f32_kernel_steps_a_biproper_plant_like_the_f64_reference() {
+    use ibl_gpu::control::controller::{Controller, Gains};
+    use ibl_gpu::control::objective::Objective;
+    use ibl_gpu::eval::batch::{BatchEvaluator, CpuEvaluator, Population, Problem, costs_f64};
+    use ibl_gpu::sim::scenario::{Scenario, Setpoint};
+    for td in [0.25, 0.3, 0.0] {
+        let plant = Plant::P1DZ {
+            kp: 2.0,
+            tp1: 0.8,
+            tz: 0.3,
+            td,
+        };
+        let sc = Scenario::new(
+            &plant,
+            0.1,
+            DelayMode::Exact,
+            100,
+            Controller::default(),
+            Setpoint::Step { amplitude: 1.0 },
+            Objective::default(),
+        )
+        .unwrap();
+        let mut rng = Pcg64::seed_from_u64(5);
+        let gains: Vec<Gains> = (0..64)
+            .map(|_| {
+                Gains::new(
+                    rng.random_range(0.0..1.0),
+                    rng.random_range(0.0..0.05),
+                    rng.random_range(0.0..0.5),
+                )
+            })
+            .collect();
+        let problem = Problem::single(sc);
+        let mut f32s = vec![0.0f32; gains.len()];
+        CpuEvaluator::new(&problem)
+            .evaluate(&Population::from_gains(&gains), &mut f32s)
+            .unwrap();
+        let f64s = costs_f64(&problem, &gains);
+        for (i, (a, b)) in f32s.iter().zip(&f64s).enumerate() {
+            let rel = (*a as f64 - b).abs() / b.abs().max(1.0);
+            // docs/model.md section 4: J may jump by w3 Ts where the first in-band sample moves.
+            let edge = ((*a as f64 - b).abs() - 2.0 * 0.1).abs() < 1e-3;
+            assert!(rel < 1e-4 || edge, "Td {td}, gains {i}: f32 {a} vs f64 {b}");
+        }
+    }
+}
