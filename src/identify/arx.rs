@@ -1,7 +1,9 @@
 //! ARX models as MATLAB's `arx` defines them (the paper's eq. 2/3):
 //!
+//! ```text
 //! A(q) y = B(q) u(k - nk) + e:
 //! y[k] + a1 y[k-1] + ... + a_na y[k-na] = b1 u[k-nk] + ... + b_nb u[k-nk-nb+1] + e[k]
+//! ```
 //!
 //! with no intercept, so the rest levels must be removed first (`--offset initial` or `mean`).
 //! A model of orders [na nb nk] is the least-squares solution over the samples whose regressors
@@ -94,7 +96,7 @@ impl Arx {
             .collect()
     }
 
-    /// The prediction errors e[k] = A(q) y[k] - B(q) u[k - nk], k >= first_row: the residuals of
+    /// The prediction errors `e[k] = A(q) y[k] - B(q) u[k - nk]`, k >= first_row: the residuals of
     /// an ARX model, whose noise model is 1/A (what MATLAB's `resid` tests).
     pub fn residuals(&self, u: &[f64], y: &[f64]) -> Vec<f64> {
         let first = self.orders.first_row();

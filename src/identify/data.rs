@@ -716,7 +716,7 @@ fn line_fit(t: &[f64], y: &[f64]) -> (f64, f64) {
 }
 
 /// A digital Butterworth low-pass from the bilinear transform with pre-warping, in direct form II
-/// transposed: y[k] = b0 x[k] + z1, ...
+/// transposed: `y[k] = b0 x[k] + z1`, ...
 #[derive(Debug, Clone, PartialEq)]
 pub struct Butterworth {
     /// Numerator b0..bn and denominator 1, a1..an.

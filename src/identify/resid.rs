@@ -100,8 +100,8 @@ fn test(statistic: f64, dof: usize) -> Test {
     }
 }
 
-/// Analyses residuals `e` against the inputs `u` aligned with them (u[t] is the input at the
-/// sample of e[t]), with `lags` lags (fewer when the record is short: at most N / 4).
+/// Analyses residuals `e` against the inputs `u` aligned with them (`u[t]` is the input at the
+/// sample of `e[t]`), with `lags` lags (fewer when the record is short: at most N / 4).
 /// `None` for fewer than 8 samples or constant residuals.
 pub fn analyse(e: &[f64], u: &[f64], lags: usize) -> Option<Analysis> {
     let n = e.len();

@@ -1,10 +1,10 @@
 //! Exact zero-order-hold discretisation with a fractional input delay (docs/model.md section 2).
 //!
 //! With L = d Ts + tau (0 <= tau < Ts) and a piecewise-constant input, exactly:
-//! x[k+1] = Phi x[k] + Gamma_a u[k-d-1] + Gamma_b u[k-d].
+//! `x[k+1] = Phi x[k] + Gamma_a u[k-d-1] + Gamma_b u[k-d]`.
 //!
 //! A direct feedthrough D (a biproper plant) is sampled as the output just before the input
-//! changes at t_k, y[k] = C x[k] + D u[k-d-1], and carried as one more state z[k+1] = u[k-d], so
+//! changes at t_k, `y[k] = C x[k] + D u[k-d-1]`, and carried as one more state `z[k+1] = u[k-d]`, so
 //! that every simulator steps a strictly proper sampled system (docs/model.md section 2).
 
 use nalgebra::{DMatrix, DVector};

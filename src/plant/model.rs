@@ -104,7 +104,7 @@ impl Default for Plant {
 pub struct TransferFunction {
     /// Descending powers of the strictly proper part, length n (degree n-1 at most, zero-padded).
     pub num: Vec<f64>,
-    /// Descending powers without the leading 1: s^n + den[0] s^{n-1} + ... + den[n-1].
+    /// Descending powers without the leading 1: `s^n + den[0] s^{n-1} + ... + den[n-1]`.
     pub den: Vec<f64>,
     /// The direct feedthrough G(infinity): nonzero for a biproper plant (P1DZ, say).
     pub direct: f64,
