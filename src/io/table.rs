@@ -221,16 +221,39 @@ pub fn read(
                 .into(),
         ));
     }
-    let delimiter = match fmt.delimiter {
-        Delimiter::Auto => sniff(&sample).ok_or_else(|| {
+    // Spreadsheets may name the separator on a first line of its own, "sep=;".
+    let hinted = sample[0]
+        .1
+        .strip_prefix("sep=")
+        .and_then(|rest| match rest {
+            "," => Some(Delimiter::Comma),
+            ";" => Some(Delimiter::Semicolon),
+            "\t" | "" => Some(Delimiter::Tab),
+            _ => None,
+        });
+    if hinted.is_some() {
+        sample.remove(0);
+        if sample.is_empty() {
+            return Err(fail("no lines after the 'sep=' line".into()));
+        }
+    }
+    let delimiter = match (fmt.delimiter, hinted) {
+        (Delimiter::Auto, Some(d)) => d,
+        (Delimiter::Auto, None) => sniff(&sample).ok_or_else(|| {
             fail(format!(
                 "cannot tell the delimiter from the first lines (line {}: '{}'): expected at least two columns separated by tab, semicolon, comma or spaces; name it with --delimiter",
                 sample[0].0,
                 clip(&sample[0].1)
             ))
         })?,
-        d => d,
+        (d, _) => d,
     };
+    if fmt.decimal_comma && delimiter == Delimiter::Comma {
+        return Err(fail(
+            "--decimal-comma, but the columns are separated by commas: name the separator with --delimiter"
+                .into(),
+        ));
+    }
     let mut mark = if fmt.decimal_comma {
         Mark::Comma(0)
     } else {
@@ -601,6 +624,13 @@ mod tests {
         assert!(e.to_string().contains("some fields are numbers"), "{e}");
         let e = all("a;b\n1,5;2\n1.5;3\n", &Format::default()).unwrap_err();
         assert!(e.to_string().contains("line 3"), "{e}");
+    }
+
+    #[test]
+    fn a_sep_line_names_the_delimiter() {
+        let t = all("sep=;\nt;u\n0,5;1\n", &Format::default()).unwrap();
+        assert_eq!((t.delimiter, t.columns[0][0]), (Delimiter::Semicolon, 0.5));
+        assert_eq!(t.names.unwrap(), vec!["t", "u"]);
     }
 
     #[test]
