@@ -430,8 +430,9 @@ fn number_like(field: &str, decimal_comma: bool) -> bool {
 }
 
 /// The first delimiter (tab, semicolon, comma, whitespace) that splits every sampled line into
-/// the same number (>= 2) of fields, preferring one whose lines after the first are all numbers;
-/// failing that, the first that splits the first line in two or more.
+/// the same number (>= 2) of fields, preferring one that leaves a clean table (the first line all
+/// names or all numbers, every other line all numbers); failing that, the first that splits the
+/// first line in two or more.
 fn sniff(sample: &[(u64, String)]) -> Option<Delimiter> {
     const ORDER: [Delimiter; 4] = [
         Delimiter::Tab,
@@ -443,11 +444,15 @@ fn sniff(sample: &[(u64, String)]) -> Option<Delimiter> {
         let w = split(&sample[0].1, d).len();
         w >= 2 && sample.iter().all(|(_, l)| split(l, d).len() == w)
     };
+    // Every line after the first all numbers, and the first all numbers or all names.
     let numeric = |d: Delimiter| {
-        sample
-            .iter()
-            .skip(1)
-            .all(|(_, l)| split(l, d).iter().all(|f| number_like(f, false)))
+        let head = split(&sample[0].1, d);
+        let names = head.iter().filter(|f| !number_like(f, false)).count();
+        (names == 0 || names == head.len())
+            && sample
+                .iter()
+                .skip(1)
+                .all(|(_, l)| split(l, d).iter().all(|f| number_like(f, false)))
     };
     ORDER
         .iter()
