@@ -98,22 +98,27 @@ impl Default for Plant {
     }
 }
 
-/// A transfer function with input delay, strictly proper, denominator normalised to be monic.
+/// A proper transfer function with input delay, denominator normalised to be monic:
+/// G(s) = direct + num(s) / den(s) with num/den strictly proper.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TransferFunction {
-    /// Descending powers, length n (degree n-1 at most, zero-padded).
+    /// Descending powers of the strictly proper part, length n (degree n-1 at most, zero-padded).
     pub num: Vec<f64>,
-    /// Descending powers without the leading 1: s^n + den\[0\] s^{n-1} + ... + den[n-1].
+    /// Descending powers without the leading 1: `s^n + den[0] s^{n-1} + ... + den[n-1]`.
     pub den: Vec<f64>,
+    /// The direct feedthrough G(infinity): nonzero for a biproper plant (P1DZ, say).
+    pub direct: f64,
     pub delay: f64,
 }
 
-/// Continuous state space x' = A x + B u(t - delay), y = C x.
+/// Continuous state space x' = A x + B u(t - delay), y = C x + feedthrough u(t - delay).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StateSpace {
     pub a: DMatrix<f64>,
     pub b: DVector<f64>,
     pub c: DVector<f64>,
+    /// D, nonzero only for a biproper plant; docs/model.md section 2 says how it is sampled.
+    pub feedthrough: f64,
     pub delay: f64,
 }
 
@@ -168,7 +173,8 @@ impl Plant {
         p
     }
 
-    /// Checks every parameter and returns the plant as a monic, strictly proper transfer function.
+    /// Checks every parameter and returns the plant as a monic transfer function: strictly proper,
+    /// or biproper for a process model with a zero (P1DZ).
     pub fn transfer_function(&self) -> Result<TransferFunction> {
         let delay = non_negative("plant delay", finite("plant delay", self.delay())?)?;
         let (num, den): (Vec<f64>, Vec<f64>) = match *self {
@@ -210,9 +216,14 @@ impl Plant {
                 (num.clone(), den.clone())
             }
         };
-        TransferFunction::new(&num, &den, delay)
+        match self {
+            Plant::P1DZ { .. } | Plant::P2DZ { .. } => TransferFunction::proper(&num, &den, delay),
+            _ => TransferFunction::new(&num, &den, delay),
+        }
     }
 
+    /// The realisation every simulator and the identification fit step: the transfer function in
+    /// controllable canonical form, with the direct feedthrough of a biproper process model.
     pub fn state_space(&self) -> Result<StateSpace> {
         Ok(self.transfer_function()?.state_space())
     }
@@ -237,8 +248,24 @@ fn poly2(t1: f64, t2: f64) -> Vec<f64> {
 
 impl TransferFunction {
     /// Normalises `num/den` (descending powers) to a monic denominator. Fails unless the result is
-    /// strictly proper (a direct feedthrough would close an algebraic loop) and of order 1..=4.
+    /// strictly proper and of order 1..=4 (a transfer-function plant with a direct feedthrough is
+    /// refused; the process model P1DZ has one, see [`TransferFunction::proper`]).
     pub fn new(num: &[f64], den: &[f64], delay: f64) -> Result<Self> {
+        let tf = Self::proper(num, den, delay)?;
+        if tf.direct != 0.0 {
+            return Err(Error::invalid(
+                "transfer function",
+                "must be strictly proper (numerator degree below denominator degree)",
+            ));
+        }
+        Ok(tf)
+    }
+
+    /// As [`TransferFunction::new`], but a biproper function (numerator degree = denominator
+    /// degree) is split into its feedthrough and a strictly proper rest. The simulators sample the
+    /// feedthrough with one more state (docs/model.md section 2), so a biproper function may have
+    /// order 3 at most.
+    pub fn proper(num: &[f64], den: &[f64], delay: f64) -> Result<Self> {
         let den: Vec<f64> = den.iter().copied().skip_while(|&c| c == 0.0).collect();
         let num: Vec<f64> = num.iter().copied().skip_while(|&c| c == 0.0).collect();
         if den.len() < 2 {
@@ -257,18 +284,40 @@ impl TransferFunction {
                 format!("order {n} is above the supported {MAX_ORDER}"),
             ));
         }
-        if num.len() > n {
+        if num.len() > n + 1 {
             return Err(Error::invalid(
                 "transfer function",
-                "must be strictly proper (numerator degree below denominator degree)",
+                "must be proper (numerator degree at most the denominator degree)",
+            ));
+        }
+        if num.len() == n + 1 && n + 1 > MAX_ORDER {
+            return Err(Error::invalid(
+                "transfer function",
+                format!(
+                    "a biproper transfer function of order {n} needs {} states; at most {MAX_ORDER} are supported",
+                    n + 1
+                ),
             ));
         }
         let lead = den[0];
+        let den: Vec<f64> = den[1..].iter().map(|c| c / lead).collect();
+        let mut num: Vec<f64> = num.iter().map(|c| c / lead).collect();
+        // Long division by the monic denominator splits off the feedthrough.
+        let direct = if num.len() == n + 1 {
+            let d = num.remove(0);
+            for (ni, di) in num.iter_mut().zip(&den) {
+                *ni -= d * di;
+            }
+            d
+        } else {
+            0.0
+        };
         let mut padded = vec![0.0; n - num.len()];
-        padded.extend(num.iter().map(|c| c / lead));
+        padded.extend(num);
         Ok(TransferFunction {
             num: padded,
-            den: den[1..].iter().map(|c| c / lead).collect(),
+            den,
+            direct,
             delay: non_negative("delay", delay)?,
         })
     }
@@ -279,7 +328,18 @@ impl TransferFunction {
 
     /// G(0), infinite for a pole at the origin.
     pub fn dc_gain(&self) -> f64 {
-        self.num[self.order() - 1] / self.den[self.order() - 1]
+        self.direct + self.num[self.order() - 1] / self.den[self.order() - 1]
+    }
+
+    /// The whole numerator over the monic denominator, descending powers, length n + 1:
+    /// direct (s^n + den) + num.
+    pub fn numerator(&self) -> Vec<f64> {
+        let mut out = vec![self.direct];
+        out.extend(self.den.iter().map(|d| self.direct * d));
+        for (o, ni) in out[1..].iter_mut().zip(&self.num) {
+            *o += ni;
+        }
+        out
     }
 
     /// Controllable canonical form: A is the companion matrix, B = e_n, C the numerator.
@@ -300,6 +360,7 @@ impl TransferFunction {
             a,
             b,
             c,
+            feedthrough: self.direct,
             delay: self.delay,
         }
     }
