@@ -81,23 +81,13 @@ pub fn run(
         evaluations += n as u64;
         g += 1;
 
-        let (mut bi, mut bc) = (0usize, f32::INFINITY);
-        for (i, &c) in costs.iter().enumerate() {
-            if c < bc {
-                (bi, bc) = (i, c);
-            }
-        }
-        // Eight partial sums in a fixed order: the same mean every run, without one long
-        // chain of dependent additions.
-        let (mut part, mut finite) = ([0.0f64; 8], 0usize);
-        for chunk in costs.chunks(8) {
-            for (acc, &c) in part.iter_mut().zip(chunk) {
-                let ok = c.is_finite();
-                *acc += if ok { c as f64 } else { 0.0 };
-                finite += ok as usize;
-            }
-        }
-        let sum: f64 = part.iter().sum();
+        let Summary {
+            best_at,
+            sum,
+            finite,
+        } = summarise(&costs);
+        let bc = best_at.map_or(f32::INFINITY, |i| costs[i]);
+        let bi = best_at.unwrap_or(0);
         let gen_best = if bc.is_finite() {
             bc as f64
         } else {
@@ -164,4 +154,70 @@ pub fn run(
         evaluating,
         stop: reason,
     })
+}
+
+/// One pass over a generation's costs.
+struct Summary {
+    /// The first index of the lowest cost below +inf (what a scan keeping the first strictly
+    /// lower cost finds); None if every cost is +inf or NaN.
+    best_at: Option<usize>,
+    /// The finite costs' sum, in eight partial sums over the indices mod 8, added in order
+    /// (the same mean every run, without one long chain of dependent additions).
+    sum: f64,
+    finite: usize,
+}
+
+/// `f32` order as an `i32` for every value but NaN (NaN: above everything). -0 and +0 stay
+/// distinct keys, so the key only finds the lowest value; its first index comes from `==`.
+#[inline(always)]
+fn order_key(c: f32) -> i32 {
+    let b = c.to_bits() as i32;
+    if c.is_nan() {
+        i32::MAX
+    } else {
+        b ^ (((b >> 31) as u32) >> 1) as i32
+    }
+}
+
+/// The value of an [`order_key`] (other than NaN's).
+fn from_key(k: i32) -> f32 {
+    f32::from_bits((k ^ (((k >> 31) as u32) >> 1) as i32) as u32)
+}
+
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn summarise(costs: &[f32]) -> Summary {
+    let (mut part, mut count, mut low) = ([0.0f64; 8], [0u32; 8], [i32::MAX; 8]);
+    let chunks = costs.chunks_exact(8);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for k in 0..8 {
+            let c = chunk[k];
+            let ok = c.is_finite();
+            part[k] += if ok { c as f64 } else { 0.0 };
+            count[k] += ok as u32;
+            low[k] = low[k].min(order_key(c));
+        }
+    }
+    for (k, &c) in rest.iter().enumerate() {
+        let ok = c.is_finite();
+        part[k] += if ok { c as f64 } else { 0.0 };
+        count[k] += ok as u32;
+        low[k] = low[k].min(order_key(c));
+    }
+    let low = low.into_iter().min().unwrap_or(i32::MAX);
+    let best_at = if low < order_key(f32::INFINITY) {
+        let m = from_key(low);
+        costs.iter().position(|&c| c == m)
+    } else {
+        None
+    };
+    Summary {
+        best_at,
+        sum: part.iter().sum(),
+        finite: count.iter().map(|&c| c as usize).sum(),
+    }
 }

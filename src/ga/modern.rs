@@ -3,23 +3,30 @@
 //! pairs; every gene is brought back into the box after each operator.
 //!
 //! Breeding must stay well below the cost of evaluating the population (100 closed-loop
-//! samples per individual), so a generation is bred in passes over whole arrays, the shape the
-//! evaluator itself has: all random words first (one fill), then the tournaments, then per
-//! gene a gather of the parents and one branch-free loop per child that crosses, mutates and
-//! repairs (vectorised with AVX-512 / AVX2 / NEON where present, bit-identical to the scalar
-//! path: no fused multiply-add, the same IEEE operations in the same order). Decisions and
-//! uniforms take 16 bits each (Pc, Pm and the blend point are resolved to 1/65536). Gaussian
-//! steps come from a table of the normal quantile function (4097 points, 16 steps between
-//! neighbours: the normal distribution truncated at about +-3.7 sigma), a lookup instead of a
-//! logarithm and a sine.
+//! samples per individual), so a generation is bred in blocks of [`BLOCK`] pairs whose random
+//! fields, parents and genes stay in the L1 cache: one pass over the costs makes every
+//! individual's order key, one pass over the keys picks the elite, then per block the random
+//! words are expanded into 16-bit fields, the parents are drawn and gathered in one loop, and
+//! per gene one branch-free loop crosses, mutates and repairs both children and writes them in
+//! place (vectorised with AVX-512 / AVX2 / NEON where present, bit-identical to the scalar
+//! path: no fused multiply-add, the same IEEE operations in the same order). Nothing is
+//! allocated once the buffers have their size.
+//!
+//! The random words of a generation are eight SplitMix64 sequences, one key each from the
+//! run's stream ([`Draws::split`]), word p of each belonging to pair p: so a block reads its
+//! words wherever it lies, and the sequences a configuration does not read are never expanded.
+//! Decisions and uniforms take 16 bits each (Pc, Pm and the blend point are resolved to
+//! 1/65536). Gaussian steps come from a table of the normal quantile function (4097 points, 16
+//! steps between neighbours: the normal distribution truncated at about +-3.7 sigma), a lookup
+//! instead of a logarithm and a sine.
 
 use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
 
-use super::bounds::{BoundHandling, repair};
+use super::bounds::{BoundHandling, Box32, repair};
 use super::genes::{DIM, gene, gene_mut};
-use super::rng::Draws;
+use super::rng::{Draws, SplitMix};
 use super::strategy::{Context, Strategy};
 use crate::eval::batch::Population;
 
@@ -75,31 +82,6 @@ pub struct ModernGa {
     pub(super) scratch: Scratch,
 }
 
-/// The largest elite `select_elite` keeps in a sorted buffer during one scan.
-const ELITE_BUFFER: usize = 128;
-
-/// Random words per offspring pair, one array each (see [`tap`]).
-const WORDS: usize = 8;
-
-/// Buffers reused across generations, so that breeding does not allocate.
-#[derive(Debug, Clone, Default)]
-pub struct Scratch {
-    /// Elites: (cost, index), best first.
-    best: Vec<(f32, u32)>,
-    idx: Vec<u32>,
-    words: [Vec<u64>; WORDS],
-    /// Every individual's key, cost order above index (`order_key`): tournaments and elites.
-    keys: Vec<u64>,
-    /// Keys being partitioned for a large elite.
-    sel: Vec<u64>,
-    p1: Vec<u32>,
-    p2: Vec<u32>,
-    a: Vec<f32>,
-    b: Vec<f32>,
-    c1: Vec<f32>,
-    c2: Vec<f32>,
-}
-
 impl Default for ModernGa {
     fn default() -> Self {
         ModernGa {
@@ -114,6 +96,59 @@ impl Default for ModernGa {
             },
             scratch: Scratch::default(),
         }
+    }
+}
+
+/// The largest elite kept in a sorted buffer during one scan of the keys; above it the keys
+/// are partitioned.
+const ELITE_BUFFER: usize = 128;
+
+/// Offspring pairs bred together: their fields, parents and genes (about 9 KB) stay in L1.
+pub const BLOCK: usize = 128;
+
+/// SplitMix64 sequences per generation: word p of each belongs to pair p (see [`tap`]).
+const WORDS: usize = 8;
+
+/// Sequences 2..8, split into 16-bit fields; sequences 0 and 1 (the pairwise tournament's
+/// draws) are read where they are made.
+const FIELD_WORDS: usize = WORDS - 2;
+
+/// Buffers reused across generations, so that breeding does not allocate.
+#[derive(Debug, Clone, Default)]
+pub struct Scratch {
+    /// Every individual's key, cost order above index ([`order_key`]): tournaments and elites.
+    keys: Vec<u64>,
+    /// The elite's keys, best first.
+    best: Vec<u64>,
+    /// Keys being partitioned for a large elite.
+    sel: Vec<u64>,
+    block: Option<Box<Block>>,
+}
+
+/// One block of pairs: the 16-bit fields of their random words (field k of sequence 2 + w in
+/// `fields[w][k]`), and their parents' genes.
+#[derive(Debug, Clone)]
+struct Block {
+    fields: [[[u16; BLOCK]; 4]; FIELD_WORDS],
+    a: [[f32; BLOCK]; DIM],
+    b: [[f32; BLOCK]; DIM],
+    /// One gene of both children.
+    children: [[f32; BLOCK]; 2],
+    /// Both parents of each pair, and the contenders of one pairwise tournament.
+    parents: [[u32; BLOCK]; 2],
+    contenders: [[u32; BLOCK]; 2],
+}
+
+impl Block {
+    fn new() -> Box<Block> {
+        Box::new(Block {
+            fields: [[[0; BLOCK]; 4]; FIELD_WORDS],
+            a: [[0.0; BLOCK]; DIM],
+            b: [[0.0; BLOCK]; DIM],
+            children: [[0.0; BLOCK]; 2],
+            parents: [[0; BLOCK]; 2],
+            contenders: [[0; BLOCK]; 2],
+        })
     }
 }
 
@@ -197,22 +232,71 @@ fn unit16(v: u32) -> f32 {
     v as f32 * (1.0 / 65536.0)
 }
 
-/// The 16 bits of word `w` at `shift`.
-#[inline(always)]
-fn bits16(w: u64, shift: u32) -> u32 {
-    ((w >> shift) & 0xffff) as u32
+/// Where the 16-bit fields of one child's gene `j` live: (sequence, field) of its crossover
+/// uniform, mutation decision and mutation step; field k is bits 16k..16k + 16. Sequence 2's
+/// field 0 holds the pair's crossover decision; sequences 0 and 1 the two tournaments. SBX's
+/// two children share one spread factor (they mirror about the parents' mean), drawn from the
+/// first child's field.
+const fn tap(child: usize, j: usize) -> [(usize, usize); 3] {
+    if child == 0 {
+        [(2, 1 + j), (4, j), (6, j)]
+    } else {
+        let (m, z) = [((4, 3), (6, 3)), ((5, 0), (7, 0)), ((5, 1), (7, 1))][j];
+        [(3, j), m, z]
+    }
 }
 
-/// Where the 16-bit fields of one child's gene `j` live: (word array, shift) of its
-/// crossover uniform, mutation decision and mutation step. Word 2's low 16 bits hold the
-/// pair's crossover decision; words 0 and 1 the two tournaments.
-fn tap(child: usize, j: usize) -> [(usize, u32); 3] {
-    let j16 = 16 * j as u32;
-    if child == 0 {
-        [(2, 16 + j16), (4, j16), (6, j16)]
+/// `f32::total_cmp` order as an unsigned integer.
+#[inline(always)]
+fn order_key(c: f32) -> u32 {
+    let b = c.to_bits();
+    if b >> 31 == 1 { !b } else { b | 0x8000_0000 }
+}
+
+/// Every individual's key: its cost's total order above its index, so that integer order is
+/// (cost, index) order and every key is distinct.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn fill_keys(costs: &[f32], keys: &mut Vec<u64>) {
+    keys.clear();
+    keys.extend(
+        costs
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| ((order_key(c) as u64) << 32) | i as u64),
+    );
+}
+
+/// The `e` smallest keys, ascending, into `best` (`sel`: room for a large elite).
+fn select_elite(keys: &[u64], e: usize, best: &mut Vec<u64>, sel: &mut Vec<u64>) {
+    best.clear();
+    if e == 0 {
+        return;
+    }
+    if e <= ELITE_BUFFER {
+        // The first e keys sorted, then one scan: a key below the buffer's worst displaces
+        // it. Keys are distinct, so the result is the e smallest whatever the scan order.
+        best.extend_from_slice(&keys[..e]);
+        best.sort_unstable();
+        let mut worst = best[e - 1];
+        for &k in &keys[e..] {
+            if k < worst {
+                best.pop();
+                let at = best.partition_point(|&b| b < k);
+                best.insert(at, k);
+                worst = best[e - 1];
+            }
+        }
     } else {
-        let (m, z) = [((4, 48), (6, 48)), ((5, 0), (7, 0)), ((5, 16), (7, 16))][j];
-        [(3, j16), m, z]
+        sel.clear();
+        sel.extend_from_slice(keys);
+        sel.select_nth_unstable(e - 1);
+        sel.truncate(e);
+        sel.sort_unstable();
+        best.extend_from_slice(sel);
     }
 }
 
@@ -222,17 +306,26 @@ struct GeneOp {
     lo: f32,
     hi: f32,
     how: BoundHandling,
-    crossover: Crossover,
-    mutation: Mutation,
+    sbx: bool,
+    polynomial: bool,
+    /// BLX-alpha's alpha and 1 + 2 alpha.
+    alpha: f32,
+    blend_span: f32,
+    /// 1 / (eta + 1) of SBX and of polynomial mutation.
+    sbx_exp: f32,
+    poly_exp: f32,
     /// Mutation step per unit draw: sigma(g) width (Gaussian) or the width (polynomial).
     scale: f32,
     pc16: u32,
     pm16: u32,
 }
 
-/// One child's gene for every pair: `a`, `b` the parents' genes; `second` picks which parent
-/// the child copies when the pair does not cross.
-#[allow(clippy::too_many_arguments)] // the loop's slices, kept apart for vectorisation
+/// One child's gene `j` for the first `pairs` pairs of a block, from the parents' genes `a`,
+/// `b` and the child's 16-bit fields (`decide`: the pair's crossover decision; `fx`, `fm`,
+/// `fz`: its crossover uniform, mutation decision and mutation step). Each array is a
+/// parameter of its own, so that the compiler knows every element readable and computes both
+/// sides of every choice, vector lane by lane.
+#[allow(clippy::too_many_arguments)] // the loop's arrays, kept apart for vectorisation
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
     "x86_64+avx2+fma",
@@ -241,183 +334,225 @@ struct GeneOp {
 fn child_gene(
     op: &GeneOp,
     second: bool,
-    a: &[f32],
-    b: &[f32],
-    decide: &[u64],
-    wx: (&[u64], u32),
-    wm: (&[u64], u32),
-    wz: (&[u64], u32),
+    a: &[f32; BLOCK],
+    b: &[f32; BLOCK],
+    decide: &[u16; BLOCK],
+    fx: &[u16; BLOCK],
+    fm: &[u16; BLOCK],
+    fz: &[u16; BLOCK],
     table: &[f32; QUANTILES + 1],
-    out: &mut [f32],
+    pairs: usize,
+    out: &mut [f32; BLOCK],
 ) {
-    let n = out.len();
-    let (a, b, decide) = (&a[..n], &b[..n], &decide[..n]);
-    let (wx, wm, wz) = ((&wx.0[..n], wx.1), (&wm.0[..n], wm.1), (&wz.0[..n], wz.1));
-    let (lo, hi, how) = (op.lo, op.hi, op.how);
-    macro_rules! body {
-        ($cross:expr, $step:expr) => {
-            for p in 0..n {
-                let (x, y) = (a[p], b[p]);
-                let base = if second { y } else { x };
-                let crossed = $cross(x, y, bits16(wx.0[p], wx.1));
-                let c = if bits16(decide[p], 0) < op.pc16 {
-                    repair(lo, hi, crossed, how)
-                } else {
-                    base
-                };
-                let mutated = repair(lo, hi, c + $step(bits16(wz.0[p], wz.1)) * op.scale, how);
-                out[p] = if bits16(wm.0[p], wm.1) < op.pm16 {
-                    mutated
-                } else {
-                    c
-                };
-            }
-        };
+    // One loop per operator combination, with the combination fixed at compile time.
+    let f = (op, second, a, b, decide, fx, fm, fz, table, pairs, out);
+    match (op.how == BoundHandling::Reflect, op.sbx, op.polynomial) {
+        (false, false, false) => child::<false, false, false>(f),
+        (false, false, true) => child::<false, false, true>(f),
+        (false, true, false) => child::<false, true, false>(f),
+        (false, true, true) => child::<false, true, true>(f),
+        (true, false, false) => child::<true, false, false>(f),
+        (true, false, true) => child::<true, false, true>(f),
+        (true, true, false) => child::<true, true, false>(f),
+        (true, true, true) => child::<true, true, true>(f),
     }
-    let gauss = |v: u32| normal16(table, v);
-    match (op.crossover, op.mutation) {
-        (Crossover::Blend { alpha }, Mutation::Gaussian { .. }) => {
-            let s = 1.0 + 2.0 * alpha;
-            body!(
-                |x: f32, y: f32, v| x + (unit16(v) * s - alpha) * (y - x),
-                gauss
-            )
-        }
-        (crossover, mutation) => {
-            let cross = |x: f32, y: f32, v: u32| match crossover {
-                Crossover::Blend { alpha } => {
-                    x + (unit16(v) * (1.0 + 2.0 * alpha) - alpha) * (y - x)
-                }
-                Crossover::Sbx { eta } => {
-                    let u = unit16(v);
-                    let ex = 1.0 / (eta + 1.0);
-                    let beta = if u <= 0.5 {
-                        (2.0 * u).powf(ex)
-                    } else {
-                        (1.0 / (2.0 * (1.0 - u))).powf(ex)
-                    };
-                    let (p, q) = if second {
-                        (1.0 - beta, 1.0 + beta)
-                    } else {
-                        (1.0 + beta, 1.0 - beta)
-                    };
-                    0.5 * (p * x + q * y)
-                }
+}
+
+/// The arguments of [`child_gene`].
+type ChildArgs<'a> = (
+    &'a GeneOp,
+    bool,
+    &'a [f32; BLOCK],
+    &'a [f32; BLOCK],
+    &'a [u16; BLOCK],
+    &'a [u16; BLOCK],
+    &'a [u16; BLOCK],
+    &'a [u16; BLOCK],
+    &'a [f32; QUANTILES + 1],
+    usize,
+    &'a mut [f32; BLOCK],
+);
+
+/// [`child_gene`] for one operator combination: cross with probability Pc (else copy the
+/// child's own parent, `a` for the first child, `b` for the second), repair, mutate with
+/// probability Pm, repair.
+#[inline(always)]
+fn child<const REFLECT: bool, const SBX: bool, const POLY: bool>(
+    (op, second, a, b, decide, fx, fm, fz, table, pairs, out): ChildArgs,
+) {
+    let how = if REFLECT {
+        BoundHandling::Reflect
+    } else {
+        BoundHandling::Clamp
+    };
+    let (lo, hi, scale, pc16, pm16) = (op.lo, op.hi, op.scale, op.pc16, op.pm16);
+    let (alpha, span, sbx_exp, poly_exp) = (op.alpha, op.blend_span, op.sbx_exp, op.poly_exp);
+    for p in 0..pairs.min(BLOCK) {
+        let (x, y) = (a[p], b[p]);
+        let base = if second { y } else { x };
+        let crossed = if SBX {
+            let u = unit16(fx[p] as u32);
+            let beta = if u <= 0.5 {
+                (2.0 * u).powf(sbx_exp)
+            } else {
+                (1.0 / (2.0 * (1.0 - u))).powf(sbx_exp)
             };
-            let step = |v: u32| match mutation {
-                Mutation::Gaussian { .. } => normal16(table, v),
-                Mutation::Polynomial { eta } => {
-                    let u = unit16(v);
-                    let ex = 1.0 / (eta + 1.0);
-                    if u < 0.5 {
-                        (2.0 * u).powf(ex) - 1.0
-                    } else {
-                        1.0 - (2.0 * (1.0 - u)).powf(ex)
-                    }
-                }
+            let (p, q) = if second {
+                (1.0 - beta, 1.0 + beta)
+            } else {
+                (1.0 + beta, 1.0 - beta)
             };
-            body!(cross, step)
-        }
+            0.5 * (p * x + q * y)
+        } else {
+            x + (unit16(fx[p] as u32) * span - alpha) * (y - x)
+        };
+        let c = if (decide[p] as u32) < pc16 {
+            repair(lo, hi, crossed, how)
+        } else {
+            base
+        };
+        let v = fz[p] as u32;
+        let step = if POLY {
+            let u = unit16(v);
+            if u < 0.5 {
+                (2.0 * u).powf(poly_exp) - 1.0
+            } else {
+                1.0 - (2.0 * (1.0 - u)).powf(poly_exp)
+            }
+        } else {
+            normal16(table, v)
+        };
+        let mutated = repair(lo, hi, c + step * scale, how);
+        out[p] = if (fm[p] as u32) < pm16 { mutated } else { c };
+    }
+}
+
+/// Expands sequence `s`'s words `first..first + len` into their four 16-bit fields.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn expand(s: SplitMix, first: u64, len: usize, fields: &mut [[u16; BLOCK]; 4]) {
+    let [f0, f1, f2, f3] = fields;
+    for p in 0..len.min(BLOCK) {
+        let w = s.word(first + p as u64);
+        f0[p] = w as u16;
+        f1[p] = (w >> 16) as u16;
+        f2[p] = (w >> 32) as u16;
+        f3[p] = (w >> 48) as u16;
+    }
+}
+
+/// The two contenders of pairwise tournaments `first..first + BLOCK`: indices in 0..n from
+/// the high and the low 32 bits of sequence `s`'s words.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn contenders(s: SplitMix, first: u64, n: u64, i: &mut [u32; BLOCK], j: &mut [u32; BLOCK]) {
+    for (p, (i, j)) in i.iter_mut().zip(j.iter_mut()).enumerate() {
+        let w = s.word(first + p as u64);
+        *i = (((w >> 32) * n) >> 32) as u32;
+        *j = (((w & 0xffff_ffff) * n) >> 32) as u32;
     }
 }
 
 impl ModernGa {
-    /// The `e` lowest costs, best first, ties by index (deterministic), into `scratch.idx`;
-    /// above [`ELITE_BUFFER`] from `scratch.keys`.
-    fn select_elite(&mut self, costs: &[f32], e: usize) {
-        let s = &mut self.scratch;
-        s.idx.clear();
-        if e == 0 {
-            return;
-        }
-        if e <= ELITE_BUFFER {
-            // One pass with a sorted buffer. Indices rise during the scan, so a cost equal to
-            // the buffer's worst never displaces it (ties by index).
-            s.best.clear();
-            for (i, &c) in costs.iter().enumerate() {
-                if s.best.len() == e {
-                    if c.total_cmp(&s.best[e - 1].0).is_ge() {
-                        continue;
-                    }
-                    s.best.pop();
-                }
-                let at = s.best.partition_point(|b| b.0.total_cmp(&c).is_le());
-                s.best.insert(at, (c, i as u32));
-            }
-            s.idx.extend(s.best.iter().map(|b| b.1));
-        } else {
-            // The same order on the keys `fill_keys` made: plain integers partition several
-            // times faster than indices compared through the costs.
-            debug_assert_eq!(s.keys.len(), costs.len());
-            s.sel.clear();
-            s.sel.extend_from_slice(&s.keys);
-            s.sel.select_nth_unstable(e - 1);
-            s.sel.truncate(e);
-            s.sel.sort_unstable();
-            s.idx.extend(s.sel.iter().map(|&k| k as u32));
-        }
-    }
-
-    /// Whether this generation needs `scratch.keys`: for the pairwise tournament or an elite
-    /// too large for the insertion buffer of `select_elite`.
-    fn needs_keys(&self, e: usize) -> bool {
-        self.tournament == 2 || e > ELITE_BUFFER
-    }
-
-    /// `scratch.keys` for these costs.
-    fn fill_keys(&mut self, costs: &[f32]) {
-        let keys = &mut self.scratch.keys;
-        keys.clear();
-        keys.extend(
-            costs
-                .iter()
-                .enumerate()
-                .map(|(i, &c)| ((order_key(c) as u64) << 32) | i as u64),
-        );
-    }
-
-    /// Parents of every pair: tournaments of size `k` (2: from the pre-drawn words).
-    fn select_parents(&mut self, costs: &[f32], pairs: usize, rng: &mut Draws) {
-        let n = costs.len() as u64;
-        let s = &mut self.scratch;
-        s.p1.clear();
-        s.p2.clear();
+    /// Draws both parents of pairs `first..first + len` and gathers their genes into the
+    /// block: pairwise tournaments from sequences 0 and 1 (the better of two is the smaller
+    /// key, ties to the lower index, with no branch to mispredict), larger ones from the
+    /// run's stream, pair by pair.
+    #[allow(clippy::too_many_arguments)] // everything a pair's parents come from
+    fn parents(
+        &self,
+        pop: &Population,
+        costs: &[f32],
+        keys: &[u64],
+        seq: &[SplitMix; WORDS],
+        first: usize,
+        len: usize,
+        blk: &mut Block,
+        rng: &mut Draws,
+    ) {
+        let n = costs.len();
+        let len = len.min(BLOCK);
+        let [p0, p1] = &mut blk.parents;
         if self.tournament == 2 {
-            // Each individual as one integer (`fill_keys`): the better of two is the smaller
-            // integer (ties: the lower index), and `min` has no branch to mispredict.
-            let keys = &s.keys;
-            let pick = |w: u64| {
-                let (i, j) = (((w >> 32) * n) >> 32, ((w & 0xffff_ffff) * n) >> 32);
-                keys[i as usize].min(keys[j as usize]) as u32
-            };
-            s.p1.extend(s.words[0][..pairs].iter().map(|&w| pick(w)));
-            s.p2.extend(s.words[1][..pairs].iter().map(|&w| pick(w)));
-            return;
-        }
-        let k = self.tournament;
-        let mut one = || {
-            let mut best = rng.index(n as usize);
-            for _ in 1..k {
-                let c = rng.index(n as usize);
-                if costs[c] < costs[best] {
-                    best = c;
+            let keys = &keys[..n];
+            for (s, parent) in seq[..2].iter().zip([p0, p1]) {
+                let [i, j] = &mut blk.contenders;
+                contenders(*s, first as u64, n as u64, i, j);
+                for p in 0..len {
+                    parent[p] = keys[i[p] as usize].min(keys[j[p] as usize]) as u32;
                 }
             }
-            best as u32
-        };
-        for _ in 0..pairs {
-            let (x, y) = (one(), one());
-            s.p1.push(x);
-            s.p2.push(y);
+        } else {
+            let k = self.tournament;
+            let mut one = || {
+                let mut best = rng.index(n);
+                for _ in 1..k {
+                    let c = rng.index(n);
+                    if costs[c] < costs[best] {
+                        best = c;
+                    }
+                }
+                best as u32
+            };
+            for p in 0..len {
+                (p0[p], p1[p]) = (one(), one());
+            }
+        }
+        // Slices of one length: one bounds check per parent covers all three genes.
+        let genes = [&pop.kp[..n], &pop.kd[..n], &pop.ki[..n]];
+        let [p0, p1] = &blk.parents;
+        for p in 0..len {
+            let (x, y) = (p0[p] as usize, p1[p] as usize);
+            for j in 0..DIM {
+                blk.a[j][p] = genes[j][x];
+                blk.b[j][p] = genes[j][y];
+            }
         }
     }
-}
 
-/// `f32::total_cmp` order as an unsigned integer.
-#[inline(always)]
-fn order_key(c: f32) -> u32 {
-    let b = c.to_bits();
-    if b >> 31 == 1 { !b } else { b | 0x8000_0000 }
+    /// The Gaussian step's standard deviation at generation `g` of `max` (a fraction of the
+    /// box width), falling geometrically from sigma to sigma-end; 1 for polynomial mutation.
+    fn sigma(&self, g: usize, max: usize) -> f32 {
+        match self.mutation {
+            Mutation::Gaussian { sigma, sigma_end } => {
+                let span = max.saturating_sub(2).max(1) as f64;
+                let f = (g as f64 / span).min(1.0);
+                (sigma as f64 * (sigma_end as f64 / sigma as f64).powf(f)) as f32
+            }
+            Mutation::Polynomial { .. } => 1.0,
+        }
+    }
+
+    fn gene_op(&self, b: &Box32, j: usize, how: BoundHandling, sigma: f32) -> GeneOp {
+        let (alpha, eta_c) = match self.crossover {
+            Crossover::Blend { alpha } => (alpha, 0.0),
+            Crossover::Sbx { eta } => (0.0, eta),
+        };
+        let eta_m = match self.mutation {
+            Mutation::Polynomial { eta } => eta,
+            Mutation::Gaussian { .. } => 0.0,
+        };
+        GeneOp {
+            lo: b.lo[j],
+            hi: b.hi[j],
+            how,
+            sbx: matches!(self.crossover, Crossover::Sbx { .. }),
+            polynomial: matches!(self.mutation, Mutation::Polynomial { .. }),
+            alpha,
+            blend_span: 1.0 + 2.0 * alpha,
+            sbx_exp: 1.0 / (eta_c + 1.0),
+            poly_exp: 1.0 / (eta_m + 1.0),
+            scale: sigma * b.width[j],
+            pc16: (self.pc as f64 * 65536.0).round() as u32,
+            pm16: (self.pm as f64 * 65536.0).round() as u32,
+        }
+    }
 }
 
 impl Strategy for ModernGa {
@@ -430,90 +565,71 @@ impl Strategy for ModernGa {
         rng: &mut Draws,
     ) {
         let n = pop.len();
-        let b = ctx.bounds;
         let e = self.elite.min(n - 1);
-        if self.needs_keys(e) {
-            self.fill_keys(costs);
-        }
-        self.select_elite(costs, e);
+        let mut s = std::mem::take(&mut self.scratch);
+        fill_keys(costs, &mut s.keys);
+        select_elite(&s.keys, e, &mut s.best, &mut s.sel);
         for j in 0..DIM {
             let (src, dst) = (gene(pop, j), gene_mut(next, j));
-            for (d, &i) in dst[..e].iter_mut().zip(&self.scratch.idx) {
-                *d = src[i as usize];
+            for (d, &k) in dst[..e].iter_mut().zip(&s.best) {
+                *d = src[k as u32 as usize];
             }
         }
 
-        let pairs = (n - e).div_ceil(2);
-        for w in self.scratch.words.iter_mut() {
-            w.resize(pairs, 0);
-            rng.split().fill(0, w);
-        }
-        self.select_parents(costs, pairs, rng);
-
-        let sigma = match self.mutation {
-            Mutation::Gaussian { sigma, sigma_end } => {
-                let span = ctx.max_generations.saturating_sub(2).max(1) as f64;
-                let f = (ctx.generation as f64 / span).min(1.0);
-                (sigma as f64 * (sigma_end as f64 / sigma as f64).powf(f)) as f32
-            }
-            Mutation::Polynomial { .. } => 1.0,
-        };
+        // The sequences' keys in their fixed order, whether or not a sequence is read.
+        let seq: [SplitMix; WORDS] = std::array::from_fn(|_| rng.split());
+        let sbx = matches!(self.crossover, Crossover::Sbx { .. });
+        let sigma = self.sigma(ctx.generation, ctx.max_generations);
+        let ops: [GeneOp; DIM] =
+            std::array::from_fn(|j| self.gene_op(ctx.bounds, j, ctx.bound_handling, sigma));
         let table = quantile_table();
-        let s = &mut self.scratch;
-        for buf in [&mut s.a, &mut s.b, &mut s.c1, &mut s.c2] {
-            buf.resize(pairs, 0.0);
-        }
-        for j in 0..DIM {
-            let src = gene(pop, j);
-            for ((x, y), (&i, &k)) in
-                s.a.iter_mut()
-                    .zip(s.b.iter_mut())
-                    .zip(s.p1.iter().zip(&s.p2))
-            {
-                *x = src[i as usize];
-                *y = src[k as usize];
+        let blk = s.block.get_or_insert_with(Block::new);
+        let slots = n - e;
+        let pairs = slots.div_ceil(2);
+        for first in (0..pairs).step_by(BLOCK) {
+            let len = BLOCK.min(pairs - first);
+            for w in 2..WORDS {
+                // SBX reads no field of sequence 3 (see `tap`).
+                if !(sbx && w == 3) {
+                    expand(seq[w], first as u64, len, &mut blk.fields[w - 2]);
+                }
             }
-            let op = GeneOp {
-                lo: b.lo[j],
-                hi: b.hi[j],
-                how: ctx.bound_handling,
-                crossover: self.crossover,
-                mutation: self.mutation,
-                scale: sigma * b.width[j],
-                pc16: (self.pc as f64 * 65536.0).round() as u32,
-                pm16: (self.pm as f64 * 65536.0).round() as u32,
-            };
-            for (child, out) in [(0, &mut s.c1), (1, &mut s.c2)] {
-                let [(x, xs), (m, ms), (z, zs)] = tap(child, j);
-                // SBX's two children share one spread factor (they mirror about the parents'
-                // mean); blend draws a point per child.
-                let (x, xs) = match self.crossover {
-                    Crossover::Sbx { .. } => tap(0, j)[0],
-                    Crossover::Blend { .. } => (x, xs),
-                };
-                child_gene(
-                    &op,
-                    child == 1,
-                    &s.a,
-                    &s.b,
-                    &s.words[2],
-                    (&s.words[x], xs),
-                    (&s.words[m], ms),
-                    (&s.words[z], zs),
-                    table,
-                    out,
-                );
-            }
-            let dst = &mut gene_mut(next, j)[e..];
-            let mut slots = dst.chunks_exact_mut(2);
-            for (pair, (&x, &y)) in (&mut slots).zip(s.c1.iter().zip(&s.c2)) {
-                pair[0] = x;
-                pair[1] = y;
-            }
-            // An odd number of offspring slots: the last pair's first child fills the last.
-            if let [last] = slots.into_remainder() {
-                *last = s.c1[pairs - 1];
+            self.parents(pop, costs, &s.keys, &seq, first, len, blk, rng);
+            let children = (2 * len).min(slots - 2 * first);
+            for (j, op) in ops.iter().enumerate() {
+                let field = |(w, k): (usize, usize)| &blk.fields[w - 2][k];
+                let [c0, c1] = &mut blk.children;
+                for (child, out) in [(0, c0), (1, c1)] {
+                    let [x, m, z] = tap(child, j);
+                    // SBX's children share one spread factor (see `tap`).
+                    let x = if sbx { tap(0, j)[0] } else { x };
+                    child_gene(
+                        op,
+                        child == 1,
+                        &blk.a[j],
+                        &blk.b[j],
+                        field((2, 0)),
+                        field(x),
+                        field(m),
+                        field(z),
+                        table,
+                        len,
+                        out,
+                    );
+                }
+                let out = &mut gene_mut(next, j)[e + 2 * first..][..children];
+                let mut slots = out.chunks_exact_mut(2);
+                for (o, (&x, &y)) in (&mut slots).zip(blk.children[0].iter().zip(&blk.children[1]))
+                {
+                    o[0] = x;
+                    o[1] = y;
+                }
+                // An odd number of offspring slots: the last pair's first child fills the last.
+                if let [o] = slots.into_remainder() {
+                    *o = blk.children[0][len - 1];
+                }
             }
         }
+        self.scratch = s;
     }
 }
