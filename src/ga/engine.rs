@@ -14,6 +14,9 @@ use crate::control::controller::Gains;
 use crate::error::{Error, Result};
 use crate::eval::batch::{BatchEvaluator, Population};
 
+/// Generations of history allocated up front.
+const HISTORY_ROOM: usize = 1 << 14;
+
 /// Everything a run is given besides the strategy, the evaluator and the observer.
 #[derive(Debug, Clone, Copy)]
 pub struct RunSpec<'a> {
@@ -60,7 +63,15 @@ pub fn run(
     let mut pop = Population::default();
     let mut next = Population::default();
     let mut costs = vec![0.0f32; n];
-    let mut history = History::default();
+    // Room for the record of every generation (up to a bound: a run under a time budget may
+    // allow far more generations than it takes).
+    let room = stop.generations.min(HISTORY_ROOM);
+    let mut history = History {
+        best: Vec::with_capacity(room),
+        mean: Vec::with_capacity(room),
+        best_so_far: Vec::with_capacity(room),
+        non_finite: Vec::with_capacity(room),
+    };
     let mut evaluating = Duration::ZERO;
     let mut evaluations = 0u64;
     let mut best = (f64::INFINITY, Gains::new(f64::NAN, f64::NAN, f64::NAN));

@@ -40,6 +40,6 @@ pub use engine::{RunSpec, run};
 pub use genes::{DIM, GENES, gene, gene_mut, resize};
 pub use observer::{GenerationStats, Observer};
 pub use outcome::{History, Outcome};
-pub use rng::{Draws, SplitMix};
+pub use rng::{Draws, SplitMix, Words};
 pub use stopping::{StopReason, Stopping};
 pub use strategy::{Context, Strategy};

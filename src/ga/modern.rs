@@ -3,14 +3,14 @@
 //! pairs; every gene is brought back into the box after each operator.
 //!
 //! Breeding must stay well below the cost of evaluating the population (100 closed-loop
-//! samples per individual), so a generation is bred in blocks of [`BLOCK`] pairs whose random
+//! samples per individual), so a generation is bred in blocks of 128 pairs whose random
 //! fields, parents and genes stay in the L1 cache: one pass over the costs makes every
 //! individual's order key, one pass over the keys picks the elite, then per block the random
-//! words are expanded into 16-bit fields, the parents are drawn and gathered in one loop, and
-//! per gene one branch-free loop crosses, mutates and repairs both children and writes them in
-//! place (vectorised with AVX-512 / AVX2 / NEON where present, bit-identical to the scalar
-//! path: no fused multiply-add, the same IEEE operations in the same order). Nothing is
-//! allocated once the buffers have their size.
+//! words are expanded into 16-bit fields, the parents are drawn and gathered, and per gene
+//! one branch-free loop per child crosses, mutates and repairs (vectorised with AVX-512 / AVX2
+//! / NEON where present, bit-identical to the scalar path: no fused multiply-add, the same
+//! IEEE operations in the same order) before the two children are interleaved into the next
+//! generation. Nothing is allocated once the buffers have their size.
 //!
 //! The random words of a generation are eight SplitMix64 sequences, one key each from the
 //! run's stream ([`Draws::split`]), word p of each belonging to pair p: so a block reads its
@@ -103,8 +103,8 @@ impl Default for ModernGa {
 /// are partitioned.
 const ELITE_BUFFER: usize = 128;
 
-/// Offspring pairs bred together: their fields, parents and genes (about 9 KB) stay in L1.
-pub const BLOCK: usize = 128;
+/// Offspring pairs bred together: their fields, parents and genes (about 12 KB) stay in L1.
+const BLOCK: usize = 128;
 
 /// SplitMix64 sequences per generation: word p of each belongs to pair p (see [`tap`]).
 const WORDS: usize = 8;
@@ -435,8 +435,9 @@ fn child<const REFLECT: bool, const SBX: bool, const POLY: bool>(
 ))]
 fn expand(s: SplitMix, first: u64, len: usize, fields: &mut [[u16; BLOCK]; 4]) {
     let [f0, f1, f2, f3] = fields;
+    let mut words = s.at(first);
     for p in 0..len.min(BLOCK) {
-        let w = s.word(first + p as u64);
+        let w = words.next_word();
         f0[p] = w as u16;
         f1[p] = (w >> 16) as u16;
         f2[p] = (w >> 32) as u16;
@@ -452,8 +453,9 @@ fn expand(s: SplitMix, first: u64, len: usize, fields: &mut [[u16; BLOCK]; 4]) {
     "aarch64+neon"
 ))]
 fn contenders(s: SplitMix, first: u64, n: u64, i: &mut [u32; BLOCK], j: &mut [u32; BLOCK]) {
-    for (p, (i, j)) in i.iter_mut().zip(j.iter_mut()).enumerate() {
-        let w = s.word(first + p as u64);
+    let mut words = s.at(first);
+    for (i, j) in i.iter_mut().zip(j.iter_mut()) {
+        let w = words.next_word();
         *i = (((w >> 32) * n) >> 32) as u32;
         *j = (((w & 0xffff_ffff) * n) >> 32) as u32;
     }

@@ -31,6 +31,7 @@ pub struct Outcome {
     pub best: Gains,
     pub best_cost: f64,
     pub history: History,
+    /// Populations evaluated (generation 1 is the initial population).
     pub generations: usize,
     pub evaluations: u64,
     /// Whole run, operators included.

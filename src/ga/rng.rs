@@ -62,32 +62,29 @@ pub struct SplitMix {
 }
 
 impl SplitMix {
-    /// Word `i` of the sequence.
+    /// The sequence from word `first` on.
     #[inline(always)]
-    pub fn word(self, i: u64) -> u64 {
-        let mut z = self
-            .key
-            .wrapping_add(i.wrapping_add(1).wrapping_mul(GOLDEN));
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Words `first..first + out.len()` into `out`.
-    pub fn fill(self, first: u64, out: &mut [u64]) {
-        // Word first + i of this sequence is word i of the one keyed first steps later.
-        splitmix_fill(self.key.wrapping_add(first.wrapping_mul(GOLDEN)), out);
+    pub fn at(self, first: u64) -> Words {
+        // The state before word i is key + i golden steps.
+        Words {
+            state: self.key.wrapping_add(first.wrapping_mul(GOLDEN)),
+        }
     }
 }
 
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
-    "x86_64+avx2+fma",
-    "aarch64+neon"
-))]
-fn splitmix_fill(key: u64, out: &mut [u64]) {
-    let s = SplitMix { key };
-    for (i, w) in out.iter_mut().enumerate() {
-        *w = s.word(i as u64);
+/// A SplitMix64 sequence read in order: one addition and the output mix per word.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Words {
+    state: u64,
+}
+
+impl Words {
+    #[inline(always)]
+    pub fn next_word(&mut self) -> u64 {
+        self.state = self.state.wrapping_add(GOLDEN);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
     }
 }

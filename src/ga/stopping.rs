@@ -1,12 +1,12 @@
 //! When a run ends, and why it ended.
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use crate::error::{Error, Result};
 
-/// When a run ends (after the generation that meets any rule).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// When a run ends (after the generation that meets any rule); a configuration spells these
+/// as fields of [`GaConfig`](super::GaConfig).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stopping {
     /// Populations evaluated at most (generation 1 is the initial population).
     pub generations: usize,
