@@ -8,6 +8,7 @@ pub mod control;
 pub mod error;
 pub mod eval;
 pub mod experiments;
+pub mod freq;
 pub mod ga;
 pub mod identify;
 pub mod io;

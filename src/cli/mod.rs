@@ -8,6 +8,7 @@ mod damper;
 mod devices;
 mod identify;
 mod landscape;
+mod margins;
 mod reproduce;
 mod robust;
 mod simulate;
@@ -45,6 +46,8 @@ pub enum Command {
     Reproduce(reproduce::ReproduceArgs),
     /// J on a dense grid of the box: its minimum and heatmap slices through it.
     Landscape(landscape::LandscapeArgs),
+    /// Gain, phase and delay margins, Ms, Mt and bandwidth of the loop with given gains; Bode and Nyquist.
+    Margins(margins::MarginsArgs),
     /// Time whole GA runs at several population sizes on the CPU and the GPU.
     Bench(bench::BenchArgs),
 }
@@ -66,5 +69,6 @@ pub fn run() -> anyhow::Result<()> {
         Command::Reproduce(a) => reproduce::run(a),
         Command::Landscape(a) => landscape::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Margins(a) => margins::run(a),
     }
 }

@@ -1,0 +1,220 @@
+// Per-individual maximum sensitivity and Nyquist stability of the sampled loop, one individual
+// per invocation: the twin of `src/freq/batch.rs` (same grid, same tables, same operations, fma
+// where it has mul_add). The tables hold, per fine grid point, t0, t1, t2 (re, im) with
+// L = kp t0 + ki t1 + kd t2; the host builds them in f64.
+
+struct Header {
+    offset: u32,
+    points: u32,
+    stride: u32,
+    coarse: u32,
+    integrators: u32,
+    unstable: u32,
+    g1: f32,
+    ts: f32,
+    e1_re: f32,
+    e1_im: f32,
+    tail: f32,
+    pad: u32,
+}
+
+struct MarginOut {
+    ms: f32,
+    stable: u32,
+    half_turns: i32,
+    expected: i32,
+}
+
+struct Params {
+    count: u32,
+    // Gains are laid out kp[0..stride], kd[stride..2 stride], ki[2 stride..3 stride].
+    stride: u32,
+    n_scenarios: u32,
+    pad: u32,
+}
+
+@group(0) @binding(0) var<storage, read> headers: array<Header>;
+@group(0) @binding(1) var<storage, read> table: array<f32>;
+@group(0) @binding(2) var<storage, read> gains: array<f32>;
+@group(0) @binding(3) var<storage, read_write> results: array<MarginOut>;
+@group(0) @binding(4) var<uniform> params: Params;
+
+const PI: f32 = 3.14159265358979;
+
+// WGSL has no isinf/isnan, and a compiler may assume NaN away in comparisons: test the bits.
+fn not_finite(x: f32) -> bool {
+    return (bitcast<u32>(x) & 0x7f800000u) == 0x7f800000u;
+}
+
+fn infinity() -> f32 {
+    return bitcast<f32>(0x7f800000u);
+}
+
+// W = 1 + L at fine point i of the table at `off`; g = (kp, kd, ki).
+fn w_at(off: u32, i: u32, g: vec3<f32>) -> vec2<f32> {
+    let b = off + 6u * i;
+    let re = fma(g.x, table[b], fma(g.z, table[b + 2u], fma(g.y, table[b + 4u], 1.0)));
+    let im = fma(g.x, table[b + 1u], fma(g.z, table[b + 3u], g.y * table[b + 5u]));
+    return vec2<f32>(re, im);
+}
+
+fn norm2(w: vec2<f32>) -> f32 {
+    return fma(w.x, w.x, w.y * w.y);
+}
+
+fn cross2(a: vec2<f32>, b: vec2<f32>) -> f32 {
+    return a.x * b.y - a.y * b.x;
+}
+
+// +1 / -1 when the chord a -> b crosses the negative real axis downwards / upwards.
+fn crossing(a: vec2<f32>, b: vec2<f32>, c: f32) -> i32 {
+    let down = (a.y >= 0.0) && (b.y < 0.0) && (c > 0.0);
+    let up = (a.y < 0.0) && (b.y >= 0.0) && (c < 0.0);
+    return select(0, 1, down) - select(0, 1, up);
+}
+
+fn wide(a: vec2<f32>, b: vec2<f32>) -> bool {
+    return fma(a.x, b.x, a.y * b.y) <= abs(cross2(a, b));
+}
+
+fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
+    let off = h.offset;
+    let s = h.stride;
+    let nf = h.points;
+    let w1 = w_at(off, 0u, g);
+
+    // The scan: smallest |W|^2 and signed crossings; wide chords split into the fine ones.
+    var q_min = norm2(w1);
+    var c_min = 0u;
+    var prev = w1;
+    var turns = 0;
+    for (var c = 1u; c < h.coarse; c++) {
+        let w = w_at(off, s * c, g);
+        let q = norm2(w);
+        if (q < q_min) {
+            q_min = q;
+            c_min = c;
+        }
+        if (wide(prev, w)) {
+            var a = prev;
+            for (var j = 1u; j <= s; j++) {
+                let b = w_at(off, s * (c - 1u) + j, g);
+                turns += crossing(a, b, cross2(a, b));
+                a = b;
+            }
+        } else {
+            turns += crossing(prev, w, cross2(prev, w));
+        }
+        prev = w;
+    }
+
+    // Ms: the fine window around the scan minimum, then the complex quadratic.
+    var lo = 0u;
+    if (s * c_min >= s) {
+        lo = s * c_min - s;
+    }
+    let hi = min(s * c_min + s, nf - 1u);
+    var q0 = infinity();
+    var jm = lo;
+    var wb = w1;
+    var w0 = w1;
+    var wa = w1;
+    var w_prev = w1;
+    var capture = false;
+    for (var j = lo; j <= hi; j++) {
+        let w = w_at(off, j, g);
+        let q = norm2(w);
+        if (capture) {
+            wa = w;
+            capture = false;
+        }
+        if (q < q0) {
+            q0 = q;
+            jm = j;
+            wb = w_prev;
+            w0 = w;
+            capture = true;
+        }
+        w_prev = w;
+    }
+    var q_peak = q0;
+    if (jm > lo && jm < hi) {
+        let b = vec2<f32>(0.5 * (wa.x - wb.x), 0.5 * (wa.y - wb.y));
+        let c2 = vec2<f32>(0.5 * fma(-2.0, w0.x, wa.x + wb.x), 0.5 * fma(-2.0, w0.y, wa.y + wb.y));
+        let qb = norm2(wb);
+        let qa = norm2(wa);
+        let curv = fma(-2.0, q0, qb) + qa;
+        var x = 0.0;
+        if (curv > 0.0) {
+            x = clamp(-(qa - qb) / (2.0 * curv), -1.0, 1.0);
+        }
+        for (var it = 0; it < 3; it++) {
+            let p = vec2<f32>(fma(x, fma(x, c2.x, b.x), w0.x), fma(x, fma(x, c2.y, b.y), w0.y));
+            let dp = vec2<f32>(fma(2.0 * x, c2.x, b.x), fma(2.0 * x, c2.y, b.y));
+            let f = fma(dp.x, p.x, dp.y * p.y);
+            let fp = fma(2.0, fma(c2.x, p.x, c2.y * p.y), norm2(dp));
+            if (fp > 0.0) {
+                x = clamp(x - f / fp, -1.0, 1.0);
+            }
+        }
+        let p = vec2<f32>(fma(x, fma(x, c2.x, b.x), w0.x), fma(x, fma(x, c2.y, b.y), w0.y));
+        q_peak = min(norm2(p), q0);
+    }
+    let ms = 1.0 / sqrt(q_peak);
+
+    // Stability: the Nyquist count (src/freq/nyquist.rs).
+    var m = h.integrators;
+    if (g.z != 0.0) {
+        m += 1u;
+    }
+    let expected = i32(m + h.unstable);
+    var h1: f32;
+    if (g.z != 0.0) {
+        h1 = g.z * h.ts * h.g1;
+    } else if (h.integrators == 0u) {
+        h1 = fma(g.x, h.g1, 1.0);
+    } else {
+        h1 = g.x * h.g1;
+    }
+    if (h1 == 0.0 || not_finite(h1)) {
+        return MarginOut(ms, 0u, 0, expected);
+    }
+    var hv = w1;
+    for (var k = 0u; k < m; k++) {
+        hv = vec2<f32>(hv.x * h.e1_re - hv.y * h.e1_im, fma(hv.x, h.e1_im, hv.y * h.e1_re));
+    }
+    let sign = select(-1.0, 1.0, h1 > 0.0);
+    let first = atan2(sign * hv.y, sign * hv.x);
+    let total = first + (atan2(prev.y, prev.x) - atan2(w1.y, w1.x)) + 2.0 * PI * f32(turns)
+        + f32(m) * h.tail;
+    let half_turns = i32(round(total / PI));
+    return MarginOut(ms, select(0u, 1u, half_turns == expected), half_turns, expected);
+}
+
+@compute @workgroup_size(64)
+fn margins(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= params.count) {
+        return;
+    }
+    let g = vec3<f32>(gains[i], gains[params.stride + i], gains[2u * params.stride + i]);
+    if (not_finite(g.x) || not_finite(g.y) || not_finite(g.z)) {
+        results[i] = MarginOut(infinity(), 0u, 0, 0);
+        return;
+    }
+    var out = MarginOut(0.0, 1u, 0, 0);
+    for (var sc = 0u; sc < params.n_scenarios; sc++) {
+        let r = scenario(headers[sc], g);
+        var ms = r.ms;
+        if (not_finite(ms)) {
+            ms = infinity();
+        }
+        out.ms = max(out.ms, ms);
+        if (out.stable == 1u) {
+            out.half_turns = r.half_turns;
+            out.expected = r.expected;
+            out.stable = r.stable;
+        }
+    }
+    results[i] = out;
+}

@@ -1,0 +1,533 @@
+//! Per-individual maximum sensitivity and closed-loop stability in f32, for tuning under a
+//! robustness constraint: the CPU twin of `shaders/margins.wgsl`, operation for operation
+//! (`mul_add` where the shader has `fma`).
+//!
+//! The gains enter the loop linearly, L = kp t0 + ki t1 + kd t2 with t_j = b_j G (the controller's
+//! unit-gain terms times the plant, `LoopModel::controller_basis`), so each scenario's tables are
+//! computed once in f64 on the host, exactly, and each individual costs three complex
+//! multiply-adds per grid point. Per individual and scenario:
+//! - Ms: the smallest |1 + L|^2 on the grid, refined by the parabola through it and its two
+//!   neighbours (the grid is uniform in u, and |1 + L|^2 is smooth in u: near a peak it is
+//!   eps^2 + v^2 (u - u*)^2 to second order, which the parabola reproduces, so the refined peak
+//!   keeps its accuracy however sharp the peak is).
+//! - Stability: the Nyquist count of `freq::nyquist` on the same grid: the continuous change of
+//!   arg H, H = (z - 1)^m (1 + L), over 0 <= theta <= pi, from H(1) (closed form) to the first
+//!   grid point, then over the grid as arg W_end - arg W_1 + 2 pi (signed crossings of the
+//!   negative real axis by the chords), plus m (pi - theta_1)/2 for the (z - 1)^m factor.
+//!   Stable when that is pi (m + P). A small grid Ms does not make a loop stable (at kp = 20 the
+//!   paper's loop has a grid Ms near 1.1 and is unstable), which is why both are computed.
+//!
+//! Over several scenarios (an ensemble) an individual's Ms is the worst one and it is stable when
+//! it is stable on every plant.
+//!
+//! The grid ([`BATCH_DU`], [`BATCH_DECADES`]) is chosen so that the f32 Ms of a stable loop with
+//! Ms <= 2 is within 1e-4 of the f64 peak refined on the exact response (`Analysis`), ten times
+//! inside the 0.1 % the constrained tuning needs (tested on 10 000 random stable gains of the
+//! paper's box).
+
+use bytemuck::{Pod, Zeroable};
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::freq::grid;
+use crate::freq::nyquist;
+use crate::freq::response::{LoopModel, z_minus_one};
+use crate::sim::scenario::Scenario;
+
+/// Step in u = ln w + w/w_c of the scan: 10 points per unit of ln w (23 a decade); the delay's
+/// phase turns by less than 0.1 rad a step. The scan finds the Ms peak and counts the
+/// encirclements; a chord that turns by more than pi/4 is split into the fine points under it.
+pub const BATCH_DU: f64 = 0.1;
+
+/// Fine points per scan step. The Ms peak is refined on the fine grid (step
+/// BATCH_DU / BATCH_STRIDE = 0.025) around the scan's minimum of |1 + L|^2, then by the complex
+/// quadratic through the fine minimum and its neighbours. Measured on random stable gains of the
+/// paper's box against the f64 peak of `Analysis`: the parabola through |1 + L|^2 at step 0.05
+/// is off by up to 2e-3 where the loop has lightly damped zeros (|1 + L| then curves within a
+/// few steps); the complex quadratic at 0.025 stays below 5e-5 for Ms <= 2.
+pub const BATCH_STRIDE: usize = 4;
+
+/// The grid starts this many decades below pi/Ts (and at most 1/100 of the slowest plant pole):
+/// below it, for any gains, only the integrator and at most one slow closed-loop mode act, which
+/// turn H by less than pi/2, so the first chord (from H(1)) cannot mislead the count.
+pub const BATCH_DECADES: f64 = 4.0;
+
+/// One scenario's header. Keep in sync with `struct Header` in `shaders/margins.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct Header {
+    /// First float of this scenario's table; 6 floats (t0, t1, t2 as re, im) per fine point.
+    pub offset: u32,
+    /// Fine points: stride (coarse - 1) + 1.
+    pub points: u32,
+    /// Fine points per scan step.
+    pub stride: u32,
+    /// Scan points.
+    pub coarse: u32,
+    /// Plant poles at z = 1.
+    pub integrators: u32,
+    /// Plant poles outside the unit circle.
+    pub unstable: u32,
+    /// G(1), or lim (z-1)^{m_p} G(z) with plant integrators (only its sign is used).
+    pub g1: f32,
+    pub ts: f32,
+    /// z - 1 at the first grid point.
+    pub e1_re: f32,
+    pub e1_im: f32,
+    /// (pi - theta_1) / 2: what arg(z - 1) turns by from the first grid point to z = -1.
+    pub tail: f32,
+    pub _pad: u32,
+}
+
+/// One individual's result. Keep in sync with `struct MarginOut` in `shaders/margins.wgsl`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct MarginOut {
+    /// The worst Ms over the scenarios (+inf for non-finite gains or 1 + L = 0 on the grid).
+    pub ms: f32,
+    /// 1 when stable on every scenario.
+    pub stable: u32,
+    /// The count of the first scenario where it is unstable (else of the last one), in half
+    /// turns, and what stability needs: for diagnostics.
+    pub half_turns: i32,
+    pub expected: i32,
+}
+
+/// The tables of one or more scenarios (an ensemble), built once.
+#[derive(Debug, Clone)]
+pub struct MarginBatch {
+    pub headers: Vec<Header>,
+    pub table: Vec<f32>,
+    /// Each scenario's grid (rad/s), for reports.
+    pub omega: Vec<Vec<f64>>,
+}
+
+/// The batch grid of the sampled loop `model` with open-loop facts `ol`.
+/// The fine grid of the sampled loop `model` (open-loop facts `ol`): `stride` points per scan
+/// step of at most `du`, a whole number of scan steps.
+pub fn batch_grid(
+    model: &LoopModel,
+    ol: &nyquist::OpenLoop,
+    du: f64,
+    stride: usize,
+    decades: f64,
+) -> Vec<f64> {
+    let hi = model.omega_nyquist();
+    let mut lo = hi * 10f64.powf(-decades);
+    if let Some(slow) = ol.slowest_pole_rad_s {
+        lo = lo.min(0.01 * slow);
+    }
+    let wc = 1.0 / model.loop_delay();
+    grid::warped_n(lo, hi, wc, stride * grid::steps(lo, hi, wc, du) + 1)
+}
+
+impl MarginBatch {
+    /// The tables on the batch grid ([`BATCH_DU`], [`BATCH_STRIDE`], [`BATCH_DECADES`]).
+    pub fn new(scenarios: &[Scenario]) -> Result<Self> {
+        MarginBatch::with_grid(scenarios, BATCH_DU, BATCH_STRIDE, BATCH_DECADES)
+    }
+
+    /// The tables on another grid (scan step `du` in u, `stride` fine points a step, `decades`
+    /// below pi/Ts): for studies of the grid's accuracy.
+    pub fn with_grid(scenarios: &[Scenario], du: f64, stride: usize, decades: f64) -> Result<Self> {
+        if !(du > 0.0 && du.is_finite() && decades > 0.0 && decades.is_finite() && stride >= 1) {
+            return Err(Error::invalid(
+                "margin grid",
+                "step, stride and span must be > 0",
+            ));
+        }
+        if scenarios.is_empty() {
+            return Err(Error::invalid("margins", "needs at least one scenario"));
+        }
+        let mut headers = Vec::with_capacity(scenarios.len());
+        let mut table = Vec::new();
+        let mut omega = Vec::with_capacity(scenarios.len());
+        for sc in scenarios {
+            let model = LoopModel::sampled(sc);
+            let ol = nyquist::open_loop(sc);
+            if ol.on_circle > 0 {
+                return Err(Error::invalid(
+                    "plant",
+                    "has poles on the unit circle away from z = 1: its Nyquist count is undefined",
+                ));
+            }
+            if !ol.g1.is_finite() || ol.g1 == 0.0 {
+                return Err(Error::invalid("plant", "its gain at z = 1 is not finite"));
+            }
+            let w = batch_grid(&model, &ol, du, stride, decades);
+            let coarse = (w.len() - 1) / stride + 1;
+            let offset = u32::try_from(table.len())
+                .map_err(|_| Error::invalid("margins", "the tables exceed 2^32 floats"))?;
+            let last = w.len() - 1;
+            for (i, &wi) in w.iter().enumerate() {
+                let g = model.plant(wi);
+                let b = model.controller_basis(wi);
+                for bj in b {
+                    let t = bj * g;
+                    // At theta = pi the response is real; rounding would invent a crossing.
+                    let im = if i == last { 0.0 } else { t.im };
+                    table.push(t.re as f32);
+                    table.push(im as f32);
+                }
+            }
+            if table[offset as usize..].iter().any(|v| !v.is_finite()) {
+                return Err(Error::invalid(
+                    "plant",
+                    "its frequency response overflows f32 on the margin grid",
+                ));
+            }
+            let theta1 = w[0] * sc.plant.ts;
+            let e1 = z_minus_one(theta1);
+            headers.push(Header {
+                offset,
+                points: w.len() as u32,
+                stride: stride as u32,
+                coarse: coarse as u32,
+                integrators: ol.integrators as u32,
+                unstable: ol.unstable as u32,
+                g1: ol.g1 as f32,
+                ts: sc.plant.ts as f32,
+                e1_re: e1.re as f32,
+                e1_im: e1.im as f32,
+                tail: (0.5 * (std::f64::consts::PI - theta1)) as f32,
+                _pad: 0,
+            });
+            omega.push(w);
+        }
+        Ok(MarginBatch {
+            headers,
+            table,
+            omega,
+        })
+    }
+
+    /// Grid points per individual, summed over the scenarios.
+    pub fn points(&self) -> usize {
+        self.headers.iter().map(|h| h.points as usize).sum()
+    }
+
+    /// Every individual's worst Ms and stability verdict, on all cores.
+    pub fn evaluate(
+        &self,
+        kp: &[f32],
+        kd: &[f32],
+        ki: &[f32],
+        out: &mut [MarginOut],
+    ) -> Result<()> {
+        let n = kp.len();
+        if kd.len() != n || ki.len() != n || out.len() != n {
+            return Err(Error::invalid(
+                "population",
+                "kp, kd, ki and the output differ in length",
+            ));
+        }
+        const CHUNK: usize = 16 * LANES;
+        out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+            for (b, ob) in o.chunks_mut(LANES).enumerate() {
+                let base = c * CHUNK + b * LANES;
+                let lane = |v: &[f32]| std::array::from_fn(|l| v[base + l.min(ob.len() - 1)]);
+                let r = block(&self.headers, &self.table, &lane(kp), &lane(kd), &lane(ki));
+                ob.copy_from_slice(&r[..ob.len()]);
+            }
+        });
+        Ok(())
+    }
+
+    /// One individual over every scenario.
+    pub fn individual(&self, kp: f32, kd: f32, ki: f32) -> MarginOut {
+        block(
+            &self.headers,
+            &self.table,
+            &[kp; LANES],
+            &[kd; LANES],
+            &[ki; LANES],
+        )[0]
+    }
+}
+
+/// Individuals evaluated side by side on the CPU: the scan over the grid runs on all of them at
+/// once, in vector registers; the shader runs one individual per invocation with the same
+/// operations.
+pub const LANES: usize = 16;
+
+/// Principal arg, as WGSL's atan2(y, x).
+#[inline(always)]
+fn arg(w: (f32, f32)) -> f32 {
+    w.1.atan2(w.0)
+}
+
+/// W = 1 + L at fine point `i` (the shader's `w_at`).
+#[inline(always)]
+fn w_at(t: &[f32], i: usize, kp: f32, kd: f32, ki: f32) -> (f32, f32) {
+    let b = 6 * i;
+    let re = kp.mul_add(t[b], ki.mul_add(t[b + 2], kd.mul_add(t[b + 4], 1.0)));
+    let im = kp.mul_add(t[b + 1], ki.mul_add(t[b + 3], kd * t[b + 5]));
+    (re, im)
+}
+
+#[inline(always)]
+fn norm2(w: (f32, f32)) -> f32 {
+    w.0.mul_add(w.0, w.1 * w.1)
+}
+
+/// +1 / -1 when the chord from `a` to `b` crosses the negative real axis downwards / upwards
+/// (`freq::nyquist::crossing`); `cross` = a.re b.im - a.im b.re.
+#[inline(always)]
+fn crossing(a: (f32, f32), b: (f32, f32), cross: f32) -> i32 {
+    let down = (a.1 >= 0.0) & (b.1 < 0.0) & (cross > 0.0);
+    let up = (a.1 < 0.0) & (b.1 >= 0.0) & (cross < 0.0);
+    i32::from(down) - i32::from(up)
+}
+
+#[inline(always)]
+fn cross(a: (f32, f32), b: (f32, f32)) -> f32 {
+    a.0 * b.1 - a.1 * b.0
+}
+
+/// What the scan leaves per individual.
+struct Scan {
+    c_min: [u32; LANES],
+    turns: [i32; LANES],
+    last_re: [f32; LANES],
+    last_im: [f32; LANES],
+}
+
+/// The scan over the grid's scan points for `LANES` individuals: the smallest |W|^2 and the
+/// signed crossings of the negative real axis by the chords; a chord that turns by pi/4 or more
+/// is replaced by the fine chords under it (`freq::nyquist` halves such intervals instead).
+#[inline(always)]
+fn scan(h: &Header, t: &[f32], kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; LANES]) -> Scan {
+    let s = h.stride as usize;
+    let mut pr = [0.0f32; LANES];
+    let mut pi = [0.0f32; LANES];
+    let mut q_min = [0.0f32; LANES];
+    for l in 0..LANES {
+        let w = w_at(t, 0, kp[l], kd[l], ki[l]);
+        pr[l] = w.0;
+        pi[l] = w.1;
+        q_min[l] = norm2(w);
+    }
+    let mut c_min = [0u32; LANES];
+    let mut turns = [0i32; LANES];
+    // Individuals with a chord that turns by pi/4 or more: rescanned below, one by one.
+    let mut wide = [0u32; LANES];
+    for c in 1..h.coarse as usize {
+        let b = 6 * s * c;
+        let tc: [f32; 6] = std::array::from_fn(|k| t[b + k]);
+        for l in 0..LANES {
+            let re = kp[l].mul_add(tc[0], ki[l].mul_add(tc[2], kd[l].mul_add(tc[4], 1.0)));
+            let im = kp[l].mul_add(tc[1], ki[l].mul_add(tc[3], kd[l] * tc[5]));
+            let q = re.mul_add(re, im * im);
+            // Written as selects of whole values (min, and a mask) so that the compiler keeps
+            // them in registers instead of masked stores.
+            let mask = 0u32.wrapping_sub(u32::from(q < q_min[l]));
+            q_min[l] = q.min(q_min[l]);
+            c_min[l] = (c as u32 & mask) | (c_min[l] & !mask);
+            let a = (pr[l], pi[l]);
+            let x = cross(a, (re, im));
+            let is_wide = a.0.mul_add(re, a.1 * im) <= x.abs();
+            let k = crossing(a, (re, im), x);
+            turns[l] += if is_wide { 0 } else { k };
+            wide[l] |= u32::from(is_wide);
+            pr[l] = re;
+            pi[l] = im;
+        }
+    }
+    for l in 0..LANES {
+        if wide[l] == 0 {
+            continue;
+        }
+        // The fine chords under each wide scan chord (the shader splits them as it goes).
+        let mut a = w_at(t, 0, kp[l], kd[l], ki[l]);
+        for c in 1..h.coarse as usize {
+            let w = w_at(t, s * c, kp[l], kd[l], ki[l]);
+            if a.0.mul_add(w.0, a.1 * w.1) <= cross(a, w).abs() {
+                let mut f = a;
+                for j in 1..=s {
+                    let b = w_at(t, s * (c - 1) + j, kp[l], kd[l], ki[l]);
+                    turns[l] += crossing(f, b, cross(f, b));
+                    f = b;
+                }
+            }
+            a = w;
+        }
+    }
+    Scan {
+        c_min,
+        turns,
+        last_re: pr,
+        last_im: pi,
+    }
+}
+
+/// One individual's Ms refinement and stability verdict after the scan: the shader's `finish`.
+#[inline(always)]
+fn finish(
+    h: &Header,
+    t: &[f32],
+    c_min: usize,
+    turns: i32,
+    last: (f32, f32),
+    g: [f32; 3],
+) -> MarginOut {
+    let [kp, kd, ki] = g;
+    let s = h.stride as usize;
+    let nf = h.points as usize;
+    let w1 = w_at(t, 0, kp, kd, ki);
+
+    // Ms: the fine points of the two scan steps around the scan's minimum, then the complex
+    // quadratic through the fine minimum and its neighbours, minimised in |.|^2 by Newton's
+    // method from the vertex of the parabola through the three |W|^2.
+    let lo = (s * c_min).saturating_sub(s);
+    let hi = (s * c_min + s).min(nf - 1);
+    let mut q0 = f32::INFINITY;
+    let mut jm = lo;
+    let (mut wb, mut w0, mut wa) = (w1, w1, w1);
+    let mut w_prev = w1;
+    let mut capture = false;
+    for j in lo..=hi {
+        let w = w_at(t, j, kp, kd, ki);
+        let q = norm2(w);
+        if capture {
+            wa = w;
+            capture = false;
+        }
+        if q < q0 {
+            q0 = q;
+            jm = j;
+            wb = w_prev;
+            w0 = w;
+            capture = true;
+        }
+        w_prev = w;
+    }
+    let mut q_peak = q0;
+    if jm > lo && jm < hi {
+        let b = (0.5 * (wa.0 - wb.0), 0.5 * (wa.1 - wb.1));
+        let c2 = (
+            0.5 * (-2.0f32).mul_add(w0.0, wa.0 + wb.0),
+            0.5 * (-2.0f32).mul_add(w0.1, wa.1 + wb.1),
+        );
+        let (qb, qa) = (norm2(wb), norm2(wa));
+        let curv = (-2.0f32).mul_add(q0, qb) + qa;
+        let mut x = 0.0f32;
+        if curv > 0.0 {
+            x = (-(qa - qb) / (2.0 * curv)).clamp(-1.0, 1.0);
+        }
+        for _ in 0..3 {
+            let p = (
+                x.mul_add(x.mul_add(c2.0, b.0), w0.0),
+                x.mul_add(x.mul_add(c2.1, b.1), w0.1),
+            );
+            let dp = ((2.0 * x).mul_add(c2.0, b.0), (2.0 * x).mul_add(c2.1, b.1));
+            let f = dp.0.mul_add(p.0, dp.1 * p.1);
+            let fp = 2.0f32.mul_add(c2.0.mul_add(p.0, c2.1 * p.1), norm2(dp));
+            if fp > 0.0 {
+                x = (x - f / fp).clamp(-1.0, 1.0);
+            }
+        }
+        let p = (
+            x.mul_add(x.mul_add(c2.0, b.0), w0.0),
+            x.mul_add(x.mul_add(c2.1, b.1), w0.1),
+        );
+        q_peak = norm2(p).min(q0);
+    }
+    let ms = 1.0 / q_peak.sqrt();
+
+    // Stability: the count of `freq::nyquist`.
+    let m = h.integrators + u32::from(ki != 0.0);
+    let expected = (m + h.unstable) as i32;
+    let h1 = if ki != 0.0 {
+        ki * h.ts * h.g1
+    } else if h.integrators == 0 {
+        kp.mul_add(h.g1, 1.0)
+    } else {
+        kp * h.g1
+    };
+    if h1 == 0.0 || h1.is_nan() {
+        return MarginOut {
+            ms,
+            stable: 0,
+            half_turns: 0,
+            expected,
+        };
+    }
+    // H at the first grid point, W_1 (z_1 - 1)^m, and its arg relative to H(1)'s sign.
+    let mut hv = w1;
+    for _ in 0..m {
+        hv = (
+            hv.0 * h.e1_re - hv.1 * h.e1_im,
+            hv.0.mul_add(h.e1_im, hv.1 * h.e1_re),
+        );
+    }
+    let sign = if h1 > 0.0 { 1.0 } else { -1.0 };
+    let first = arg((sign * hv.0, sign * hv.1));
+    let pi = std::f32::consts::PI;
+    let total = first + (arg(last) - arg(w1)) + 2.0 * pi * turns as f32 + m as f32 * h.tail;
+    let half_turns = (total / pi).round() as i32;
+    MarginOut {
+        ms,
+        stable: u32::from(half_turns == expected),
+        half_turns,
+        expected,
+    }
+}
+
+/// `LANES` individuals over every scenario: the worst Ms, stable when stable on all.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn block(
+    headers: &[Header],
+    table: &[f32],
+    kp: &[f32; LANES],
+    kd: &[f32; LANES],
+    ki: &[f32; LANES],
+) -> [MarginOut; LANES] {
+    let mut out = [MarginOut {
+        ms: 0.0,
+        stable: 1,
+        half_turns: 0,
+        expected: 0,
+    }; LANES];
+    for h in headers {
+        let t = &table[h.offset as usize..h.offset as usize + 6 * h.points as usize];
+        let sc = scan(h, t, kp, kd, ki);
+        for l in 0..LANES {
+            let r = finish(
+                h,
+                t,
+                sc.c_min[l] as usize,
+                sc.turns[l],
+                (sc.last_re[l], sc.last_im[l]),
+                [kp[l], kd[l], ki[l]],
+            );
+            let o = &mut out[l];
+            // A NaN Ms (none is expected from finite gains) counts as infinite.
+            let ms = if r.ms.is_finite() {
+                r.ms
+            } else {
+                f32::INFINITY
+            };
+            o.ms = o.ms.max(ms);
+            if o.stable == 1 {
+                o.half_turns = r.half_turns;
+                o.expected = r.expected;
+                o.stable = r.stable;
+            }
+        }
+    }
+    for l in 0..LANES {
+        if !(kp[l].is_finite() && kd[l].is_finite() && ki[l].is_finite()) {
+            out[l] = MarginOut {
+                ms: f32::INFINITY,
+                stable: 0,
+                half_turns: 0,
+                expected: 0,
+            };
+        }
+    }
+    out
+}
