@@ -50,6 +50,10 @@ fn infinity() -> f32 {
     return bitcast<f32>(0x7f800000u);
 }
 
+// The sentinel for "none yet" in comparisons: WGSL lets an implementation assume that no
+// arithmetic sees an infinity, so a large finite value stands in for the CPU twin's inf.
+const BIG: f32 = 3.0e38;
+
 // W = 1 + L at fine point i of the table at `off`; g = (kp, kd, ki).
 fn w_at(off: u32, i: u32, g: vec3<f32>) -> vec2<f32> {
     let b = off + 6u * i;
@@ -77,49 +81,43 @@ fn wide(a: vec2<f32>, b: vec2<f32>) -> bool {
     return fma(a.x, b.x, a.y * b.y) <= abs(cross2(a, b));
 }
 
-fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
+// Point i with |W|^2 = v between neighbours `before` and `after`: if a local minimum, it enters
+// the two deepest so far.
+struct Minima {
+    v1: f32,
+    i1: u32,
+    v2: f32,
+    i2: u32,
+}
+
+fn insert_minimum(m: Minima, before: f32, v: f32, after: f32, i: u32) -> Minima {
+    var r = m;
+    if (v < before && v <= after) {
+        if (v < m.v1) {
+            r = Minima(v, i, m.v1, m.i1);
+        } else if (v < m.v2) {
+            r = Minima(m.v1, m.i1, v, i);
+        }
+    }
+    return r;
+}
+
+// The smallest |W|^2 near scan point c: the fine window, then the complex quadratic.
+fn refine(h: Header, c_min: u32, g: vec3<f32>) -> f32 {
     let off = h.offset;
     let s = h.stride;
     let nf = h.points;
-    let w1 = w_at(off, 0u, g);
-
-    // The scan: smallest |W|^2 and signed crossings; wide chords split into the fine ones.
-    var q_min = norm2(w1);
-    var c_min = 0u;
-    var prev = w1;
-    var turns = 0;
-    for (var c = 1u; c < h.coarse; c++) {
-        let w = w_at(off, s * c, g);
-        let q = norm2(w);
-        if (q < q_min) {
-            q_min = q;
-            c_min = c;
-        }
-        if (wide(prev, w)) {
-            var a = prev;
-            for (var j = 1u; j <= s; j++) {
-                let b = w_at(off, s * (c - 1u) + j, g);
-                turns += crossing(a, b, cross2(a, b));
-                a = b;
-            }
-        } else {
-            turns += crossing(prev, w, cross2(prev, w));
-        }
-        prev = w;
-    }
-
-    // Ms: the fine window around the scan minimum, then the complex quadratic.
     var lo = 0u;
     if (s * c_min >= s) {
         lo = s * c_min - s;
     }
     let hi = min(s * c_min + s, nf - 1u);
-    var q0 = infinity();
+    var q0 = BIG;
     var jm = lo;
-    var wb = w1;
-    var w0 = w1;
-    var wa = w1;
-    var w_prev = w1;
+    var wb = vec2<f32>(0.0, 0.0);
+    var w0 = wb;
+    var wa = wb;
+    var w_prev = wb;
     var capture = false;
     for (var j = lo; j <= hi; j++) {
         let w = w_at(off, j, g);
@@ -160,6 +158,45 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
         let p = vec2<f32>(fma(x, fma(x, c2.x, b.x), w0.x), fma(x, fma(x, c2.y, b.y), w0.y));
         q_peak = min(norm2(p), q0);
     }
+    return q_peak;
+}
+
+fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
+    let off = h.offset;
+    let s = h.stride;
+    let w1 = w_at(off, 0u, g);
+
+    // The scan: the two deepest local minima of |W|^2 and the signed crossings; wide chords
+    // split into the fine ones.
+    var mins = Minima(BIG, 0u, BIG, 0u);
+    var q2 = BIG;
+    var q1 = norm2(w1);
+    var prev = w1;
+    var turns = 0;
+    for (var c = 1u; c < h.coarse; c++) {
+        let w = w_at(off, s * c, g);
+        let q = norm2(w);
+        mins = insert_minimum(mins, q2, q1, q, c - 1u);
+        q2 = q1;
+        q1 = q;
+        if (wide(prev, w)) {
+            var a = prev;
+            for (var j = 1u; j <= s; j++) {
+                let b = w_at(off, s * (c - 1u) + j, g);
+                turns += crossing(a, b, cross2(a, b));
+                a = b;
+            }
+        } else {
+            turns += crossing(prev, w, cross2(prev, w));
+        }
+        prev = w;
+    }
+    mins = insert_minimum(mins, q2, q1, BIG, h.coarse - 1u);
+    var second = mins.i2;
+    if (mins.v2 >= BIG) {
+        second = mins.i1;
+    }
+    let q_peak = min(refine(h, mins.i1, g), refine(h, second, g));
     let ms = 1.0 / sqrt(q_peak);
 
     // Stability: the Nyquist count (src/freq/nyquist.rs).

@@ -284,9 +284,46 @@ fn cross(a: (f32, f32), b: (f32, f32)) -> f32 {
     a.0 * b.1 - a.1 * b.0
 }
 
-/// What the scan leaves per individual.
+/// Point `i` with |W|^2 = `v` between neighbours `before` and `after`: if it is a local minimum,
+/// it enters the two deepest so far (v1, i1, v2, i2). Selects of whole values, so that the
+/// compiler keeps them in vector registers.
+#[inline(always)]
+fn insert_minimum(
+    m: (f32, u32, f32, u32),
+    before: f32,
+    v: f32,
+    after: f32,
+    i: u32,
+) -> (f32, u32, f32, u32) {
+    let (v1, i1, v2, i2) = m;
+    let is_min = (v < before) & (v <= after);
+    let lt1 = is_min & (v < v1);
+    let lt2 = is_min & !lt1 & (v < v2);
+    (
+        if lt1 { v } else { v1 },
+        if lt1 { i } else { i1 },
+        if lt1 {
+            v1
+        } else if lt2 {
+            v
+        } else {
+            v2
+        },
+        if lt1 {
+            i1
+        } else if lt2 {
+            i
+        } else {
+            i2
+        },
+    )
+}
+
+/// What the scan leaves per individual: the two deepest local minima of |W|^2 on the scan
+/// points (a sharp peak of |S| can be sampled below a broad one; both are refined).
 struct Scan {
-    c_min: [u32; LANES],
+    first: [u32; LANES],
+    second: [u32; LANES],
     turns: [i32; LANES],
     last_re: [f32; LANES],
     last_im: [f32; LANES],
@@ -300,29 +337,34 @@ fn scan(h: &Header, t: &[f32], kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; 
     let s = h.stride as usize;
     let mut pr = [0.0f32; LANES];
     let mut pi = [0.0f32; LANES];
-    let mut q_min = [0.0f32; LANES];
+    // |W|^2 at the previous two scan points, and the two deepest local minima (value, index).
+    let mut q1 = [0.0f32; LANES];
+    let mut q2 = [f32::INFINITY; LANES];
     for l in 0..LANES {
         let w = w_at(t, 0, kp[l], kd[l], ki[l]);
         pr[l] = w.0;
         pi[l] = w.1;
-        q_min[l] = norm2(w);
+        q1[l] = norm2(w);
     }
-    let mut c_min = [0u32; LANES];
+    let mut v1 = [f32::INFINITY; LANES];
+    let mut v2 = [f32::INFINITY; LANES];
+    let mut i1 = [0u32; LANES];
+    let mut i2 = [0u32; LANES];
     let mut turns = [0i32; LANES];
     // Individuals with a chord that turns by pi/4 or more: rescanned below, one by one.
     let mut wide = [0u32; LANES];
-    for c in 1..h.coarse as usize {
+    let nc = h.coarse as usize;
+    for c in 1..nc {
         let b = 6 * s * c;
         let tc: [f32; 6] = std::array::from_fn(|k| t[b + k]);
         for l in 0..LANES {
             let re = kp[l].mul_add(tc[0], ki[l].mul_add(tc[2], kd[l].mul_add(tc[4], 1.0)));
             let im = kp[l].mul_add(tc[1], ki[l].mul_add(tc[3], kd[l] * tc[5]));
             let q = re.mul_add(re, im * im);
-            // Written as selects of whole values (min, and a mask) so that the compiler keeps
-            // them in registers instead of masked stores.
-            let mask = 0u32.wrapping_sub(u32::from(q < q_min[l]));
-            q_min[l] = q.min(q_min[l]);
-            c_min[l] = (c as u32 & mask) | (c_min[l] & !mask);
+            let m = insert_minimum((v1[l], i1[l], v2[l], i2[l]), q2[l], q1[l], q, c as u32 - 1);
+            (v1[l], i1[l], v2[l], i2[l]) = m;
+            q2[l] = q1[l];
+            q1[l] = q;
             let a = (pr[l], pi[l]);
             let x = cross(a, (re, im));
             let is_wide = a.0.mul_add(re, a.1 * im) <= x.abs();
@@ -332,6 +374,17 @@ fn scan(h: &Header, t: &[f32], kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; 
             pr[l] = re;
             pi[l] = im;
         }
+    }
+    // The last scan point is a minimum if below its neighbour (beyond it, |W|^2 = inf).
+    for l in 0..LANES {
+        let m = insert_minimum(
+            (v1[l], i1[l], v2[l], i2[l]),
+            q2[l],
+            q1[l],
+            f32::INFINITY,
+            nc as u32 - 1,
+        );
+        (v1[l], i1[l], v2[l], i2[l]) = m;
     }
     for l in 0..LANES {
         if wide[l] == 0 {
@@ -352,32 +405,29 @@ fn scan(h: &Header, t: &[f32], kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; 
             a = w;
         }
     }
+    // Without a second local minimum, refine the first twice (same result).
+    for l in 0..LANES {
+        i2[l] = if v2[l] < f32::INFINITY { i2[l] } else { i1[l] };
+    }
     Scan {
-        c_min,
+        first: i1,
+        second: i2,
         turns,
         last_re: pr,
         last_im: pi,
     }
 }
 
-/// One individual's Ms refinement and stability verdict after the scan: the shader's `finish`.
+/// The smallest |W|^2 near scan point `c`: the fine points of the two scan steps around it, then
+/// the complex quadratic through the fine minimum and its neighbours, minimised in |.|^2 by
+/// Newton's method from the vertex of the parabola through the three |W|^2. The shader's
+/// `refine`.
 #[inline(always)]
-fn finish(
-    h: &Header,
-    t: &[f32],
-    c_min: usize,
-    turns: i32,
-    last: (f32, f32),
-    g: [f32; 3],
-) -> MarginOut {
-    let [kp, kd, ki] = g;
+fn refine(h: &Header, t: &[f32], c_min: usize, kp: f32, kd: f32, ki: f32) -> f32 {
     let s = h.stride as usize;
     let nf = h.points as usize;
-    let w1 = w_at(t, 0, kp, kd, ki);
-
-    // Ms: the fine points of the two scan steps around the scan's minimum, then the complex
-    // quadratic through the fine minimum and its neighbours, minimised in |.|^2 by Newton's
-    // method from the vertex of the parabola through the three |W|^2.
+    // Placeholders: the neighbours are only read once the loop has set them.
+    let w1 = (0.0f32, 0.0f32);
     let lo = (s * c_min).saturating_sub(s);
     let hi = (s * c_min + s).min(nf - 1);
     let mut q0 = f32::INFINITY;
@@ -432,6 +482,22 @@ fn finish(
         );
         q_peak = norm2(p).min(q0);
     }
+    q_peak
+}
+
+/// One individual's Ms and stability verdict after the scan: the shader's `finish`.
+#[inline(always)]
+fn finish(
+    h: &Header,
+    t: &[f32],
+    minima: (usize, usize),
+    turns: i32,
+    last: (f32, f32),
+    g: [f32; 3],
+) -> MarginOut {
+    let [kp, kd, ki] = g;
+    let w1 = w_at(t, 0, kp, kd, ki);
+    let q_peak = refine(h, t, minima.0, kp, kd, ki).min(refine(h, t, minima.1, kp, kd, ki));
     let ms = 1.0 / q_peak.sqrt();
 
     // Stability: the count of `freq::nyquist`.
@@ -499,7 +565,7 @@ fn block(
             let r = finish(
                 h,
                 t,
-                sc.c_min[l] as usize,
+                (sc.first[l] as usize, sc.second[l] as usize),
                 sc.turns[l],
                 (sc.last_re[l], sc.last_im[l]),
                 [kp[l], kd[l], ki[l]],

@@ -10,6 +10,7 @@ mod ga;
 mod gpu_parity;
 mod identify;
 mod kernel_parity;
+mod margins;
 mod robust;
 mod shader_layout;
 mod stepinfo;
