@@ -6,10 +6,11 @@
 //! unit-gain terms times the plant, `LoopModel::controller_basis`), so each scenario's tables are
 //! computed once in f64 on the host, exactly, and each individual costs three complex
 //! multiply-adds per grid point. Per individual and scenario:
-//! - Ms: the smallest |1 + L|^2 on the grid, refined by the parabola through it and its two
-//!   neighbours (the grid is uniform in u, and |1 + L|^2 is smooth in u: near a peak it is
-//!   eps^2 + v^2 (u - u*)^2 to second order, which the parabola reproduces, so the refined peak
-//!   keeps its accuracy however sharp the peak is).
+//! - Ms: a scan of |1 + L|^2 on the scan grid keeps its two deepest local minima (a sharp peak of
+//!   |S| can be sampled below a broad one); around each, the fine points of the two scan steps
+//!   beside it, then the complex quadratic through the fine minimum and its neighbours,
+//!   minimised in |.|^2 (the grid is uniform in u and 1 + L is smooth in u, so the quadratic keeps
+//!   its accuracy however close 1 + L comes to 0).
 //! - Stability: the Nyquist count of `freq::nyquist` on the same grid: the continuous change of
 //!   arg H, H = (z - 1)^m (1 + L), over 0 <= theta <= pi, from H(1) (closed form) to the first
 //!   grid point, then over the grid as arg W_end - arg W_1 + 2 pi (signed crossings of the
@@ -20,10 +21,13 @@
 //! Over several scenarios (an ensemble) an individual's Ms is the worst one and it is stable when
 //! it is stable on every plant.
 //!
-//! The grid ([`BATCH_DU`], [`BATCH_DECADES`]) is chosen so that the f32 Ms of a stable loop with
-//! Ms <= 2 is within 1e-4 of the f64 peak refined on the exact response (`Analysis`), ten times
-//! inside the 0.1 % the constrained tuning needs (tested on 10 000 random stable gains of the
-//! paper's box).
+//! Why this grid ([`BATCH_DU`], [`BATCH_STRIDE`], [`BATCH_DECADES`]): on 10 000 random stable
+//! gains of the paper's box the f32 Ms is within 1e-4 + 3e-5 Ms of the f64 peak refined on the
+//! exact response (`Analysis`), and below 4e-5 where Ms <= 2 (the loops a robustness constraint
+//! accepts), 25 times inside the 0.1 % the constrained tuning needs; the Nyquist verdict agrees
+//! with the closed-loop eigenvalues on all of them. A scan step of 0.2 misjudged the stability
+//! of 1 loop in 3 000 near -1 and missed Ms by up to 18 %; 0.1 with single-minimum refinement
+//! missed a sharp peak beside a broad one by 0.4 %.
 
 use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
@@ -40,7 +44,7 @@ use crate::sim::scenario::Scenario;
 pub const BATCH_DU: f64 = 0.1;
 
 /// Fine points per scan step. The Ms peak is refined on the fine grid (step
-/// BATCH_DU / BATCH_STRIDE = 0.025) around the scan's minimum of |1 + L|^2, then by the complex
+/// BATCH_DU / BATCH_STRIDE = 0.025) around the scan's minima of |1 + L|^2, then by the complex
 /// quadratic through the fine minimum and its neighbours. Measured on random stable gains of the
 /// paper's box against the f64 peak of `Analysis`: the parabola through |1 + L|^2 at step 0.05
 /// is off by up to 2e-3 where the loop has lightly damped zeros (|1 + L| then curves within a

@@ -7,7 +7,9 @@
 //! real at z = 1 and at z = -1. By the argument principle over the unit circle, and conjugate
 //! symmetry, the loop is stable (every zero of P_cl inside) exactly when
 //!
-//!     arg H(e^{j pi}) - arg H(1)  =  pi (m + P),
+//! ```text
+//! arg H(e^{j pi}) - arg H(1)  =  pi (m + P),
+//! ```
 //!
 //! the change taken continuously over 0 <= theta <= pi, P the open-loop poles outside the unit
 //! circle (the plant's unstable ones; the PID's are at 0, 1 and Tf/(Tf+Ts)). H(1) is known in

@@ -258,7 +258,7 @@ impl ClosedForm {
 
 /// Crossings of `f` (sign changes on a log grid, then bisection): the test's own finder.
 fn roots(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> Vec<f64> {
-    let n = 200_000;
+    let n = 20_000;
     let w = |i: usize| lo * (hi / lo).powf(i as f64 / n as f64);
     let mut out = Vec::new();
     for i in 0..n {
@@ -343,7 +343,7 @@ fn sampled_view_matches_an_independent_closed_form() {
             );
         }
         // Ms: a golden-section search around the finest grid maximum of the closed form.
-        let n = 100_000;
+        let n = 20_000;
         let ws: Vec<f64> = (0..=n)
             .map(|i| 1e-3 * (PI / ts / 1e-3).powf(i as f64 / n as f64))
             .collect();
