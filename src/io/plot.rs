@@ -11,7 +11,7 @@ use crate::io::output::write_bytes;
 static FONT: Once = Once::new();
 
 /// plotters' ab_glyph backend has no system fonts: register the bundled DejaVu Sans.
-fn register_font() {
+pub(crate) fn register_font() {
     FONT.call_once(|| {
         let bytes: &'static [u8] = include_bytes!("../../assets/DejaVuSans.ttf");
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, bytes);
@@ -66,11 +66,11 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(127, 127, 127),
 ];
 
-fn color(i: usize) -> RGBColor {
+pub(crate) fn color(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
-fn plot_err(e: impl std::fmt::Display) -> Error {
+pub(crate) fn plot_err(e: impl std::fmt::Display) -> Error {
     Error::Io(std::io::Error::other(format!("plot: {e}")))
 }
 
@@ -154,7 +154,7 @@ pub fn format_of(path: &Path) -> Result<Format> {
 }
 
 /// Renders through `draw` into memory: SVG text, or a PNG of the RGB bitmap.
-fn render_bytes(
+pub(crate) fn render_bytes(
     format: Format,
     size: (u32, u32),
     svg: impl FnOnce(DrawingArea<SVGBackend<'_>, plotters::coord::Shift>) -> Result<()>,

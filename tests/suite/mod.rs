@@ -11,6 +11,7 @@ mod gpu_parity;
 mod identify;
 mod identify_lab;
 mod kernel_parity;
+mod margins;
 mod outputs;
 mod robust;
 mod shader_layout;
