@@ -19,7 +19,11 @@ pub fn final_value(sc: &Scenario, g: Gains, plant_dc: f64) -> f64 {
         0.0
     } else {
         let l = g.kp * plant_dc;
-        if l.is_infinite() { r } else { r * l / (1.0 + l) }
+        if l.is_infinite() {
+            r
+        } else {
+            r * l / (1.0 + l)
+        }
     }
 }
 

@@ -13,12 +13,12 @@ use serde::Serialize;
 
 use crate::control::controller::Gains;
 use crate::error::{Error, Result, positive};
-use crate::sim::stability as robust;
 use crate::freq::grid;
 use crate::freq::nyquist::{self, Nyquist, OpenLoop};
 use crate::freq::response::{C64, Domain, LoopModel};
 use crate::freq::solve;
 use crate::sim::scenario::Scenario;
+use crate::sim::stability as robust;
 
 /// Grid step in u = ln w + w/w_c for the f64 analysis: 100 points per unit of ln w (230 a decade).
 /// Two crossings closer than that can be missed; anything else is found and refined.

@@ -513,9 +513,9 @@ impl ModernGa {
         let [p0, p1] = &blk.parents;
         for p in 0..len {
             let (x, y) = (p0[p] as usize, p1[p] as usize);
-            for j in 0..DIM {
-                blk.a[j][p] = genes[j][x];
-                blk.b[j][p] = genes[j][y];
+            for (j, g) in genes.iter().enumerate() {
+                blk.a[j][p] = g[x];
+                blk.b[j][p] = g[y];
             }
         }
     }
@@ -592,10 +592,10 @@ impl Strategy for ModernGa {
         let pairs = slots.div_ceil(2);
         for first in (0..pairs).step_by(BLOCK) {
             let len = BLOCK.min(pairs - first);
-            for w in 2..WORDS {
+            for (w, &word) in seq.iter().enumerate().take(WORDS).skip(2) {
                 // SBX reads no field of sequence 3 (see `tap`).
                 if !(sbx && w == 3) {
-                    expand(seq[w], first as u64, len, &mut blk.fields[w - 2]);
+                    expand(word, first as u64, len, &mut blk.fields[w - 2]);
                 }
             }
             self.parents(pop, costs, &s.keys, &seq, first, len, blk, rng);

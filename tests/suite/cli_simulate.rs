@@ -151,7 +151,9 @@ fn an_integrating_plant_without_integral_action_settles_at_the_setpoint() {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let info = &v["step_info"];
-    let fv = info["final_value"].as_f64().or(info["steady_state_value"].as_f64());
+    let fv = info["final_value"]
+        .as_f64()
+        .or(info["steady_state_value"].as_f64());
     let fv = fv.unwrap_or_else(|| panic!("no final value in {info}"));
     assert!((fv - 1.0).abs() < 1e-12, "final value {fv}");
     assert!(info["rise_time"].as_f64().is_some(), "{info}");

@@ -16,13 +16,13 @@ use rayon::prelude::*;
 use ibl_gpu::control::controller::{Controller, Gains, LoopOrder};
 use ibl_gpu::control::objective::Objective;
 use ibl_gpu::eval::gpu::{AdapterQuery, GpuContext};
-use ibl_gpu::sim::stability as robust;
 use ibl_gpu::freq::batch::{MarginBatch, MarginOut};
 use ibl_gpu::freq::gpu::GpuMargins;
 use ibl_gpu::freq::{Analysis, LoopModel, Margins};
 use ibl_gpu::plant::discretise::DelayMode;
 use ibl_gpu::plant::model::Plant;
 use ibl_gpu::sim::scenario::{Scenario, Setpoint};
+use ibl_gpu::sim::stability as robust;
 
 use super::util::{rel, run_cli};
 
