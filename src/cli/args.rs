@@ -395,6 +395,10 @@ impl Progress {
 
 /// A bar per tuning run (over its generations), or over a study's own steps.
 impl StudyObserver for Progress {
+    fn live(&self) -> bool {
+        self.enabled
+    }
+
     fn generation(&mut self, s: &GenerationStats) {
         self.update(
             s.generation as u64,

@@ -90,6 +90,10 @@ pub struct GaArgs {
     /// Individuals kept unchanged each generation [default: 1 % of the population]
     #[arg(long, help_heading = "Modern GA")]
     pub elite: Option<usize>,
+    /// Breed on the host even on a GPU (by default the modern GA then runs wholly on the
+    /// device and reads back once)
+    #[arg(long, help_heading = "Modern GA")]
+    pub ga_on_host: bool,
     /// Stop once the best cost is at or below J
     #[arg(
         long,
@@ -130,6 +134,9 @@ impl GaArgs {
         set(&mut c.eta_m, self.eta_m);
         if self.elite.is_some() {
             c.elite = self.elite;
+        }
+        if self.ga_on_host {
+            c.on_host = true;
         }
         if self.target.is_some() {
             c.target = self.target;

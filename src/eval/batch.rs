@@ -213,6 +213,15 @@ pub trait BatchEvaluator: Send {
     fn name(&self) -> String;
     /// `out[i]` is individual i's reduced cost; `+inf` where it is not finite.
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()>;
+    /// Device-to-host transfers waited on so far (0 where nothing crosses a bus).
+    fn read_backs(&self) -> u64 {
+        0
+    }
+    /// The WGSL evaluator underneath, where there is one that still works: a GA can then keep
+    /// its population on that device (`crate::ga::device`).
+    fn gpu(&mut self) -> Option<&mut crate::eval::gpu::GpuEvaluator> {
+        None
+    }
 }
 
 /// Individuals per rayon task: big enough to amortise scheduling, small enough to balance 2..64

@@ -65,6 +65,9 @@ pub struct DeviceInfo {
     pub adapter: Option<AdapterSummary>,
     /// Why the CPU runs where a GPU was looked for.
     pub note: Option<String>,
+    /// GPU-to-host transfers the run waited on (0 on the CPU; a host-bred GPU run waits once a
+    /// generation, a device-resident one once at the end plus its polls).
+    pub read_backs: u64,
 }
 
 impl DeviceInfo {
@@ -74,6 +77,7 @@ impl DeviceInfo {
             name: ev.name(),
             adapter: None,
             note,
+            read_backs: 0,
         }
     }
 
@@ -122,6 +126,7 @@ pub fn open(
                         name: ev.name(),
                         adapter: Some(summary),
                         note: None,
+                        read_backs: 0,
                     };
                     let mut fb = Fallback::new(Box::new(ev), problem);
                     fb.on_fallback = on_fallback;
@@ -184,6 +189,14 @@ impl BatchEvaluator for Fallback {
             (None, Some(c)) => format!("{} (after a GPU failure)", c.name()),
             (None, None) => "cpu f32 kernel".into(),
         }
+    }
+
+    fn read_backs(&self) -> u64 {
+        self.primary.as_ref().map_or(0, |p| p.read_backs())
+    }
+
+    fn gpu(&mut self) -> Option<&mut GpuEvaluator> {
+        self.primary.as_mut().and_then(|p| p.gpu())
     }
 
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {

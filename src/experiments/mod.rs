@@ -52,6 +52,11 @@ impl EvaluatorFactory for Device {
 pub trait StudyObserver {
     /// After each generation of the tuning run under way.
     fn generation(&mut self, _stats: &GenerationStats) {}
+    /// Whether [`generation`](StudyObserver::generation) should come while the run goes (a
+    /// progress display) rather than all at its end (see [`Observer::live`]).
+    fn live(&self) -> bool {
+        true
+    }
     /// A tuning run has ended (successfully or not).
     fn run_finished(&mut self) {}
     /// `done` of `total` units of the study's own work (readings, grid points) after `elapsed`;
@@ -60,7 +65,11 @@ pub trait StudyObserver {
     }
 }
 
-impl StudyObserver for () {}
+impl StudyObserver for () {
+    fn live(&self) -> bool {
+        false
+    }
+}
 
 /// The GA's observer hook, forwarded to a study's observer.
 struct Generations<'a>(&'a mut dyn StudyObserver);
@@ -68,6 +77,9 @@ struct Generations<'a>(&'a mut dyn StudyObserver);
 impl Observer for Generations<'_> {
     fn observe(&mut self, stats: &GenerationStats) {
         self.0.generation(stats);
+    }
+    fn live(&self) -> bool {
+        self.0.live()
     }
 }
 
@@ -89,5 +101,7 @@ pub fn tune_on(
     );
     observer.run_finished();
     let (report, outcome) = result?;
+    let mut device = device;
+    device.read_backs = evaluator.read_backs();
     Ok((report, outcome, device))
 }

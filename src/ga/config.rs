@@ -82,6 +82,9 @@ pub struct GaConfig {
     /// Individuals copied unchanged into the next generation; `None`: 1 % of the population
     /// (at least 1).
     pub elite: Option<usize>,
+    /// Breed on the host even where the evaluator is a GPU that could keep the population
+    /// (the modern GA otherwise runs wholly on the device there: [`super::device`]).
+    pub on_host: bool,
 }
 
 impl Default for GaConfig {
@@ -109,6 +112,7 @@ impl Default for GaConfig {
             sigma_end: 0.001,
             eta_m: 20.0,
             elite: None,
+            on_host: false,
         }
     }
 }
@@ -246,13 +250,32 @@ impl GaConfig {
         })
     }
 
-    /// Runs this GA on `bounds` with `evaluator`.
+    /// True when a run on `evaluator` keeps its population on the device: the modern GA
+    /// within [`super::device::supports`], not `on_host`, on a GPU evaluator that can hold it.
+    pub fn on_device(&self, evaluator: &mut dyn BatchEvaluator) -> bool {
+        !self.on_host
+            && super::device::supports(self)
+            && evaluator.gpu().is_some_and(|g| g.can_reside(self.pop))
+    }
+
+    /// Runs this GA on `bounds` with `evaluator`: wholly on the device where
+    /// [`GaConfig::on_device`] says so (a device failure is then an error: the run's
+    /// population lived there), else with the operators on the host and one evaluation call a
+    /// generation.
     pub fn run(
         &self,
         bounds: &Bounds,
         evaluator: &mut dyn BatchEvaluator,
         observer: &mut dyn Observer,
     ) -> Result<Outcome> {
+        if self.on_device(evaluator) {
+            let gpu = evaluator.gpu().expect("checked by on_device");
+            let opts = super::device::gpu::Options {
+                live: observer.live(),
+                fault: super::device::gpu::Fault::from_env(),
+            };
+            return super::device::gpu::run(self, bounds, gpu, observer, opts).map(|r| r.0);
+        }
         let mut s = self.strategy()?;
         let spec = RunSpec {
             pop: self.pop,

@@ -20,6 +20,7 @@
 
 pub mod bounds;
 pub mod config;
+pub mod device;
 pub mod duration;
 pub mod engine;
 pub mod genes;

@@ -18,10 +18,19 @@ pub struct GenerationStats {
 /// Progress hook, called on the GA's thread after each generation.
 pub trait Observer {
     fn observe(&mut self, stats: &GenerationStats);
+    /// Whether it wants each generation as it ends (a progress display). A device-resident
+    /// run then polls the device every few generations; otherwise it reports them all at the
+    /// end and waits on the device once.
+    fn live(&self) -> bool {
+        true
+    }
 }
 
 impl Observer for () {
     fn observe(&mut self, _: &GenerationStats) {}
+    fn live(&self) -> bool {
+        false
+    }
 }
 
 impl<F: FnMut(&GenerationStats)> Observer for F {

@@ -325,3 +325,103 @@ pub const REDUCE_MEAN: u32 = 0;
 pub const REDUCE_MAX: u32 = 1;
 pub const REDUCE_WEIGHTED_SUM: u32 = 2;
 pub const REDUCE_ON_HOST: u32 = 3;
+
+/// The device GA's constants, the uniform of shaders/ga.wgsl (`struct GaParams`); see
+/// `crate::ga::device`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct GaParams {
+    /// Individuals, and the stride of the structure-of-arrays gains (kd at `stride`).
+    pub n: u32,
+    pub stride: u32,
+    /// Individuals kept in place each generation.
+    pub elite: u32,
+    /// Bytes of the index part of the selection key (enough for n - 1).
+    pub index_bytes: u32,
+    pub seed_lo: u32,
+    pub seed_hi: u32,
+    pub tournament: u32,
+    /// `GA_SBX | GA_POLYNOMIAL | GA_REFLECT | GA_TARGET | GA_STALL`.
+    pub flags: u32,
+    /// Pc and Pm in units of 2^-24.
+    pub pc24: u32,
+    pub pm24: u32,
+    pub stall: u32,
+    pub max_generations: u32,
+    /// The target rounded down to f32 (`best <= target` then reads as in f64).
+    pub target: f32,
+    pub alpha: f32,
+    pub blend_span: f32,
+    pub sigma: f32,
+    pub sigma_end: f32,
+    /// sigma(g + 1) / sigma(g) of the Gaussian schedule.
+    pub sigma_ratio: f32,
+    /// Breeding generations over which sigma falls.
+    pub sigma_span: u32,
+    pub _pad: u32,
+    pub lo: [f32; 4],
+    pub hi: [f32; 4],
+    pub width: [f32; 4],
+}
+
+/// [`GaParams::flags`].
+pub const GA_SBX: u32 = 1;
+pub const GA_POLYNOMIAL: u32 = 2;
+pub const GA_REFLECT: u32 = 4;
+pub const GA_TARGET: u32 = 8;
+pub const GA_STALL: u32 = 16;
+
+/// [`GaState::stopped`]: why the device GA stopped (0: it runs).
+pub const GA_STOP_GENERATIONS: u32 = 1;
+pub const GA_STOP_TARGET: u32 = 2;
+pub const GA_STOP_STALL: u32 = 3;
+/// Set by the host only: the wall-clock budget, checked between batches of generations.
+pub const GA_STOP_TIME_HOST: u32 = 4;
+
+/// The device GA's running state (`struct GaState` in shaders/ga.wgsl), written by its passes.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct GaState {
+    /// Populations evaluated so far.
+    pub generation: u32,
+    pub stopped: u32,
+    pub since_best: u32,
+    pub best_set: u32,
+    /// The best individual ever evaluated and its cost.
+    pub best_cost: f32,
+    pub best_kp: f32,
+    pub best_kd: f32,
+    pub best_ki: f32,
+    /// The Gaussian step of the coming breeding, as a fraction of the box width.
+    pub sigma: f32,
+    /// Radix selection of the elite threshold: the rank still sought, the key's digits found
+    /// so far (high word: cost order, low word: index) and the digit round.
+    pub need: u32,
+    pub prefix_hi: u32,
+    pub prefix_lo: u32,
+    pub round: u32,
+    pub _pad: [u32; 3],
+}
+
+/// One generation's record (`struct GaRecord` in shaders/ga.wgsl).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct GaRecord {
+    /// The generation's best cost (+inf when none is finite).
+    pub best: f32,
+    /// The sum and the count of its finite costs.
+    pub sum: f32,
+    pub finite: u32,
+    pub best_so_far: f32,
+}
+
+/// One workgroup's partial statistics (`struct GaPartial` in shaders/ga.wgsl).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
+pub struct GaPartial {
+    pub sum: f32,
+    pub finite: u32,
+    /// The smallest (cost order, index) key.
+    pub key_hi: u32,
+    pub key_lo: u32,
+}

@@ -5,6 +5,7 @@ mod cli_simulate;
 mod cli_tune;
 mod closed_loop;
 mod damper;
+mod device_ga;
 mod discretisation;
 mod ga;
 mod gpu_parity;

@@ -223,3 +223,121 @@ fn shared_constants_agree() {
         .collect::<Vec<_>>();
     assert!(wg.iter().all(|&w| w == WORKGROUP), "workgroup sizes {wg:?}");
 }
+
+/// shaders/ga.wgsl: its four structs have the Rust layouts, its codes and sizes the host's.
+#[test]
+fn ga_structs_and_codes_match_rust() {
+    use ibl_gpu::ga::device::{CONTENDER_WORD, STATS_WG, TABLE_POINTS, gpu};
+    use ibl_gpu::sim::layout::{self, GaParams, GaPartial, GaRecord, GaState};
+    let m = parse(gpu::SHADER, "ga.wgsl");
+    type P = GaParams;
+    check(
+        &m,
+        "GaParams",
+        size_of::<P>(),
+        &[
+            ("n", offset_of!(P, n)),
+            ("stride", offset_of!(P, stride)),
+            ("elite", offset_of!(P, elite)),
+            ("index_bytes", offset_of!(P, index_bytes)),
+            ("seed_lo", offset_of!(P, seed_lo)),
+            ("seed_hi", offset_of!(P, seed_hi)),
+            ("tournament", offset_of!(P, tournament)),
+            ("flags", offset_of!(P, flags)),
+            ("pc24", offset_of!(P, pc24)),
+            ("pm24", offset_of!(P, pm24)),
+            ("stall", offset_of!(P, stall)),
+            ("max_generations", offset_of!(P, max_generations)),
+            ("target", offset_of!(P, target)),
+            ("alpha", offset_of!(P, alpha)),
+            ("blend_span", offset_of!(P, blend_span)),
+            ("sigma", offset_of!(P, sigma)),
+            ("sigma_end", offset_of!(P, sigma_end)),
+            ("sigma_ratio", offset_of!(P, sigma_ratio)),
+            ("sigma_span", offset_of!(P, sigma_span)),
+            ("_pad", offset_of!(P, _pad)),
+            ("lo", offset_of!(P, lo)),
+            ("hi", offset_of!(P, hi)),
+            ("width", offset_of!(P, width)),
+        ],
+    );
+    type S = GaState;
+    check(
+        &m,
+        "GaState",
+        size_of::<S>(),
+        &[
+            ("generation", offset_of!(S, generation)),
+            ("stopped", offset_of!(S, stopped)),
+            ("since_best", offset_of!(S, since_best)),
+            ("best_set", offset_of!(S, best_set)),
+            ("best_cost", offset_of!(S, best_cost)),
+            ("best_kp", offset_of!(S, best_kp)),
+            ("best_kd", offset_of!(S, best_kd)),
+            ("best_ki", offset_of!(S, best_ki)),
+            ("sigma", offset_of!(S, sigma)),
+            ("need", offset_of!(S, need)),
+            ("prefix_hi", offset_of!(S, prefix_hi)),
+            ("prefix_lo", offset_of!(S, prefix_lo)),
+            ("round", offset_of!(S, round)),
+            ("_pad", offset_of!(S, _pad)),
+        ],
+    );
+    type R = GaRecord;
+    check(
+        &m,
+        "GaRecord",
+        size_of::<R>(),
+        &[
+            ("best", offset_of!(R, best)),
+            ("sum", offset_of!(R, sum)),
+            ("finite", offset_of!(R, finite)),
+            ("best_so_far", offset_of!(R, best_so_far)),
+        ],
+    );
+    type Q = GaPartial;
+    check(
+        &m,
+        "GaPartial",
+        size_of::<Q>(),
+        &[
+            ("sum", offset_of!(Q, sum)),
+            ("finite", offset_of!(Q, finite)),
+            ("key_hi", offset_of!(Q, key_hi)),
+            ("key_lo", offset_of!(Q, key_lo)),
+        ],
+    );
+    let value = |name: &str| -> u32 {
+        let (_, c) = m
+            .constants
+            .iter()
+            .find(|(_, c)| c.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("no const {name}"));
+        match m.global_expressions[c.init] {
+            naga::Expression::Literal(naga::Literal::U32(v)) => v,
+            ref e => panic!("{name} is {e:?}"),
+        }
+    };
+    for (name, v) in [
+        ("GA_SBX", layout::GA_SBX),
+        ("GA_POLYNOMIAL", layout::GA_POLYNOMIAL),
+        ("GA_REFLECT", layout::GA_REFLECT),
+        ("GA_TARGET", layout::GA_TARGET),
+        ("GA_STALL", layout::GA_STALL),
+        ("GA_STOP_GENERATIONS", layout::GA_STOP_GENERATIONS),
+        ("GA_STOP_TARGET", layout::GA_STOP_TARGET),
+        ("GA_STOP_STALL", layout::GA_STOP_STALL),
+        ("TABLE_POINTS", TABLE_POINTS as u32),
+        ("T_SBX", TABLE_POINTS as u32 + 1),
+        ("T_POLY", 2 * (TABLE_POINTS as u32 + 1)),
+        ("CONTENDER_WORD", CONTENDER_WORD),
+        ("STATS_WG", STATS_WG as u32),
+    ] {
+        assert_eq!(value(name), v, "{name}");
+    }
+    let on_disk = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders/ga.wgsl"),
+    )
+    .unwrap();
+    assert_eq!(on_disk, gpu::SHADER);
+}

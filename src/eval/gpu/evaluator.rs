@@ -87,7 +87,7 @@ struct Buffers {
     gains: wgpu::Buffer,
     costs: wgpu::Buffer,
     /// Only the shader touches it (bound in `bind_group`).
-    _ring: wgpu::Buffer,
+    ring: wgpu::Buffer,
     reduced: wgpu::Buffer,
     staging: wgpu::Buffer,
     /// Staging for every per-scenario cost of a chunk (host-side reductions).
@@ -120,6 +120,8 @@ pub struct GpuEvaluator {
     device_chunk: u32,
     /// Metrics are 16 times the size of a cost: fewer individuals per dispatch.
     metrics_chunk: u32,
+    /// GPU-to-host transfers waited on so far.
+    read_backs: std::cell::Cell<u64>,
 }
 
 /// A reduction done on the host over read-back per-scenario costs.
@@ -131,7 +133,7 @@ struct HostReduction {
 
 /// Runs `f` inside validation, out-of-memory and internal error scopes and turns what they catch
 /// into an error.
-fn scoped<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+pub(crate) fn scoped<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() -> T) -> Result<T> {
     let internal = device.push_error_scope(wgpu::ErrorFilter::Internal);
     let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
     let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -365,6 +367,7 @@ impl GpuEvaluator {
             max_chunk: device_chunk,
             device_chunk,
             metrics_chunk,
+            read_backs: std::cell::Cell::new(0),
         })
     }
 
@@ -493,53 +496,12 @@ impl GpuEvaluator {
             )
         });
         let metrics_binding = metrics.as_ref().map_or(&self.dummy_metrics, |m| &m.0);
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("evaluate"),
-            layout: &self.layout,
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: self.scenarios.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: self.refs.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 2,
-                    resource: gains.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 3,
-                    resource: costs.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 4,
-                    resource: ring.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 5,
-                    resource: self.params.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 6,
-                    resource: self.group_list.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 7,
-                    resource: reduced.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 8,
-                    resource: metrics_binding.as_entire_binding(),
-                },
-            ],
-        });
+        let bind_group = self.bind(&gains, &costs, &ring, &reduced, metrics_binding);
         self.bufs = Some(Buffers {
             cap,
             gains,
             costs,
-            _ring: ring,
+            ring,
             reduced,
             staging,
             rows_staging,
@@ -548,7 +510,123 @@ impl GpuEvaluator {
         });
     }
 
-    fn check_device(&self) -> Result<()> {
+    /// The evaluation's bind group over these per-individual buffers.
+    fn bind(
+        &self,
+        gains: &wgpu::Buffer,
+        costs: &wgpu::Buffer,
+        ring: &wgpu::Buffer,
+        reduced: &wgpu::Buffer,
+        metrics: &wgpu::Buffer,
+    ) -> wgpu::BindGroup {
+        let resources = [
+            (0, &self.scenarios),
+            (1, &self.refs),
+            (2, gains),
+            (3, costs),
+            (4, ring),
+            (5, &self.params),
+            (6, &self.group_list),
+            (7, reduced),
+            (8, metrics),
+        ];
+        let entries: Vec<wgpu::BindGroupEntry> = resources
+            .iter()
+            .map(|&(binding, b)| wgpu::BindGroupEntry {
+                binding,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        self.ctx
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("evaluate"),
+                layout: &self.layout,
+                entries: &entries,
+            })
+    }
+
+    /// The device this evaluator runs on.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// GPU-to-host transfers waited on since the evaluator was made.
+    pub fn read_backs(&self) -> u64 {
+        self.read_backs.get()
+    }
+
+    /// Counts a transfer waited on outside this evaluator (a device-resident run's).
+    pub(crate) fn count_read_back(&self) {
+        self.read_backs.set(self.read_backs.get() + 1);
+    }
+
+    /// True when `n` individuals can be evaluated from a device-resident gains buffer: one
+    /// dispatch holds them and the reduction runs on the device.
+    pub fn can_reside(&self, n: usize) -> bool {
+        self.host_reduction.is_none() && n >= 1 && n <= self.max_chunk as usize
+    }
+
+    /// Readies the buffers and the parameters for evaluating `n` individuals from buffers the
+    /// caller keeps on the device; returns their stride (kd starts at `gains[stride]`).
+    pub(crate) fn prepare_resident(&mut self, n: usize) -> Result<u32> {
+        self.check_device()?;
+        if !self.can_reside(n) {
+            return Err(Error::Gpu(format!(
+                "{n} individuals cannot stay on the device with this problem"
+            )));
+        }
+        self.ensure(n as u32, false, false);
+        let b = self.bufs.as_ref().expect("made above");
+        let p = DispatchParams {
+            count: n as u32,
+            stride: b.cap,
+            n_scenarios: self.n_scenarios,
+            reduction: self.reduction,
+        };
+        self.ctx
+            .queue
+            .write_buffer(&self.params, 0, bytemuck::bytes_of(&p));
+        Ok(b.cap)
+    }
+
+    /// The evaluation's bind group reading the gains from `gains` (3 stride floats).
+    pub(crate) fn resident_bind_group(&self, gains: &wgpu::Buffer) -> wgpu::BindGroup {
+        let b = self.bufs.as_ref().expect("prepare_resident first");
+        let metrics = b.metrics.as_ref().map_or(&self.dummy_metrics, |m| &m.0);
+        self.bind(gains, &b.costs, &b.ring, &b.reduced, metrics)
+    }
+
+    /// Where the reduced costs of a resident evaluation land (one f32 per individual).
+    pub(crate) fn resident_costs(&self) -> &wgpu::Buffer {
+        let b = self.bufs.as_ref().expect("prepare_resident first");
+        if self.n_scenarios > 1 {
+            &b.reduced
+        } else {
+            &b.costs
+        }
+    }
+
+    /// Records the evaluation of the `n` individuals `bind_group` reads into `pass`.
+    pub(crate) fn record_resident(
+        &self,
+        pass: &mut wgpu::ComputePass,
+        bind_group: &wgpu::BindGroup,
+        n: usize,
+    ) {
+        let x_groups = (n as u32).div_ceil(WORKGROUP);
+        pass.set_bind_group(0, bind_group, &[]);
+        for g in &self.groups {
+            pass.set_pipeline(&g.pipeline);
+            pass.dispatch_workgroups(x_groups, g.len, 1);
+        }
+        if self.n_scenarios > 1 {
+            pass.set_pipeline(&self.reduce);
+            pass.dispatch_workgroups(x_groups, 1, 1);
+        }
+    }
+
+    pub(crate) fn check_device(&self) -> Result<()> {
         if self.ctx.is_lost() {
             return Err(Error::Gpu(
                 self.ctx
@@ -629,6 +707,7 @@ impl GpuEvaluator {
         bytes: u64,
         dst: &mut [u8],
     ) -> Result<()> {
+        self.read_backs.set(self.read_backs.get() + 1);
         let device = &self.ctx.device;
         scoped(device, "submit", || {
             self.ctx.queue.submit([enc.finish()]);
@@ -762,6 +841,14 @@ fn check_population(pop: &Population) -> Result<()> {
 impl BatchEvaluator for GpuEvaluator {
     fn name(&self) -> String {
         format!("gpu {}", self.ctx.describe())
+    }
+
+    fn read_backs(&self) -> u64 {
+        GpuEvaluator::read_backs(self)
+    }
+
+    fn gpu(&mut self) -> Option<&mut GpuEvaluator> {
+        Some(self)
     }
 
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {

@@ -1,0 +1,522 @@
+// The modern GA on the device: the passes that turn one evaluated population into the next
+// without the host (src/ga/device/mod.rs says what they compute; src/ga/device/twin.rs is their
+// CPU twin, function for function).
+//
+// Random numbers are Philox-4x32-10 (Salmon, Moraes, Dror and Shaw 2011, "Parallel random
+// numbers: as easy as 1, 2, 3"), a counter-based generator: block b of individual i at breeding
+// generation g is philox((i, g, b, 0), seed), so no random state lives anywhere. WGSL has no
+// 32 x 32 -> 64-bit multiply; `mul_wide` builds it from 16-bit halves.
+//
+// Every floating-point expression that could be contracted is written with an explicit `fma` or
+// as single operations whose result is used once, the same on the CPU; there is no division,
+// square root or transcendental in any pass (tables, computed on the host in f64, replace the
+// normal quantile and the SBX and polynomial powers). Reductions run in a fixed tree order and
+// every comparison of individuals is by (cost order, index), so the result is a function of the
+// costs alone.
+
+// Keep in sync with `layout::GaParams` (src/sim/layout.rs); tests/suite/shader_layout.rs checks
+// the layouts with naga.
+struct GaParams {
+    n: u32,
+    stride: u32,
+    elite: u32,
+    index_bytes: u32,
+    seed_lo: u32,
+    seed_hi: u32,
+    tournament: u32,
+    flags: u32,
+    pc24: u32,
+    pm24: u32,
+    stall: u32,
+    max_generations: u32,
+    target: f32,
+    alpha: f32,
+    blend_span: f32,
+    sigma: f32,
+    sigma_end: f32,
+    sigma_ratio: f32,
+    sigma_span: u32,
+    _pad: u32,
+    lo: vec4<f32>,
+    hi: vec4<f32>,
+    width: vec4<f32>,
+}
+
+// Keep in sync with `layout::GaState`.
+struct GaState {
+    generation: u32,
+    stopped: u32,
+    since_best: u32,
+    best_set: u32,
+    best_cost: f32,
+    best_kp: f32,
+    best_kd: f32,
+    best_ki: f32,
+    sigma: f32,
+    need: u32,
+    prefix_hi: u32,
+    prefix_lo: u32,
+    round: u32,
+    _pad: array<u32, 3>,
+}
+
+// Keep in sync with `layout::GaRecord`.
+struct GaRecord {
+    best: f32,
+    sum: f32,
+    finite: u32,
+    best_so_far: f32,
+}
+
+// Keep in sync with `layout::GaPartial`.
+struct GaPartial {
+    sum: f32,
+    finite: u32,
+    key_hi: u32,
+    key_lo: u32,
+}
+
+// The codes of src/sim/layout.rs, under the same names.
+const GA_SBX: u32 = 1u;
+const GA_POLYNOMIAL: u32 = 2u;
+const GA_REFLECT: u32 = 4u;
+const GA_TARGET: u32 = 8u;
+const GA_STALL: u32 = 16u;
+const GA_STOP_GENERATIONS: u32 = 1u;
+const GA_STOP_TARGET: u32 = 2u;
+const GA_STOP_STALL: u32 = 3u;
+
+// Points of each table: TABLE_POINTS + 1 values at (i + 0.5) / (TABLE_POINTS + 1).
+// Keep in sync with `device::TABLE_POINTS`.
+const TABLE_POINTS: u32 = 4096u;
+// The tables' offsets in `tables`: the normal quantile, SBX's spread factor, polynomial
+// mutation's step.
+const T_NORMAL: u32 = 0u;
+const T_SBX: u32 = 4097u;
+const T_POLY: u32 = 8194u;
+// The first Philox block of the tournaments' contenders (blocks 0..2 hold the operators' words).
+const CONTENDER_WORD: u32 = 12u;
+const STATS_WG: u32 = 256u;
+
+@group(0) @binding(0) var<storage, read> costs: array<f32>;
+// Structure of arrays: kp at [0, stride), kd at [stride, 2 stride), ki at [2 stride, 3 stride).
+@group(0) @binding(1) var<storage, read> cur: array<f32>;
+@group(0) @binding(2) var<storage, read_write> next: array<f32>;
+@group(0) @binding(3) var<storage, read_write> state: GaState;
+@group(0) @binding(4) var<storage, read_write> hist: array<atomic<u32>, 256>;
+@group(0) @binding(5) var<storage, read_write> history: array<GaRecord>;
+@group(0) @binding(6) var<storage, read> tables: array<f32>;
+@group(0) @binding(7) var<uniform> params: GaParams;
+@group(0) @binding(8) var<storage, read_write> partials: array<GaPartial>;
+
+// --- Philox-4x32-10 ---
+
+// The 64-bit product of two u32 as (high, low) words, from 16-bit halves.
+fn mul_wide(a: u32, b: u32) -> vec2<u32> {
+    let a0 = a & 0xffffu;
+    let a1 = a >> 16u;
+    let b0 = b & 0xffffu;
+    let b1 = b >> 16u;
+    let p00 = a0 * b0;
+    let p01 = a0 * b1;
+    let p10 = a1 * b0;
+    let p11 = a1 * b1;
+    // The middle column: at most 3 (2^16 - 1) < 2^18 after the shifts.
+    let mid = (p00 >> 16u) + (p01 & 0xffffu) + (p10 & 0xffffu);
+    let hi = p11 + (p01 >> 16u) + (p10 >> 16u) + (mid >> 16u);
+    let lo = (mid << 16u) | (p00 & 0xffffu);
+    return vec2<u32>(hi, lo);
+}
+
+fn philox(ctr: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
+    var c = ctr;
+    var k = key;
+    for (var r = 0u; r < 10u; r++) {
+        let p0 = mul_wide(0xD2511F53u, c.x);
+        let p1 = mul_wide(0xCD9E8D57u, c.z);
+        c = vec4<u32>(p1.x ^ c.y ^ k.x, p1.y, p0.x ^ c.w ^ k.y, p0.y);
+        k = k + vec2<u32>(0x9E3779B9u, 0xBB67AE85u);
+    }
+    return c;
+}
+
+fn block(i: u32, g: u32, b: u32, stream: u32) -> vec4<u32> {
+    return philox(vec4<u32>(i, g, b, stream), vec2<u32>(params.seed_lo, params.seed_hi));
+}
+
+// --- draws ---
+
+// Uniform in [0, 1) from the top 24 bits (exact in f32).
+fn unit24(w: u32) -> f32 {
+    return f32(w >> 8u) * (1.0 / 16777216.0);
+}
+
+// True with probability p24 / 2^24.
+fn chance(w: u32, p24: u32) -> bool {
+    return (w >> 8u) < p24;
+}
+
+// An index in 0..n: the high word of w n.
+fn index_below(w: u32, n: u32) -> u32 {
+    return mul_wide(w, n).x;
+}
+
+// Table `t` at the top 16 bits of w: point v >> 4, then linear in the low 4 bits.
+fn table16(t: u32, w: u32) -> f32 {
+    let v = w >> 16u;
+    let i = t + (v >> 4u);
+    let a = tables[i];
+    let b = tables[i + 1u];
+    let f = f32(v & 15u) * 0.0625;
+    return fma(b - a, f, a);
+}
+
+// --- order ---
+
+// f32 total order as an unsigned integer (NaN above +inf).
+fn order_key(c: f32) -> u32 {
+    let b = bitcast<u32>(c);
+    return select(b | 0x80000000u, ~b, (b >> 31u) == 1u);
+}
+
+// (a_hi, a_lo) < (b_hi, b_lo)
+fn key_less(a_hi: u32, a_lo: u32, b_hi: u32, b_lo: u32) -> bool {
+    return a_hi < b_hi || (a_hi == b_hi && a_lo < b_lo);
+}
+
+// Digit `r` (8 bits, most significant first) of individual i's key: 4 of the cost order, then
+// `index_bytes` of the index.
+fn digit(hi: u32, lo: u32, r: u32) -> u32 {
+    if (r < 4u) {
+        return (hi >> (24u - 8u * r)) & 255u;
+    }
+    return (lo >> (8u * (params.index_bytes - 1u - (r - 4u)))) & 255u;
+}
+
+// True when the digits before round r equal those of the prefix.
+fn prefix_matches(hi: u32, lo: u32, r: u32) -> bool {
+    if (r == 0u) {
+        return true;
+    }
+    if (r <= 4u) {
+        let shift = 32u - 8u * r;
+        return (hi >> shift) == (state.prefix_hi >> shift);
+    }
+    if (hi != state.prefix_hi) {
+        return false;
+    }
+    let shift = 8u * (params.index_bytes - (r - 4u));
+    // shift < 32: r > 4 leaves fewer than index_bytes digits.
+    return (lo >> shift) == (state.prefix_lo >> shift);
+}
+
+fn is_finite(v: f32) -> bool {
+    return (bitcast<u32>(v) & 0x7fffffffu) < 0x7f800000u;
+}
+
+fn inf() -> f32 {
+    return bitcast<f32>(0x7f800000u);
+}
+
+fn rmax(a: f32, b: f32) -> f32 {
+    return select(b, a, a > b);
+}
+
+fn rmin(a: f32, b: f32) -> f32 {
+    return select(b, a, a < b);
+}
+
+// `bounds::repair`: mirror at the face crossed (with GA_REFLECT), then clamp.
+fn repair(lo: f32, hi: f32, x: f32) -> f32 {
+    var v = x;
+    if ((params.flags & GA_REFLECT) != 0u) {
+        let below = lo + (lo - v);
+        let above = hi - (v - hi);
+        v = select(v, below, v < lo);
+        v = select(v, above, v > hi);
+    }
+    return rmin(rmax(v, lo), hi);
+}
+
+fn gene(j: u32, i: u32) -> f32 {
+    return cur[j * params.stride + i];
+}
+
+// --- passes ---
+
+// The first population: uniform in the box (stream 1 of individual i).
+@compute @workgroup_size(64)
+fn init(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= params.n) {
+        return;
+    }
+    let w = block(i, 0u, 0u, 1u);
+    let u = vec3<f32>(unit24(w.x), unit24(w.y), unit24(w.z));
+    for (var j = 0u; j < 3u; j++) {
+        next[j * params.stride + i] = repair(params.lo[j], params.hi[j], fma(params.width[j], u[j], params.lo[j]));
+    }
+}
+
+var<workgroup> wsum: array<f32, STATS_WG>;
+var<workgroup> wcount: array<u32, STATS_WG>;
+var<workgroup> whi: array<u32, STATS_WG>;
+var<workgroup> wlo: array<u32, STATS_WG>;
+
+// Slot t takes slot t + s: a fixed tree, the same in the twin.
+fn combine(t: u32, s: u32) {
+    wsum[t] = wsum[t] + wsum[t + s];
+    wcount[t] = wcount[t] + wcount[t + s];
+    if (key_less(whi[t + s], wlo[t + s], whi[t], wlo[t])) {
+        whi[t] = whi[t + s];
+        wlo[t] = wlo[t + s];
+    }
+}
+
+fn tree(t: u32) {
+    for (var s = STATS_WG / 2u; s > 0u; s = s / 2u) {
+        workgroupBarrier();
+        if (t < s) {
+            combine(t, s);
+        }
+    }
+    workgroupBarrier();
+}
+
+// Per workgroup of 256 individuals: the sum and count of the finite costs and the smallest key.
+@compute @workgroup_size(256)
+fn stats_partial(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) t: u32, @builtin(workgroup_id) wg: vec3<u32>) {
+    let i = gid.x;
+    var sum = 0.0;
+    var count = 0u;
+    var hi = 0xffffffffu;
+    var lo = 0xffffffffu;
+    if (i < params.n) {
+        let c = costs[i];
+        if (is_finite(c)) {
+            sum = c;
+            count = 1u;
+        }
+        hi = order_key(c);
+        lo = i;
+    }
+    wsum[t] = sum;
+    wcount[t] = count;
+    whi[t] = hi;
+    wlo[t] = lo;
+    tree(t);
+    // After a stop the record is not read; the partials may be rewritten.
+    if (t == 0u) {
+        partials[wg.x] = GaPartial(wsum[0], wcount[0], whi[0], wlo[0]);
+    }
+}
+
+// One workgroup: the partials in a fixed order, then the generation's record, the best so far,
+// the stopping rules and the next breeding's sigma and selection state.
+@compute @workgroup_size(256)
+fn stats_final(@builtin(local_invocation_index) t: u32) {
+    // No early return: the barriers below need uniform control flow.
+    let groups = (params.n + STATS_WG - 1u) / STATS_WG;
+    var sum = 0.0;
+    var count = 0u;
+    var hi = 0xffffffffu;
+    var lo = 0xffffffffu;
+    for (var w = t; w < groups; w += STATS_WG) {
+        let p = partials[w];
+        sum = sum + p.sum;
+        count = count + p.finite;
+        if (key_less(p.key_hi, p.key_lo, hi, lo)) {
+            hi = p.key_hi;
+            lo = p.key_lo;
+        }
+    }
+    wsum[t] = sum;
+    wcount[t] = count;
+    whi[t] = hi;
+    wlo[t] = lo;
+    tree(t);
+    if (t != 0u || state.stopped != 0u) {
+        return;
+    }
+    // The lowest cost below +inf, else +inf at individual 0 (as the host engine).
+    let finite_best = whi[0] < order_key(inf());
+    let gen_best = select(inf(), costs[wlo[0]], finite_best);
+    let bi = select(0u, wlo[0], finite_best);
+    let g = state.generation + 1u;
+    if (gen_best < state.best_cost || state.best_set == 0u) {
+        if (gen_best < state.best_cost) {
+            state.since_best = 0u;
+        }
+        state.best_cost = gen_best;
+        state.best_kp = gene(0u, bi);
+        state.best_kd = gene(1u, bi);
+        state.best_ki = gene(2u, bi);
+        state.best_set = 1u;
+    } else {
+        state.since_best = state.since_best + 1u;
+    }
+    history[g - 1u] = GaRecord(gen_best, wsum[0], wcount[0], state.best_cost);
+    state.generation = g;
+    if ((params.flags & GA_TARGET) != 0u && state.best_cost <= params.target) {
+        state.stopped = GA_STOP_TARGET;
+    } else if (g >= params.max_generations) {
+        state.stopped = GA_STOP_GENERATIONS;
+    } else if ((params.flags & GA_STALL) != 0u && state.since_best >= params.stall) {
+        state.stopped = GA_STOP_STALL;
+    }
+    // Breeding generation g - 1 (0-based) comes next: sigma falls geometrically over
+    // `sigma_span` of them, by one multiplication a generation.
+    let bg = g - 1u;
+    if (bg == 0u) {
+        state.sigma = params.sigma;
+    } else if (bg >= params.sigma_span) {
+        state.sigma = params.sigma_end;
+    } else {
+        state.sigma = state.sigma * params.sigma_ratio;
+    }
+    state.need = params.elite;
+    state.prefix_hi = 0u;
+    state.prefix_lo = 0u;
+    state.round = 0u;
+}
+
+var<workgroup> local_hist: array<atomic<u32>, 256>;
+
+// One radix round of the elite threshold (the `elite`-th smallest key): counts the keys whose
+// digits so far match the prefix, by their digit of this round.
+@compute @workgroup_size(256)
+fn select_count(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) t: u32) {
+    atomicStore(&local_hist[t], 0u);
+    workgroupBarrier();
+    let i = gid.x;
+    let r = state.round;
+    if (i < params.n && state.stopped == 0u) {
+        let hi = order_key(costs[i]);
+        if (prefix_matches(hi, i, r)) {
+            atomicAdd(&local_hist[digit(hi, i, r)], 1u);
+        }
+    }
+    workgroupBarrier();
+    let h = atomicLoad(&local_hist[t]);
+    if (h != 0u) {
+        atomicAdd(&hist[t], h);
+    }
+}
+
+// One invocation: the digit where the rank sought falls, appended to the prefix; clears the
+// counts for the next round.
+@compute @workgroup_size(1)
+fn select_pick() {
+    if (state.stopped != 0u) {
+        return;
+    }
+    let r = state.round;
+    var need = state.need;
+    var cum = 0u;
+    var found = false;
+    var d = 0u;
+    for (var b = 0u; b < 256u; b++) {
+        let h = atomicLoad(&hist[b]);
+        if (!found && cum + h >= need) {
+            found = true;
+            d = b;
+            need = need - cum;
+        }
+        cum = cum + h;
+        atomicStore(&hist[b], 0u);
+    }
+    state.need = need;
+    if (r < 4u) {
+        state.prefix_hi = state.prefix_hi | (d << (24u - 8u * r));
+    } else {
+        state.prefix_lo = state.prefix_lo | (d << (8u * (params.index_bytes - 1u - (r - 4u))));
+    }
+    state.round = r + 1u;
+}
+
+// The winner of one tournament: the smallest (cost order, index) of `k` contenders from words
+// `first..first + k` of individual i's blocks.
+fn tournament(i: u32, g: u32, first: u32) -> u32 {
+    let k = params.tournament;
+    var best_hi = 0xffffffffu;
+    var best_lo = 0xffffffffu;
+    var b = first / 4u;
+    var w = block(i, g, b, 0u);
+    for (var c = 0u; c < k; c++) {
+        let word = first + c;
+        if (word / 4u != b) {
+            b = word / 4u;
+            w = block(i, g, b, 0u);
+        }
+        let idx = index_below(w[word % 4u], params.n);
+        let hi = order_key(costs[idx]);
+        if (key_less(hi, idx, best_hi, best_lo)) {
+            best_hi = hi;
+            best_lo = idx;
+        }
+    }
+    return best_lo;
+}
+
+// The next population: the elite (keys up to the threshold) stay in place, every other slot
+// gets a child of two tournament winners, crossed with probability Pc, each gene mutated with
+// probability Pm and repaired after each operator. After a stop it copies the population.
+@compute @workgroup_size(64)
+fn breed(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= params.n) {
+        return;
+    }
+    let s = params.stride;
+    let hi = order_key(costs[i]);
+    let elite = params.elite > 0u && !key_less(state.prefix_hi, state.prefix_lo, hi, i);
+    if (state.stopped != 0u || elite) {
+        next[i] = cur[i];
+        next[s + i] = cur[s + i];
+        next[2u * s + i] = cur[2u * s + i];
+        return;
+    }
+    let g = state.generation - 1u;
+    let k = params.tournament;
+    let a = tournament(i, g, CONTENDER_WORD);
+    let b = tournament(i, g, CONTENDER_WORD + k);
+    let w0 = block(i, g, 0u, 0u);
+    let w1 = block(i, g, 1u, 0u);
+    let w2 = block(i, g, 2u, 0u);
+    let cross = chance(w0.x, params.pc24);
+    let sbx = (params.flags & GA_SBX) != 0u;
+    let poly = (params.flags & GA_POLYNOMIAL) != 0u;
+    // SBX: the first child or its mirror about the parents' mean.
+    let mirror = (w1.w >> 31u) == 1u;
+    let sigma = state.sigma;
+    for (var j = 0u; j < 3u; j++) {
+        let lo = params.lo[j];
+        let hi_j = params.hi[j];
+        let x = gene(j, a);
+        let y = gene(j, b);
+        var crossed: f32;
+        if (sbx) {
+            let beta = table16(T_SBX, w0[j + 1u]);
+            let p = 1.0 + beta;
+            let q = 1.0 - beta;
+            let pa = select(p, q, mirror);
+            let qa = select(q, p, mirror);
+            crossed = 0.5 * fma(pa, x, qa * y);
+        } else {
+            let t = fma(unit24(w0[j + 1u]), params.blend_span, -params.alpha);
+            crossed = fma(t, y - x, x);
+        }
+        let c = select(x, repair(lo, hi_j, crossed), cross);
+        var step: f32;
+        var scale: f32;
+        if (poly) {
+            step = table16(T_POLY, w2[j]);
+            scale = params.width[j];
+        } else {
+            step = table16(T_NORMAL, w2[j]);
+            scale = sigma * params.width[j];
+        }
+        let mutated = repair(lo, hi_j, fma(step, scale, c));
+        next[j * s + i] = select(c, mutated, chance(w1[j], params.pm24));
+    }
+}
