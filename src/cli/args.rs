@@ -14,7 +14,7 @@ use ibl_gpu::control::controller::{Actuator, AntiWindup, DerivativeOn, LoopOrder
 use ibl_gpu::control::drive::DriveSource;
 use ibl_gpu::control::objective::{ObjectiveKind, Penalty};
 use ibl_gpu::eval::batch::{BatchEvaluator, Problem};
-use ibl_gpu::eval::select::{Device, DeviceChoice, DeviceInfo};
+use ibl_gpu::eval::select::{Device, DeviceChoice, DeviceInfo, Probe};
 use ibl_gpu::experiments::{EvaluatorFactory, StudyObserver};
 use ibl_gpu::ga::{Bounds, GaConfig, GaKind, GenerationStats};
 use ibl_gpu::io::config::{Settings, load_plant};
@@ -259,18 +259,19 @@ pub struct DeviceArgs {
 }
 
 impl DeviceArgs {
-    /// The evaluators the flags choose, each announced on stderr.
+    /// The evaluators the flags choose, each announced on stderr. The adapter probe starts
+    /// here, on its own thread: call it before the setup it may overlap.
     pub fn evaluators(&self) -> Evaluators {
-        Evaluators(Device {
+        Evaluators(Probe::start(Device {
             choice: self.device,
             adapter: self.adapter.clone(),
-        })
+        }))
     }
 }
 
 /// The library's evaluator choice, saying on stderr which evaluator each problem gets and when a
 /// GPU fails mid-run.
-pub struct Evaluators(Device);
+pub struct Evaluators(Probe);
 
 impl EvaluatorFactory for Evaluators {
     fn open(
@@ -278,7 +279,7 @@ impl EvaluatorFactory for Evaluators {
         problem: &Problem,
     ) -> ibl_gpu::Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
         let warn = Box::new(|m: &str| eprintln!("warning: {m}"));
-        let (ev, info) = self.0.evaluator(problem, Some(warn))?;
+        let (ev, info) = self.0.open(problem, Some(warn))?;
         eprintln!("{}", info.line());
         Ok((ev, info))
     }

@@ -31,6 +31,9 @@ pub struct BenchArgs {
     /// Generations per run
     #[arg(long, default_value_t = 100)]
     pub generations: usize,
+    /// Samples per closed-loop run (the paper's P = 100)
+    #[arg(long, default_value_t = 100)]
+    pub horizon: usize,
     /// Runs per size and device; the fastest is reported (and the median)
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=1000))]
     pub repeat: u64,
@@ -76,6 +79,11 @@ struct Row {
     /// Of the fastest run: time outside the evaluator (the GA's operators and bookkeeping).
     ga_s: f64,
     evaluate_s: f64,
+    /// GPU-to-host transfers one run waited on (0 on the CPU). A GPU run of the modern GA keeps
+    /// its population on the device, and its `evaluate_s` is then the whole device loop
+    /// (evaluation and GA passes together), `ga_s` the setup and the f64 re-scoring.
+    read_backs: u64,
+    horizon: usize,
     best_j: f64,
 }
 
@@ -108,13 +116,16 @@ fn bench_device(
         tune::tune(problem, ev, &cfg, &bounds, &mut ())?;
         let mut walls = Vec::new();
         let mut fastest: Option<(f64, tune::TuneReport)> = None;
+        let mut read_backs = 0;
         for _ in 0..a.repeat.max(1) {
+            let before = ev.read_backs();
             let t = Instant::now();
             let (r, _) = tune::tune(problem, ev, &cfg, &bounds, &mut ())?;
             let w = t.elapsed().as_secs_f64();
             walls.push(w);
             if fastest.as_ref().is_none_or(|f| w < f.0) {
                 fastest = Some((w, r));
+                read_backs = ev.read_backs() - before;
             }
         }
         walls.sort_by(f64::total_cmp);
@@ -132,6 +143,8 @@ fn bench_device(
             closed_loops_per_s: (r.evaluations * problem.scenarios.len() as u64) as f64 / wall,
             ga_s: r.elapsed_s - r.evaluate_s,
             evaluate_s: r.evaluate_s,
+            read_backs,
+            horizon: a.horizon,
             best_j: r.best.j,
         });
     }
@@ -142,7 +155,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
     if a.sizes.is_empty() {
         anyhow::bail!("invalid sizes: give at least one population size");
     }
-    let settings = Settings::default();
+    let mut settings = Settings::default();
+    settings.simulation.horizon = a.horizon;
     let problem = if a.plants > 1 {
         let unc = Uncertainty::parse(&a.uncertainty)?;
         let ens = draw(&settings.plant, &unc, a.plants as usize, Sampling::Lhs, 1)?;
@@ -152,11 +166,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
     };
     let what = if a.plants > 1 {
         format!(
-            "robust: {} plants ({}), {:?} (alpha {}), Ts 0.1 s, P 100",
-            a.plants, a.uncertainty, a.stat, a.cvar_alpha
+            "robust: {} plants ({}), {:?} (alpha {}), Ts 0.1 s, P {}",
+            a.plants, a.uncertainty, a.stat, a.cvar_alpha, a.horizon
         )
     } else {
-        "paper (exact delay, textbook loop, Ts 0.1 s, P 100)".to_string()
+        format!("paper (exact delay, textbook loop, Ts 0.1 s, P {})", a.horizon)
     };
     let mut rows = Vec::new();
     let mut devices: Vec<DeviceInfo> = Vec::new();
@@ -198,12 +212,22 @@ pub fn run(a: BenchArgs) -> Result<()> {
         rayon::current_num_threads()
     );
     println!(
-        "{:<5} {:<7} {:>7} {:>11} {:>11} {:>12} {:>12} {:>10} {:>7} {:>10}",
-        "dev", "ga", "pop", "wall ms", "median ms", "evals/s", "loops/s", "GA ms", "GA %", "best J"
+        "{:<5} {:<7} {:>7} {:>11} {:>11} {:>12} {:>12} {:>10} {:>7} {:>6} {:>10}",
+        "dev",
+        "ga",
+        "pop",
+        "wall ms",
+        "median ms",
+        "evals/s",
+        "loops/s",
+        "GA ms",
+        "GA %",
+        "reads",
+        "best J"
     );
     for r in &rows {
         println!(
-            "{:<5} {:<7} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>12.3e} {:>10.3} {:>7.1} {:>10.4}",
+            "{:<5} {:<7} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>12.3e} {:>10.3} {:>7.1} {:>6} {:>10.4}",
             r.device,
             r.ga.name(),
             r.pop,
@@ -213,6 +237,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             r.closed_loops_per_s,
             1e3 * r.ga_s,
             100.0 * r.ga_s / r.wall_s,
+            r.read_backs,
             r.best_j
         );
     }

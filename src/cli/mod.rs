@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod args;
 mod bench;
+mod check_device;
 mod damper;
 mod devices;
 mod identify;
@@ -50,6 +51,8 @@ pub enum Command {
     Margins(margins::MarginsArgs),
     /// Time whole GA runs at several population sizes on the CPU and the GPU.
     Bench(bench::BenchArgs),
+    /// Check the GPU against the CPU kernel (every plant order, the GA passes) and time both.
+    CheckDevice(check_device::CheckDeviceArgs),
 }
 
 /// Help and version print and exit 0 (and a bare `ibl-gpu` prints its help); an argument error
@@ -90,5 +93,6 @@ pub fn run() -> anyhow::Result<()> {
         Command::Landscape(a) => landscape::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Margins(a) => margins::run(a),
+        Command::CheckDevice(a) => check_device::run(a),
     }
 }

@@ -292,6 +292,8 @@ fn write_outputs(dir: &Path, image: ImageFormat, run: &TuneRun, json_report: &Va
 }
 
 pub fn run(a: TuneArgs) -> Result<()> {
+    // The adapter probe runs while the settings and the problem are built.
+    let mut evaluators = a.device.evaluators();
     let r = resolve(&a.sim, &a.ga, &a.search_box)?;
     // Gait tracking: the `[track]` experiment is the problem, and the winner is shown on it
     // against the paper's gains.
@@ -308,7 +310,7 @@ pub fn run(a: TuneArgs) -> Result<()> {
         gait.as_ref().map(|g| &g.tracking),
         &r.ga,
         &r.bounds,
-        &mut a.device.evaluators(),
+        &mut evaluators,
         &mut Progress::new(a.quiet, "generations"),
     )?;
     let json_report = json_with_settings(&run, &["configuration", "settings"], &r.settings)?;

@@ -96,6 +96,73 @@ fn open_gpu(problem: &Problem, query: &AdapterQuery) -> Result<(GpuEvaluator, Ad
     Ok((ev, ctx.summary()))
 }
 
+/// The adapter search and device opening of a [`Device`], started on a thread of its own so that
+/// it overlaps whatever the caller does before it needs an evaluator (reading settings,
+/// building the problem): the tens of milliseconds a Vulkan probe takes leave the critical path
+/// of `--device auto`. The choice is still made before any run starts: [`Probe::open`] waits
+/// for the probe, then gives every problem an evaluator on the device it found (or the CPU).
+pub struct Probe {
+    device: Device,
+    pending: Option<std::thread::JoinHandle<std::result::Result<GpuContext, String>>>,
+    found: Option<std::result::Result<GpuContext, String>>,
+}
+
+impl Probe {
+    /// Starts probing for `device` (nothing to probe for the CPU).
+    pub fn start(device: Device) -> Probe {
+        let pending = (device.choice != DeviceChoice::Cpu).then(|| {
+            let query = AdapterQuery {
+                name: device.adapter.clone(),
+                hardware_only: device.choice == DeviceChoice::Auto,
+            };
+            std::thread::spawn(move || {
+                GpuContext::request(&query).map_err(|e| match e {
+                    Error::Gpu(m) => m,
+                    other => other.to_string(),
+                })
+            })
+        });
+        Probe {
+            device,
+            pending,
+            found: None,
+        }
+    }
+
+    /// The evaluator for `problem`, as [`open`] chooses it, on the probed device.
+    pub fn open(
+        &mut self,
+        problem: &Problem,
+        on_fallback: Option<OnFallback>,
+    ) -> Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
+        let choice = self.device.choice;
+        if choice == DeviceChoice::Cpu {
+            return open(problem, choice, None, on_fallback);
+        }
+        if let Some(h) = self.pending.take() {
+            self.found = Some(
+                h.join()
+                    .unwrap_or_else(|_| Err("the adapter probe panicked".into())),
+            );
+        }
+        let found = self.found.clone().expect("probed above");
+        let opened = found
+            .map_err(Error::Gpu)
+            .and_then(|ctx| Ok((GpuEvaluator::new(&ctx, problem)?, ctx.summary())));
+        gpu_or_cpu(problem, choice, opened, on_fallback)
+    }
+}
+
+impl Drop for Probe {
+    /// Waits for a probe nobody used (an early error): a process should not exit while a
+    /// driver initialises on another thread.
+    fn drop(&mut self) {
+        if let Some(h) = self.pending.take() {
+            let _ = h.join();
+        }
+    }
+}
+
 /// The evaluator `choice` asks for, and what it is ([`DeviceInfo::line`] says it in one line).
 ///
 /// `auto` takes the best hardware adapter (never a software rasteriser such as llvmpipe) and
@@ -119,33 +186,45 @@ pub fn open(
             (Box::new(ev), info)
         }
         DeviceChoice::Auto | DeviceChoice::Gpu => {
-            match open_gpu(problem, &query(choice == DeviceChoice::Auto)) {
-                Ok((ev, summary)) => {
-                    let info = DeviceInfo {
-                        kind: "gpu".into(),
-                        name: ev.name(),
-                        adapter: Some(summary),
-                        note: None,
-                        read_backs: 0,
-                    };
-                    let mut fb = Fallback::new(Box::new(ev), problem);
-                    fb.on_fallback = on_fallback;
-                    (Box::new(fb), info)
-                }
-                Err(e) if choice == DeviceChoice::Auto => {
-                    let ev = CpuEvaluator::new(problem);
-                    let note = match e {
-                        Error::Gpu(m) => m,
-                        other => other.to_string(),
-                    };
-                    let info = DeviceInfo::cpu(&ev, Some(note));
-                    (Box::new(ev), info)
-                }
-                Err(e) => return Err(e),
-            }
+            let opened = open_gpu(problem, &query(choice == DeviceChoice::Auto));
+            return gpu_or_cpu(problem, choice, opened, on_fallback);
         }
     };
     Ok((ev, info))
+}
+
+/// The GPU evaluator `opened`, behind the CPU fallback, or for `auto` the CPU kernel when no
+/// GPU opened.
+fn gpu_or_cpu(
+    problem: &Problem,
+    choice: DeviceChoice,
+    opened: Result<(GpuEvaluator, AdapterSummary)>,
+    on_fallback: Option<OnFallback>,
+) -> Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
+    match opened {
+        Ok((ev, summary)) => {
+            let info = DeviceInfo {
+                kind: "gpu".into(),
+                name: ev.name(),
+                adapter: Some(summary),
+                note: None,
+                read_backs: 0,
+            };
+            let mut fb = Fallback::new(Box::new(ev), problem);
+            fb.on_fallback = on_fallback;
+            Ok((Box::new(fb), info))
+        }
+        Err(e) if choice == DeviceChoice::Auto => {
+            let ev = CpuEvaluator::new(problem);
+            let note = match e {
+                Error::Gpu(m) => m,
+                other => other.to_string(),
+            };
+            let info = DeviceInfo::cpu(&ev, Some(note));
+            Ok((Box::new(ev), info))
+        }
+        Err(e) => Err(e),
+    }
 }
 
 /// [`open`] without a fallback hook.

@@ -5,6 +5,7 @@
 //! kernel is made in [`crate::eval::select`].
 
 pub mod adapter;
+pub mod check;
 pub mod evaluator;
 
 pub use adapter::{AdapterQuery, AdapterSummary, GpuContext};
