@@ -29,7 +29,7 @@ struct GaParams {
     pm24: u32,
     stall: u32,
     max_generations: u32,
-    target: f32,
+    target_cost: f32,
     alpha: f32,
     blend_span: f32,
     sigma: f32,
@@ -56,7 +56,7 @@ struct GaState {
     need: u32,
     prefix_hi: u32,
     prefix_lo: u32,
-    round: u32,
+    digit_round: u32,
     _pad: array<u32, 3>,
 }
 
@@ -90,7 +90,7 @@ const GA_STOP_STALL: u32 = 3u;
 // Keep in sync with `device::TABLE_POINTS`.
 const TABLE_POINTS: u32 = 4096u;
 // The tables' offsets in `tables`: the normal quantile, SBX's spread factor, polynomial
-// mutation's step.
+// mutation's mstep.
 const T_NORMAL: u32 = 0u;
 const T_SBX: u32 = 4097u;
 const T_POLY: u32 = 8194u;
@@ -357,7 +357,7 @@ fn stats_final(@builtin(local_invocation_index) t: u32) {
     }
     history[g - 1u] = GaRecord(gen_best, wsum[0], wcount[0], state.best_cost);
     state.generation = g;
-    if ((params.flags & GA_TARGET) != 0u && state.best_cost <= params.target) {
+    if ((params.flags & GA_TARGET) != 0u && state.best_cost <= params.target_cost) {
         state.stopped = GA_STOP_TARGET;
     } else if (g >= params.max_generations) {
         state.stopped = GA_STOP_GENERATIONS;
@@ -377,7 +377,7 @@ fn stats_final(@builtin(local_invocation_index) t: u32) {
     state.need = params.elite;
     state.prefix_hi = 0u;
     state.prefix_lo = 0u;
-    state.round = 0u;
+    state.digit_round = 0u;
 }
 
 var<workgroup> local_hist: array<atomic<u32>, 256>;
@@ -389,7 +389,7 @@ fn select_count(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_in
     atomicStore(&local_hist[t], 0u);
     workgroupBarrier();
     let i = gid.x;
-    let r = state.round;
+    let r = state.digit_round;
     if (i < params.n && state.stopped == 0u) {
         let hi = order_key(costs[i]);
         if (prefix_matches(hi, i, r)) {
@@ -410,7 +410,7 @@ fn select_pick() {
     if (state.stopped != 0u) {
         return;
     }
-    let r = state.round;
+    let r = state.digit_round;
     var need = state.need;
     var cum = 0u;
     var found = false;
@@ -431,7 +431,7 @@ fn select_pick() {
     } else {
         state.prefix_lo = state.prefix_lo | (d << (8u * (params.index_bytes - 1u - (r - 4u))));
     }
-    state.round = r + 1u;
+    state.digit_round = r + 1u;
 }
 
 // The winner of one tournament: the smallest (cost order, index) of `k` contenders from words
@@ -483,7 +483,7 @@ fn breed(@builtin(global_invocation_id) gid: vec3<u32>) {
     let w0 = block(i, g, 0u, 0u);
     let w1 = block(i, g, 1u, 0u);
     let w2 = block(i, g, 2u, 0u);
-    let cross = chance(w0.x, params.pc24);
+    let crossing = chance(w0.x, params.pc24);
     let sbx = (params.flags & GA_SBX) != 0u;
     let poly = (params.flags & GA_POLYNOMIAL) != 0u;
     // SBX: the first child or its mirror about the parents' mean.
@@ -506,17 +506,17 @@ fn breed(@builtin(global_invocation_id) gid: vec3<u32>) {
             let t = fma(unit24(w0[j + 1u]), params.blend_span, -params.alpha);
             crossed = fma(t, y - x, x);
         }
-        let c = select(x, repair(lo, hi_j, crossed), cross);
-        var step: f32;
+        let c = select(x, repair(lo, hi_j, crossed), crossing);
+        var mstep: f32;
         var scale: f32;
         if (poly) {
-            step = table16(T_POLY, w2[j]);
+            mstep = table16(T_POLY, w2[j]);
             scale = params.width[j];
         } else {
-            step = table16(T_NORMAL, w2[j]);
+            mstep = table16(T_NORMAL, w2[j]);
             scale = sigma * params.width[j];
         }
-        let mutated = repair(lo, hi_j, fma(step, scale, c));
+        let mutated = repair(lo, hi_j, fma(mstep, scale, c));
         next[j * s + i] = select(c, mutated, chance(w1[j], params.pm24));
     }
 }

@@ -224,6 +224,11 @@ pub trait BatchEvaluator: Send {
     }
 }
 
+thread_local! {
+    /// The kernel's scratch of this thread, reused by every evaluation on it.
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+}
+
 /// Individuals per rayon task: big enough to amortise scheduling, small enough to balance 2..64
 /// threads at pop 4096.
 const CHUNK: usize = 256;
@@ -274,16 +279,18 @@ impl BatchEvaluator for CpuEvaluator {
                 "length differs from the population",
             ));
         }
+        // Each thread keeps its scratch across calls: a small population's call then allocates
+        // nothing.
         if n <= CHUNK {
-            let mut scratch = Scratch::default();
-            self.chunk(&pop.kp, &pop.kd, &pop.ki, out, &mut scratch);
+            SCRATCH.with_borrow_mut(|scratch| {
+                self.chunk(&pop.kp, &pop.kd, &pop.ki, out, scratch);
+            });
             return Ok(());
         }
         let this = &*self;
-        out.par_chunks_mut(CHUNK)
-            .enumerate()
-            .for_each_init(Scratch::default, |scratch, (c, o)| {
-                let r = c * CHUNK..c * CHUNK + o.len();
+        out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+            let r = c * CHUNK..c * CHUNK + o.len();
+            SCRATCH.with_borrow_mut(|scratch| {
                 this.chunk(
                     &pop.kp[r.clone()],
                     &pop.kd[r.clone()],
@@ -292,6 +299,7 @@ impl BatchEvaluator for CpuEvaluator {
                     scratch,
                 );
             });
+        });
         Ok(())
     }
 }

@@ -349,7 +349,7 @@ pub struct GaParams {
     pub stall: u32,
     pub max_generations: u32,
     /// The target rounded down to f32 (`best <= target` then reads as in f64).
-    pub target: f32,
+    pub target_cost: f32,
     pub alpha: f32,
     pub blend_span: f32,
     pub sigma: f32,
@@ -399,7 +399,7 @@ pub struct GaState {
     pub need: u32,
     pub prefix_hi: u32,
     pub prefix_lo: u32,
-    pub round: u32,
+    pub digit_round: u32,
     pub _pad: [u32; 3],
 }
 

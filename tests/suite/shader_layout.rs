@@ -248,7 +248,7 @@ fn ga_structs_and_codes_match_rust() {
             ("pm24", offset_of!(P, pm24)),
             ("stall", offset_of!(P, stall)),
             ("max_generations", offset_of!(P, max_generations)),
-            ("target", offset_of!(P, target)),
+            ("target_cost", offset_of!(P, target_cost)),
             ("alpha", offset_of!(P, alpha)),
             ("blend_span", offset_of!(P, blend_span)),
             ("sigma", offset_of!(P, sigma)),
@@ -279,7 +279,7 @@ fn ga_structs_and_codes_match_rust() {
             ("need", offset_of!(S, need)),
             ("prefix_hi", offset_of!(S, prefix_hi)),
             ("prefix_lo", offset_of!(S, prefix_lo)),
-            ("round", offset_of!(S, round)),
+            ("digit_round", offset_of!(S, digit_round)),
             ("_pad", offset_of!(S, _pad)),
         ],
     );

@@ -165,7 +165,7 @@ impl Spec {
             pm24: p24(ga.pm()),
             stall: ga.stall.unwrap_or(0).min(u32::MAX as usize) as u32,
             max_generations: ga.generations as u32,
-            target: ga.target.map_or(0.0, f32_at_most),
+            target_cost: ga.target.map_or(0.0, f32_at_most),
             alpha: ga.alpha as f32,
             blend_span: (1.0 + 2.0 * ga.alpha) as f32,
             sigma: ga.sigma as f32,

@@ -191,7 +191,7 @@ pub fn stats(spec: &Spec, costs: &[f32], pop: &Population, st: &mut GaState, rec
         best_so_far: st.best_cost,
     });
     st.generation = g;
-    if p.flags & layout::GA_TARGET != 0 && st.best_cost <= p.target {
+    if p.flags & layout::GA_TARGET != 0 && st.best_cost <= p.target_cost {
         st.stopped = layout::GA_STOP_TARGET;
     } else if g >= p.max_generations {
         st.stopped = layout::GA_STOP_GENERATIONS;
