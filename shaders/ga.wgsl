@@ -7,10 +7,11 @@
 // generation g is philox((i, g, b, 0), seed), so no random state lives anywhere. WGSL has no
 // 32 x 32 -> 64-bit multiply; `mul_wide` builds it from 16-bit halves.
 //
-// Every floating-point expression that could be contracted is written with an explicit `fma` or
-// as single operations whose result is used once, the same on the CPU; there is no division,
-// square root or transcendental in any pass (tables, computed on the host in f64, replace the
-// normal quantile and the SBX and polynomial powers). Reductions run in a fixed tree order and
+// No pass has a division, a square root or a transcendental (tables, computed on the host in
+// f64, replace the normal quantile and the SBX and polynomial powers), and every product that
+// meets an addition is exact (`keep12`, `keep20`), so whether a compiler contracts the two into
+// an fma changes no bit (SPIR-V lets drivers contract, and on lavapipe explicit fmas did not
+// reproduce the CPU's correctly rounded ones bit for bit). Reductions run in a fixed tree order and
 // every comparison of individuals is by (cost order, index), so the result is a function of the
 // costs alone.
 
@@ -161,6 +162,17 @@ fn index_below(w: u32, n: u32) -> u32 {
     return mul_wide(w, n).x;
 }
 
+// v with its low significand bits cleared: 12 (or 20) significant bits are left, so that the
+// product of two such numbers (or of one and a 4-bit fraction) is exact in f32, and adding it
+// rounds once whether or not the compiler contracts the multiply and the add into an fma.
+fn keep12(v: f32) -> f32 {
+    return bitcast<f32>(bitcast<u32>(v) & 0xfffff000u);
+}
+
+fn keep20(v: f32) -> f32 {
+    return bitcast<f32>(bitcast<u32>(v) & 0xfffffff0u);
+}
+
 // Table `t` at the top 16 bits of w: point v >> 4, then linear in the low 4 bits.
 fn table16(t: u32, w: u32) -> f32 {
     let v = w >> 16u;
@@ -168,7 +180,7 @@ fn table16(t: u32, w: u32) -> f32 {
     let a = tables[i];
     let b = tables[i + 1u];
     let f = f32(v & 15u) * 0.0625;
-    return fma(b - a, f, a);
+    return a + keep20(b - a) * f;
 }
 
 // --- order ---
@@ -252,9 +264,14 @@ fn init(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let w = block(i, 0u, 0u, 1u);
-    let u = vec3<f32>(unit24(w.x), unit24(w.y), unit24(w.z));
     for (var j = 0u; j < 3u; j++) {
-        next[j * params.stride + i] = repair(params.lo[j], params.hi[j], fma(params.width[j], u[j], params.lo[j]));
+        // lo + width u with u's 24 bits in two exact products of 12.
+        let u = w[j] >> 8u;
+        let hi_part = f32(u >> 12u) * (1.0 / 4096.0);
+        let lo_part = f32(u & 0xfffu) * (1.0 / 16777216.0);
+        let width = keep12(params.width[j]);
+        let x = (params.lo[j] + width * hi_part) + width * lo_part;
+        next[j * params.stride + i] = repair(params.lo[j], params.hi[j], x);
     }
 }
 
@@ -496,15 +513,15 @@ fn breed(@builtin(global_invocation_id) gid: vec3<u32>) {
         let y = gene(j, b);
         var crossed: f32;
         if (sbx) {
-            let beta = table16(T_SBX, w0[j + 1u]);
-            let p = 1.0 + beta;
-            let q = 1.0 - beta;
-            let pa = select(p, q, mirror);
-            let qa = select(q, p, mirror);
-            crossed = 0.5 * fma(pa, x, qa * y);
+            // 0.5 ((1 + beta) x + (1 - beta) y) = m + 0.5 beta (x - y), or its mirror m - ...
+            let beta = keep12(table16(T_SBX, w0[j + 1u]));
+            let half = keep12(0.5 * (x - y));
+            let m = 0.5 * (x + y);
+            crossed = select(m + beta * half, m - beta * half, mirror);
         } else {
-            let t = fma(unit24(w0[j + 1u]), params.blend_span, -params.alpha);
-            crossed = fma(t, y - x, x);
+            // x + t (y - x), t uniform on [-alpha, 1 + alpha).
+            let t = keep12(keep12(unit24(w0[j + 1u]) * params.blend_span) - params.alpha);
+            crossed = x + t * keep12(y - x);
         }
         let c = select(x, repair(lo, hi_j, crossed), crossing);
         var mstep: f32;
@@ -516,7 +533,7 @@ fn breed(@builtin(global_invocation_id) gid: vec3<u32>) {
             mstep = table16(T_NORMAL, w2[j]);
             scale = sigma * params.width[j];
         }
-        let mutated = repair(lo, hi_j, fma(mstep, scale, c));
+        let mutated = repair(lo, hi_j, c + keep12(mstep) * keep12(scale));
         next[j * s + i] = select(c, mutated, chance(w1[j], params.pm24));
     }
 }

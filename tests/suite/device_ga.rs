@@ -266,3 +266,4 @@ fn device_ga_reaches_the_host_gas_optimum() {
     let best = tune::rescore(&p, &tune::candidates(&out, 32))[0];
     assert!(rel(best.j, J_HOST) < 5e-3, "device at 2048 x 40: J {}", best.j);
 }
+

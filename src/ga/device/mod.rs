@@ -26,11 +26,16 @@
 //!
 //! Transcendentals are tables made on the host in f64 (the normal quantile, SBX's spread factor
 //! u -> beta and polynomial mutation's u -> delta at 4097 points, linear between them over 4 more
-//! bits, as the host GA's Gaussian table), every multiply-add is an explicit fused multiply-add on
-//! both sides and nothing divides, so on an IEEE-conforming adapter (lavapipe) the twin and the
-//! shader agree bit for bit for the same costs: tests/suite/device_ga.rs checks whole runs. On
-//! hardware GPUs f32 arithmetic may differ from IEEE by ulps; there the contract is the
-//! result's quality, not its bits.
+//! bits, as the host GA's Gaussian table), nothing divides, and every product that meets an
+//! addition is exact: its factors are cut to 12 significant bits (20 against a 4-bit fraction),
+//! so a compiler that contracts the multiply and the add into an fma, as SPIR-V allows, changes
+//! no bit (explicit fmas did not reproduce on lavapipe). The operators lose nothing by it: a
+//! crossover point or a mutation step resolved to 2^-12 of itself is as random as before, and
+//! the genes themselves keep all 24 bits. So for the same costs the twin and the shader agree bit
+//! for bit on lavapipe (tests/suite/device_ga.rs checks whole runs). The evaluation itself is
+//! another matter: its costs differ from the CPU kernel's by ulps on lavapipe and on hardware
+//! (docs/model.md section 4), so a run on the CPU kernel and one on a GPU part after a few
+//! generations; there the contract is the result's quality, not its bits.
 //!
 //! The history's means are kept as f32 sums (tree order) and divided on the host. What stays on
 //! the host: the paper's GA (its proportional fitness 1 / (J + 1e-10), the normalisation and

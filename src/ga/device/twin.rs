@@ -1,5 +1,5 @@
 //! The CPU twin of shaders/ga.wgsl: the same passes, function for function, on the same Philox
-//! draws, tables and fused multiply-adds, over any [`BatchEvaluator`]. Fed the costs the device
+//! draws, tables and exact products, over any [`BatchEvaluator`]. Fed the costs the device
 //! computes (the GPU evaluator itself), it reproduces a device run bit for bit on an IEEE
 //! adapter; on the CPU kernel, whose costs agree with the shader's to an ulp or two, it is the
 //! same algorithm, equal in quality.
@@ -39,13 +39,25 @@ fn chance(w: u32, p24: u32) -> bool {
     (w >> 8) < p24
 }
 
+/// The shader's `keep12`: 12 significant bits, so that products of two are exact.
+#[inline(always)]
+fn keep12(v: f32) -> f32 {
+    f32::from_bits(v.to_bits() & 0xffff_f000)
+}
+
+/// 20 significant bits (a product with a 4-bit fraction is exact).
+#[inline(always)]
+fn keep20(v: f32) -> f32 {
+    f32::from_bits(v.to_bits() & 0xffff_fff0)
+}
+
 #[inline(always)]
 fn table16(tables: &[f32], t: usize, w: u32) -> f32 {
     let v = w >> 16;
     let i = t + (v >> 4) as usize;
     let (a, b) = (tables[i], tables[i + 1]);
     let f = (v & 15) as f32 * 0.0625;
-    (b - a).mul_add(f, a)
+    a + keep20(b - a) * f
 }
 
 /// f32 total order as an unsigned integer (NaN above +inf).
@@ -99,8 +111,12 @@ pub fn init(spec: &Spec) -> Population {
     for i in 0..n {
         let w = block(p, i as u32, 0, 0, 1);
         for (j, g) in [&mut pop.kp, &mut pop.kd, &mut pop.ki].into_iter().enumerate() {
-            let u = unit24(w[j]);
-            g[i] = repair(p, p.lo[j], p.hi[j], p.width[j].mul_add(u, p.lo[j]));
+            let u = w[j] >> 8;
+            let hi_part = (u >> 12) as f32 * (1.0 / 4096.0);
+            let lo_part = (u & 0xfff) as f32 * (1.0 / 16_777_216.0);
+            let width = keep12(p.width[j]);
+            let x = (p.lo[j] + width * hi_part) + width * lo_part;
+            g[i] = repair(p, p.lo[j], p.hi[j], x);
         }
     }
     pop
@@ -275,13 +291,13 @@ fn child(spec: &Spec, costs: &[f32], pop: &Population, st: &GaState, i: usize) -
         let (lo, hi) = (p.lo[j], p.hi[j]);
         let (x, y) = (cur[j][a], cur[j][b]);
         let crossed = if sbx {
-            let beta = table16(t, T_SBX, w0[j + 1]);
-            let (pp, q) = (1.0 + beta, 1.0 - beta);
-            let (pa, qa) = if mirror { (q, pp) } else { (pp, q) };
-            0.5 * pa.mul_add(x, qa * y)
+            let beta = keep12(table16(t, T_SBX, w0[j + 1]));
+            let half = keep12(0.5 * (x - y));
+            let m = 0.5 * (x + y);
+            if mirror { m - beta * half } else { m + beta * half }
         } else {
-            let tt = unit24(w0[j + 1]).mul_add(p.blend_span, -p.alpha);
-            tt.mul_add(y - x, x)
+            let tt = keep12(keep12(unit24(w0[j + 1]) * p.blend_span) - p.alpha);
+            x + tt * keep12(y - x)
         };
         let c = if cross { repair(p, lo, hi, crossed) } else { x };
         let (step, scale) = if poly {
@@ -289,7 +305,7 @@ fn child(spec: &Spec, costs: &[f32], pop: &Population, st: &GaState, i: usize) -
         } else {
             (table16(t, T_NORMAL, w2[j]), sigma * p.width[j])
         };
-        let mutated = repair(p, lo, hi, step.mul_add(scale, c));
+        let mutated = repair(p, lo, hi, c + keep12(step) * keep12(scale));
         if chance(w1[j], p.pm24) { mutated } else { c }
     })
 }
