@@ -2,9 +2,9 @@
 //!
 //! It is the lean branch of the twin's `evaluate_one` (evaluate.rs) operation for operation, with
 //! less loop control, for the scenarios most runs are made of (the paper's among them): the
-//! delay line is a linear buffer (the command of step k at slot d + k - k0, read back d steps
-//! later at slot k - k0, one pointer bump a step) whose last d commands move to its front every
-//! [`CHUNK`] steps; the cost window splits the horizon into two loops instead of a test a step;
+//! delay line is a linear buffer (the command of step k at slot d + 1 + k - k0, read back d
+//! steps later at slot k - k0 + 1 and once more, as the older input, a step after that; one
+//! pointer bump a step) whose last d + 1 commands move to its front every [`CHUNK`] steps; the cost window splits the horizon into two loops instead of a test a step;
 //! the sample index comes from a table, not a counter; and symmetric limits clamp in one
 //! instruction ([`Lane::clamp_symmetric`], the same value as max/min for every command that is
 //! not NaN). The sums, the cost and the plant step are the twin's own functions.
@@ -31,9 +31,9 @@ pub(super) fn applies<const FORM: u8>(sc: &ScenarioParams) -> bool {
     FORM != GENERAL && sc.drive_len == 0 && sc.u_min == -sc.u_max
 }
 
-/// Slots of the delay buffer: d commands carried over, then one chunk.
+/// Slots of the delay buffer: d + 1 commands carried over, then one chunk.
 pub(super) fn slots(sc: &ScenarioParams) -> usize {
-    sc.delay as usize + CHUNK
+    sc.delay as usize + 1 + CHUNK
 }
 
 /// What the steps read and never change, hoisted from the scenario.
@@ -76,16 +76,15 @@ pub(super) fn evaluate_one<L: Lane, const N: usize, const COST: u32, const FORM:
     };
     let w = L::WIDTH;
     let d = lc.d;
-    debug_assert!(buf.len() >= (d + CHUNK) * w);
-    // Only the first d slots are read before they are written: the inputs before time 0.
+    debug_assert!(buf.len() >= (d + 1 + CHUNK) * w);
+    // Only the first d + 1 slots are read before they are written: the inputs before time 0.
     // (Zeroing the whole buffer, 16 KiB a group, took a tenth of the time at P = 100.)
-    buf[..d * w].fill(0.0);
+    buf[..(d + 1) * w].fill(0.0);
     let mut lp = LeanLoop {
         x: [L::zero(); N],
         s_prev: L::zero(),
         integ: L::zero(),
         q: L::zero(),
-        u_b_prev: L::zero(),
         sums: Sums::new(pen_start::<L, FORM>(sc)),
         tu: L::splat(lc.horizon as f32),
     };
@@ -103,8 +102,9 @@ pub(super) fn evaluate_one<L: Lane, const N: usize, const COST: u32, const FORM:
         lp.span::<COST, FORM, false>(&lc, sc, k0, k0..split, buf, kf);
         lp.span::<COST, FORM, true>(&lc, sc, k0, split..end, buf, kf);
         if end < lc.horizon {
-            // The last d commands are the next chunk's u[k - d] for its first d steps.
-            buf.copy_within(CHUNK * w..(CHUNK + d) * w, 0);
+            // The last d + 1 commands are the next chunk's u[k - d - 1] and u[k - d] for its
+            // first steps.
+            buf.copy_within(CHUNK * w..(CHUNK + d + 1) * w, 0);
         }
         k0 = end;
     }
@@ -113,22 +113,22 @@ pub(super) fn evaluate_one<L: Lane, const N: usize, const COST: u32, const FORM:
 }
 
 /// The state the loop carries from step to step: the plant state, the lean PID's memory (the
-/// last error, the integral, and q = I - kd' e of the last step), the delay line's last output,
-/// the cost's sums and t_u's first in-band sample.
+/// last error, the integral, and q = I - kd' e of the last step), the cost's sums and t_u's
+/// first in-band sample. The delay line's older output u[k - d - 1] is read back from the buffer
+/// rather than carried: with every carried value two AVX2 registers, one fewer is what keeps the
+/// plant state out of stack slots on the loop's critical chain.
 struct LeanLoop<L, const N: usize> {
     x: [L; N],
     s_prev: L,
     integ: L,
     q: L,
-    u_b_prev: L,
     sums: Sums<L>,
     tu: L,
 }
 
 impl<L: Lane, const N: usize> LeanLoop<L, N> {
     /// Steps `ks` of the chunk starting at `k0`, whose sample indices are `kf`; `ACC`: inside the
-    /// cost window. Two steps an iteration: the register allocator then alternates the carried
-    /// values between two sets of registers instead of copying them back every step.
+    /// cost window.
     #[inline(always)]
     fn span<const COST: u32, const FORM: u8, const ACC: bool>(
         &mut self,
@@ -143,14 +143,22 @@ impl<L: Lane, const N: usize> LeanLoop<L, N> {
         let end = ks.end - k0;
         debug_assert!(end <= kf.len());
         // SAFETY (the index reads below): j < end <= kf.len().
-        while j + 2 <= end {
-            self.step::<COST, FORM, ACC>(lc, sc, j, buf, unsafe { *kf.get_unchecked(j) });
-            let k1 = unsafe { *kf.get_unchecked(j + 1) };
-            self.step::<COST, FORM, ACC>(lc, sc, j + 1, buf, k1);
-            j += 2;
+        if L::WIDTH >= 32 {
+            // AVX-512's 32 registers hold two steps' values: two steps an iteration, and the
+            // register allocator alternates the carried values between two sets of registers
+            // instead of copying them back every step.
+            while j + 2 <= end {
+                self.step::<COST, FORM, ACC>(lc, sc, j, buf, unsafe { *kf.get_unchecked(j) });
+                let k1 = unsafe { *kf.get_unchecked(j + 1) };
+                self.step::<COST, FORM, ACC>(lc, sc, j + 1, buf, k1);
+                j += 2;
+            }
         }
-        if j < end {
+        // With AVX2's 16, unrolled steps spilled the plant state to the stack, on the loop's
+        // critical chain (a fifth of the throughput lost on an EPYC).
+        while j < end {
             self.step::<COST, FORM, ACC>(lc, sc, j, buf, unsafe { *kf.get_unchecked(j) });
+            j += 1;
         }
     }
 
@@ -190,14 +198,16 @@ impl<L: Lane, const N: usize> LeanLoop<L, N> {
         if ACC {
             self.sums.add::<false>(COST, e, ae, u, de, kf);
         }
-        debug_assert!((d + j + 1) * w <= buf.len());
-        // SAFETY: j < CHUNK, and the buffer holds d + CHUNK slots of w floats.
-        let u_b = unsafe {
+        debug_assert!((d + j + 2) * w <= buf.len());
+        // SAFETY: j < CHUNK, and the buffer holds d + 1 + CHUNK slots of w floats.
+        let (u_a, u_b) = unsafe {
             let base = buf.as_mut_ptr();
-            u.store(std::slice::from_raw_parts_mut(base.add((d + j) * w), w));
-            L::load(std::slice::from_raw_parts(base.add(j * w), w), 0.0)
+            u.store(std::slice::from_raw_parts_mut(base.add((d + 1 + j) * w), w));
+            (
+                L::load(std::slice::from_raw_parts(base.add(j * w), w), 0.0),
+                L::load(std::slice::from_raw_parts(base.add((j + 1) * w), w), 0.0),
+            )
         };
-        plant_step::<L, N, FORM>(sc, &mut self.x, self.u_b_prev, u_b);
-        self.u_b_prev = u_b;
+        plant_step::<L, N, FORM>(sc, &mut self.x, u_a, u_b);
     }
 }
