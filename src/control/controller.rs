@@ -67,10 +67,10 @@ impl Gains {
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum LoopOrder {
-    /// u\[k\] from e\[k\] (docs/model.md section 3).
+    /// u(k) from e(k) (docs/model.md section 3).
     #[default]
     Textbook,
-    /// u\[k\] from the PID state after sample k-1, as the MATLAB program the paper's GA comes
+    /// u(k) from the PID state after sample k-1, as the MATLAB program the paper's GA comes
     /// from: one more sample of lag.
     Liu,
 }

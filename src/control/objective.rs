@@ -32,10 +32,10 @@ pub enum ObjectiveKind {
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Penalty {
-    /// w4 (y[k-1] - y\[k\]) wherever the output falls (the MATLAB program behind the paper).
+    /// w4 (y(k-1) - y(k)) wherever the output falls (the MATLAB program behind the paper).
     #[default]
     FallingOutput,
-    /// w4 |e\[k\]| wherever e\[k\] < 0 (eq. 8 as printed).
+    /// w4 |e(k)| wherever e(k) < 0 (eq. 8 as printed).
     NegativeError,
 }
 

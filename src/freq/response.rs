@@ -2,11 +2,11 @@
 //! (docs/model.md sections 2 and 3).
 //!
 //! Sampled view, z = e^{j w Ts}: the plant the simulators step,
-//!     x[k+1] = Phi x[k] + Gamma_a u[k-d-1] + Gamma_b u[k-d],  y = c x,
+//!     x\[k+1\] = Phi x\[k\] + Gamma_a u\[k-d-1\] + Gamma_b u\[k-d\],  y = c x,
 //! is G(z) = c (zI - Phi)^-1 (Gamma_a z^-1 + Gamma_b) z^-d, its fractional delay included; the PID
 //! of `sim64` (backward-Euler filtered derivative, integral including the current sample) is
 //!     C(z) = kp + ki Ts z/(z-1) + kd (z-1)/((Tf+Ts) z - Tf),
-//! times z^-1 in the Liu loop order (u[k] is the command computed at k-1). Derivative on the
+//! times z^-1 in the Liu loop order (u\[k\] is the command computed at k-1). Derivative on the
 //! measurement changes only the reference path C_r = kp + ki Ts z/(z-1) + beta kd (...), not L.
 //!
 //! Continuous view: the PID the user writes down, C(s) = kp + ki/s + kd s/(Tf s + 1), with
@@ -193,7 +193,7 @@ impl LoopModel {
     }
 
     /// [kp, ki, kd] terms of the controller at `w` for unit gains, in the loop's own form:
-    /// C = kp b[0] + ki b[1] + kd b[2]. The gains enter linearly, which the batch evaluation
+    /// `C = kp b[0] + ki b[1] + kd b[2]`. The gains enter linearly, which the batch evaluation
     /// uses (its tables are these times the plant).
     pub fn controller_basis(&self, w: f64) -> [C64; 3] {
         let one = C64::new(1.0, 0.0);

@@ -11,12 +11,12 @@ use crate::plant::model::Plant;
 /// Longest horizon any path accepts (samples).
 pub const MAX_HORIZON: usize = 10_000_000;
 
-/// The reference r[k].
+/// The reference r\[k\].
 #[derive(Debug, Clone, PartialEq)]
 pub enum Setpoint {
-    /// r[k] = amplitude for k >= 0.
+    /// `r[k] = amplitude` for k >= 0.
     Step { amplitude: f64 },
-    /// r[k] = samples[min(k, len - 1)]: held at its last value past its end.
+    /// `r[k] = samples[min(k, len - 1)]`: held at its last value past its end.
     Samples(Vec<f64>),
 }
 
