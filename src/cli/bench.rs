@@ -170,7 +170,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
             a.plants, a.uncertainty, a.stat, a.cvar_alpha, a.horizon
         )
     } else {
-        format!("paper (exact delay, textbook loop, Ts 0.1 s, P {})", a.horizon)
+        format!(
+            "paper (exact delay, textbook loop, Ts 0.1 s, P {})",
+            a.horizon
+        )
     };
     let mut rows = Vec::new();
     let mut devices: Vec<DeviceInfo> = Vec::new();

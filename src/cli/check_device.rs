@@ -39,7 +39,11 @@ pub fn run(a: CheckDeviceArgs) -> Result<()> {
         let v = json!({ "version": ibl_gpu::VERSION, "command": "check-device", "seed": a.seed, "check": r });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!("ibl-gpu {} check-device on {}", ibl_gpu::VERSION, ctx.describe());
+        println!(
+            "ibl-gpu {} check-device on {}",
+            ibl_gpu::VERSION,
+            ctx.describe()
+        );
         println!("shader against the CPU kernel (docs/model.md section 4):");
         for c in &r.cases {
             println!(
@@ -78,7 +82,14 @@ pub fn run(a: CheckDeviceArgs) -> Result<()> {
             t.cpu_steps_per_s,
             t.cpu_s * 1e3
         );
-        println!("{}", if r.ok { "agreement: ok" } else { "agreement: FAILED" });
+        println!(
+            "{}",
+            if r.ok {
+                "agreement: ok"
+            } else {
+                "agreement: FAILED"
+            }
+        );
     }
     if !r.ok {
         bail!("the adapter's costs disagree with the CPU kernel's (see above)");

@@ -40,13 +40,26 @@ fn bits(p: &Population) -> Vec<[u32; 3]> {
 fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
     assert_eq!(a.generations, b.generations, "{what}: generations");
     assert_eq!(a.stop, b.stop, "{what}: stop");
-    assert!(bits(&a.population) == bits(&b.population), "{what}: populations differ");
+    assert!(
+        bits(&a.population) == bits(&b.population),
+        "{what}: populations differ"
+    );
     let cb = |c: &[f32]| c.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
     assert_eq!(cb(&a.costs), cb(&b.costs), "{what}: costs");
     assert_eq!(a.best, b.best, "{what}: best");
-    assert_eq!(a.best_cost.to_bits(), b.best_cost.to_bits(), "{what}: best cost");
-    assert_eq!(a.history.best_so_far, b.history.best_so_far, "{what}: history");
-    assert_eq!(a.history.non_finite, b.history.non_finite, "{what}: history");
+    assert_eq!(
+        a.best_cost.to_bits(),
+        b.best_cost.to_bits(),
+        "{what}: best cost"
+    );
+    assert_eq!(
+        a.history.best_so_far, b.history.best_so_far,
+        "{what}: history"
+    );
+    assert_eq!(
+        a.history.non_finite, b.history.non_finite,
+        "{what}: history"
+    );
     let mb = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<u64>>();
     assert_eq!(mb(&a.history.mean), mb(&b.history.mean), "{what}: means");
 }
@@ -134,7 +147,10 @@ fn device_ga_equals_its_cpu_twin_bit_for_bit() {
         assert!(dev.costs.contains(&bc), "{what}: the best was lost");
         assert!(b.contains(dev.best));
         for i in 0..dev.population.len() {
-            assert!(b.contains(dev.population.gains(i)), "{what}: {i} outside the box");
+            assert!(
+                b.contains(dev.population.gains(i)),
+                "{what}: {i} outside the box"
+            );
         }
     }
 }
@@ -147,17 +163,33 @@ fn a_device_run_reads_back_once() {
     let p = problem();
     let cfg = config(64, 100);
     let mut ev = GpuEvaluator::new(ctx, &p).unwrap();
-    let (out, run) =
-        gpu::run(&cfg, &Bounds::PAPER, &mut ev, &mut (), gpu::Options::default()).unwrap();
+    let (out, run) = gpu::run(
+        &cfg,
+        &Bounds::PAPER,
+        &mut ev,
+        &mut (),
+        gpu::Options::default(),
+    )
+    .unwrap();
     assert_eq!(out.generations, 100);
     assert_eq!(run.read_backs, 1);
     let mut host_ev = GpuEvaluator::new(ctx, &p).unwrap();
-    let host = GaConfig { on_host: true, ..cfg.clone() };
+    let host = GaConfig {
+        on_host: true,
+        ..cfg.clone()
+    };
     host.run(&Bounds::PAPER, &mut host_ev, &mut ()).unwrap();
     assert_eq!(host_ev.read_backs(), 100);
 
     let (code, stdout, stderr) = run_cli(&[
-        "tune", "--device", "gpu", "--pop", "64", "--generations", "100", "--json",
+        "tune",
+        "--device",
+        "gpu",
+        "--pop",
+        "64",
+        "--generations",
+        "100",
+        "--json",
     ]);
     assert_eq!(code, 0, "{stderr}");
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
@@ -178,10 +210,30 @@ fn stopping_rules_work_on_the_device() {
     let free = twin::run(&cfg, &b, &mut ev, &mut ()).unwrap();
     // A target the free run reaches at generation 13 or so.
     let target = free.history.best_so_far[12];
-    let g_target = free.history.best_so_far.iter().position(|&v| v <= target).unwrap() + 1;
+    let g_target = free
+        .history
+        .best_so_far
+        .iter()
+        .position(|&v| v <= target)
+        .unwrap()
+        + 1;
     let rules = [
-        (GaConfig { target: Some(target), ..cfg.clone() }, StopReason::Target, Some(g_target)),
-        (GaConfig { stall: Some(2), ..cfg.clone() }, StopReason::Stall, None),
+        (
+            GaConfig {
+                target: Some(target),
+                ..cfg.clone()
+            },
+            StopReason::Target,
+            Some(g_target),
+        ),
+        (
+            GaConfig {
+                stall: Some(2),
+                ..cfg.clone()
+            },
+            StopReason::Stall,
+            None,
+        ),
     ];
     for (rule, reason, at) in rules {
         let (dev, run) = gpu::run(&rule, &b, &mut ev, &mut (), gpu::Options::default()).unwrap();
@@ -195,11 +247,17 @@ fn stopping_rules_work_on_the_device() {
         // Polled every POLL_EVERY generations, then the final transfer.
         assert_eq!(
             run.read_backs as usize,
-            dev.generations.div_ceil(gpu::POLL_EVERY).min(99 / gpu::POLL_EVERY) + 1
+            dev.generations
+                .div_ceil(gpu::POLL_EVERY)
+                .min(99 / gpu::POLL_EVERY)
+                + 1
         );
         assert_eq!(dev.history.best.len(), dev.generations);
     }
-    let timed = GaConfig { time_s: Some(1e-6), ..cfg };
+    let timed = GaConfig {
+        time_s: Some(1e-6),
+        ..cfg
+    };
     let (dev, _) = gpu::run(&timed, &b, &mut ev, &mut (), gpu::Options::default()).unwrap();
     assert_eq!(dev.stop, StopReason::Time);
     assert_eq!(dev.generations, gpu::POLL_EVERY);
@@ -215,10 +273,19 @@ fn a_live_observer_sees_every_generation() {
     let mut ev = GpuEvaluator::new(ctx, &p).unwrap();
     let mut seen = Vec::new();
     let mut obs = |s: &ibl_gpu::ga::GenerationStats| seen.push((s.generation, s.best_so_far));
-    let opts = gpu::Options { live: true, fault: None };
+    let opts = gpu::Options {
+        live: true,
+        fault: None,
+    };
     let (out, run) = gpu::run(&cfg, &Bounds::PAPER, &mut ev, &mut obs, opts).unwrap();
-    assert_eq!(seen.iter().map(|s| s.0).collect::<Vec<_>>(), (1..=25).collect::<Vec<_>>());
-    assert_eq!(seen.iter().map(|s| s.1).collect::<Vec<_>>(), out.history.best_so_far);
+    assert_eq!(
+        seen.iter().map(|s| s.0).collect::<Vec<_>>(),
+        (1..=25).collect::<Vec<_>>()
+    );
+    assert_eq!(
+        seen.iter().map(|s| s.1).collect::<Vec<_>>(),
+        out.history.best_so_far
+    );
     assert_eq!(run.read_backs, 3);
 }
 
@@ -232,7 +299,16 @@ fn device_failure_mid_run_is_an_error_and_writes_nothing() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("results");
         let o = std::process::Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
-            .args(["tune", "--device", "gpu", "--pop", "64", "--generations", "30", "-q"])
+            .args([
+                "tune",
+                "--device",
+                "gpu",
+                "--pop",
+                "64",
+                "--generations",
+                "30",
+                "-q",
+            ])
             .arg("--out")
             .arg(&out)
             .env("IBL_GPU_FAULT", fault)
@@ -241,8 +317,15 @@ fn device_failure_mid_run_is_an_error_and_writes_nothing() {
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{fault}: {stderr}");
         let last = stderr.lines().last().unwrap_or_default();
-        assert!(last.starts_with("ibl-gpu: ") && last.contains(says), "{fault}: {stderr}");
-        assert!(!Path::new(&out).exists(), "{fault}: wrote {}", out.display());
+        assert!(
+            last.starts_with("ibl-gpu: ") && last.contains(says),
+            "{fault}: {stderr}"
+        );
+        assert!(
+            !Path::new(&out).exists(),
+            "{fault}: wrote {}",
+            out.display()
+        );
     }
 }
 
@@ -264,6 +347,38 @@ fn device_ga_reaches_the_host_gas_optimum() {
     let mut ev = GpuEvaluator::new(ctx, &p).unwrap();
     let (out, _) = gpu::run(&cfg, &b, &mut ev, &mut (), gpu::Options::default()).unwrap();
     let best = tune::rescore(&p, &tune::candidates(&out, 32))[0];
-    assert!(rel(best.j, J_HOST) < 5e-3, "device at 2048 x 40: J {}", best.j);
+    assert!(
+        rel(best.j, J_HOST) < 5e-3,
+        "device at 2048 x 40: J {}",
+        best.j
+    );
 }
 
+/// `ibl-gpu check-device` on the software adapter: every plant order agrees with the CPU
+/// kernel, the GA passes equal their twin, and both throughputs are measured.
+#[test]
+fn check_device_reports_agreement_and_throughput() {
+    if context().is_none() {
+        return;
+    }
+    let (code, stdout, stderr) = run_cli(&["check-device", "--individuals", "512", "--json"]);
+    assert_eq!(code, 0, "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let c = &v["check"];
+    assert_eq!(c["ok"], true);
+    let orders: Vec<u64> = c["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| k["order"].as_u64().unwrap())
+        .collect();
+    assert_eq!(orders, [1, 2, 3, 4]);
+    for k in c["cases"].as_array().unwrap() {
+        assert_eq!(k["individuals"], 512 + 32);
+        assert_eq!(k["disagree"], 0, "{k}");
+    }
+    assert_eq!(c["ga"]["identical"], true);
+    assert_eq!(c["ga"]["read_backs"], 1);
+    assert!(c["throughput"]["gpu_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(c["throughput"]["cpu_steps_per_s"].as_f64().unwrap() > 0.0);
+}

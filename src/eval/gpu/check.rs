@@ -273,9 +273,7 @@ pub fn check(ctx: &GpuContext, n: usize, seed: u64) -> Result<DeviceCheck> {
         gpu_steps_per_s: steps / gpu_s.max(1e-12),
         cpu_steps_per_s: steps / cpu_s.max(1e-12),
     };
-    let ok = cases
-        .iter()
-        .all(|c| c.disagree * 10_000 <= c.individuals);
+    let ok = cases.iter().all(|c| c.disagree * 10_000 <= c.individuals);
     Ok(DeviceCheck {
         adapter: ctx.summary(),
         cases,

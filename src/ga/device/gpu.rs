@@ -94,7 +94,12 @@ fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
-fn buffer(device: &wgpu::Device, label: &str, size: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
+fn buffer(
+    device: &wgpu::Device,
+    label: &str,
+    size: u64,
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
     device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
         size: size.max(16).next_multiple_of(16),
@@ -253,7 +258,12 @@ impl Passes {
 }
 
 /// Submits `enc`, waits, and returns the first `bytes` of `staging`.
-fn wait_read(ev: &GpuEvaluator, enc: wgpu::CommandEncoder, staging: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+fn wait_read(
+    ev: &GpuEvaluator,
+    enc: wgpu::CommandEncoder,
+    staging: &wgpu::Buffer,
+    bytes: u64,
+) -> Result<Vec<u8>> {
     let ctx = ev.context();
     ev.count_read_back();
     scoped(&ctx.device, "submit", || {
@@ -293,14 +303,18 @@ fn inject(ev: &GpuEvaluator, fault: Fault, g: usize) -> Result<()> {
     match fault {
         Fault::OutOfMemory(_) => {
             let size = ctx.device.limits().max_buffer_size.saturating_add(1 << 20);
-            scoped(&ctx.device, &format!("generation {g}: buffer of {size} bytes"), || {
-                ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("injected fault"),
-                    size,
-                    usage: wgpu::BufferUsages::STORAGE,
-                    mapped_at_creation: false,
-                })
-            })?;
+            scoped(
+                &ctx.device,
+                &format!("generation {g}: buffer of {size} bytes"),
+                || {
+                    ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                        label: Some("injected fault"),
+                        size,
+                        usage: wgpu::BufferUsages::STORAGE,
+                        mapped_at_creation: false,
+                    })
+                },
+            )?;
             Err(Error::Gpu(format!(
                 "generation {g}: the device granted a buffer it should have refused"
             )))
@@ -348,24 +362,25 @@ pub fn run(
     let mut recorded = 0usize;
     let mut seen = 0usize;
     let mut time_up = false;
-    let observe = |records: &[GaRecord], first: usize, elapsed: Duration, observer: &mut dyn Observer| {
-        for (k, r) in records.iter().enumerate() {
-            let g = first + k + 1;
-            observer.observe(&GenerationStats {
-                generation: g,
-                max_generations: spec.generations,
-                best: r.best as f64,
-                mean: if r.finite > 0 {
-                    r.sum as f64 / r.finite as f64
-                } else {
-                    f64::NAN
-                },
-                best_so_far: r.best_so_far as f64,
-                evaluations: g as u64 * n as u64,
-                elapsed,
-            });
-        }
-    };
+    let observe =
+        |records: &[GaRecord], first: usize, elapsed: Duration, observer: &mut dyn Observer| {
+            for (k, r) in records.iter().enumerate() {
+                let g = first + k + 1;
+                observer.observe(&GenerationStats {
+                    generation: g,
+                    max_generations: spec.generations,
+                    best: r.best as f64,
+                    mean: if r.finite > 0 {
+                        r.sum as f64 / r.finite as f64
+                    } else {
+                        f64::NAN
+                    },
+                    best_so_far: r.best_so_far as f64,
+                    evaluations: g as u64 * n as u64,
+                    elapsed,
+                });
+            }
+        };
     while recorded < spec.generations {
         let last = (recorded + batch).min(spec.generations);
         if let Some(f) = opts.fault.filter(|f| f.at() <= last) {
@@ -419,9 +434,10 @@ pub fn run(
                     RECORD_BYTES * count,
                 );
                 let bytes = wait_read(ev, enc, staging, STATE_BYTES + RECORD_BYTES * count)?;
-                let state: GaState =
-                    bytemuck::pod_read_unaligned(&bytes[..STATE_BYTES as usize]);
-                let done = (state.generation as usize).saturating_sub(first).min(count as usize);
+                let state: GaState = bytemuck::pod_read_unaligned(&bytes[..STATE_BYTES as usize]);
+                let done = (state.generation as usize)
+                    .saturating_sub(first)
+                    .min(count as usize);
                 let recs: Vec<GaRecord> =
                     bytemuck::pod_collect_to_vec(&bytes[STATE_BYTES as usize..]);
                 observe(&recs[..done], first, start.elapsed(), observer);
@@ -429,7 +445,10 @@ pub fn run(
                 if state.stopped != 0 {
                     break;
                 }
-                if spec.time_s.is_some_and(|t| start.elapsed().as_secs_f64() >= t) {
+                if spec
+                    .time_s
+                    .is_some_and(|t| start.elapsed().as_secs_f64() >= t)
+                {
                     time_up = true;
                     break;
                 }
@@ -489,13 +508,20 @@ pub fn run(
     };
     let records: Vec<GaRecord> = bytemuck::pod_collect_to_vec(&out[at(4)..]);
     let g = st.generation as usize;
-    observe(&records[seen.min(g)..g], seen.min(g), start.elapsed(), observer);
+    observe(
+        &records[seen.min(g)..g],
+        seen.min(g),
+        start.elapsed(),
+        observer,
+    );
     let stop = if time_up && st.stopped == 0 {
         StopReason::Time
     } else {
         stop_reason(st.stopped)
     };
-    let outcome = twin::outcome(&spec, population, costs, &st, &records, start, evaluating, stop);
+    let outcome = twin::outcome(
+        &spec, population, costs, &st, &records, start, evaluating, stop,
+    );
     Ok((
         outcome,
         DeviceRun {

@@ -139,7 +139,9 @@ impl Spec {
                 1.0 - (2.0 * (1.0 - u)).powf(poly_exp)
             }
         }));
-        let index_bytes = (u32::BITS - ((n - 1) as u32).leading_zeros()).div_ceil(8).max(1);
+        let index_bytes = (u32::BITS - ((n - 1) as u32).leading_zeros())
+            .div_ceil(8)
+            .max(1);
         let mut flags = 0;
         if ga.crossover == CrossoverKind::Sbx {
             flags |= layout::GA_SBX;

@@ -110,7 +110,10 @@ pub fn init(spec: &Spec) -> Population {
     };
     for i in 0..n {
         let w = block(p, i as u32, 0, 0, 1);
-        for (j, g) in [&mut pop.kp, &mut pop.kd, &mut pop.ki].into_iter().enumerate() {
+        for (j, g) in [&mut pop.kp, &mut pop.kd, &mut pop.ki]
+            .into_iter()
+            .enumerate()
+        {
             let u = w[j] >> 8;
             let hi_part = (u >> 12) as f32 * (1.0 / 4096.0);
             let lo_part = (u & 0xfff) as f32 * (1.0 / 16_777_216.0);
@@ -142,7 +145,13 @@ fn tree(w: &mut [Slot; STATS_WG]) -> Slot {
 }
 
 /// The `stats_partial` and `stats_final` passes.
-pub fn stats(spec: &Spec, costs: &[f32], pop: &Population, st: &mut GaState, records: &mut Vec<GaRecord>) {
+pub fn stats(
+    spec: &Spec,
+    costs: &[f32],
+    pop: &Population,
+    st: &mut GaState,
+    records: &mut Vec<GaRecord>,
+) {
     if st.stopped != 0 {
         return;
     }
@@ -294,7 +303,11 @@ fn child(spec: &Spec, costs: &[f32], pop: &Population, st: &GaState, i: usize) -
             let beta = keep12(table16(t, T_SBX, w0[j + 1]));
             let half = keep12(0.5 * (x - y));
             let m = 0.5 * (x + y);
-            if mirror { m - beta * half } else { m + beta * half }
+            if mirror {
+                m - beta * half
+            } else {
+                m + beta * half
+            }
         } else {
             let tt = keep12(keep12(unit24(w0[j + 1]) * p.blend_span) - p.alpha);
             x + tt * keep12(y - x)
@@ -318,7 +331,10 @@ pub fn breed(spec: &Spec, costs: &[f32], pop: &Population, st: &GaState, next: &
         .with_min_len(1024)
         .map(|i| child(spec, costs, pop, st, i))
         .collect();
-    for (j, g) in [&mut next.kp, &mut next.kd, &mut next.ki].into_iter().enumerate() {
+    for (j, g) in [&mut next.kp, &mut next.kd, &mut next.ki]
+        .into_iter()
+        .enumerate()
+    {
         g.clear();
         g.extend(kids.iter().map(|k| k[j]));
     }
@@ -374,7 +390,10 @@ pub fn run(
         if st.stopped != 0 {
             break;
         }
-        if spec.time_s.is_some_and(|t| start.elapsed().as_secs_f64() >= t) {
+        if spec
+            .time_s
+            .is_some_and(|t| start.elapsed().as_secs_f64() >= t)
+        {
             time_up = true;
             break;
         }
@@ -387,7 +406,9 @@ pub fn run(
     } else {
         stop_reason(st.stopped)
     };
-    Ok(outcome(&spec, pop, costs, &st, &records, start, evaluating, stop))
+    Ok(outcome(
+        &spec, pop, costs, &st, &records, start, evaluating, stop,
+    ))
 }
 
 /// The [`Outcome`] of a finished run.
