@@ -350,10 +350,17 @@ fn cli_damper_on_the_gpu_matches_the_cpu() {
     if super::util::gpu().is_none() {
         return;
     }
+    // The host GA on both devices (on the GPU the modern GA would otherwise run on the device,
+    // with its own random numbers): the comparison is of the evaluators.
+    let dir = tempfile::tempdir().unwrap();
+    let host_ga = dir.path().join("host_ga.toml");
+    std::fs::write(&host_ga, "[ga]\non_host = true\n").unwrap();
     let mut found = Vec::new();
     for device in ["cpu", "gpu"] {
         let (code, out, err) = run_cli(&[
             "damper",
+            "--config",
+            host_ga.to_str().unwrap(),
             "--pop",
             "256",
             "--generations",

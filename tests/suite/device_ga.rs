@@ -382,3 +382,33 @@ fn check_device_reports_agreement_and_throughput() {
     assert!(c["throughput"]["gpu_steps_per_s"].as_f64().unwrap() > 0.0);
     assert!(c["throughput"]["cpu_steps_per_s"].as_f64().unwrap() > 0.0);
 }
+
+/// Several scenarios reduced on the device (their mean, their maximum): the GA reads the
+/// reduced costs and still equals its twin bit for bit.
+#[test]
+fn device_ga_over_reduced_scenarios_equals_its_twin() {
+    use ibl_gpu::control::controller::Controller;
+    use ibl_gpu::eval::batch::Reduction;
+    use ibl_gpu::plant::discretise::DelayMode;
+    let Some(ctx) = context() else { return };
+    let scenarios = vec![
+        paper_scenario(),
+        super::util::scenario_with(DelayMode::Exact, Controller::default(), 0.05, 200),
+    ];
+    for reduction in [Reduction::Mean, Reduction::Max] {
+        let p = Problem::new(scenarios.clone(), vec![1.0, 1.0], reduction).unwrap();
+        let cfg = config(200, 12);
+        let mut ev = GpuEvaluator::new(ctx, &p).unwrap();
+        let (dev, run) = gpu::run(
+            &cfg,
+            &Bounds::PAPER,
+            &mut ev,
+            &mut (),
+            gpu::Options::default(),
+        )
+        .unwrap();
+        assert_eq!(run.read_backs, 1);
+        let host = twin::run(&cfg, &Bounds::PAPER, &mut ev, &mut ()).unwrap();
+        assert_same(&dev, &host, &format!("{reduction:?}"));
+    }
+}

@@ -485,7 +485,11 @@ fn gpu_path_finds_the_same_best_gains() {
     // No CPU fallback here: a GPU failure fails the test.
     let mut gpu = GpuEvaluator::new(ctx, &problem).unwrap();
     let mut cpu = CpuEvaluator::new(&problem);
-    let cfg = modern(1024, 60, 11);
+    // The host GA over the GPU evaluator (the device GA is tests/suite/device_ga.rs's).
+    let cfg = GaConfig {
+        on_host: true,
+        ..modern(1024, 60, 11)
+    };
     let (g, _) = tune::tune(&problem, &mut gpu, &cfg, &Bounds::PAPER, &mut ()).unwrap();
     let (c, _) = tune::tune(&problem, &mut cpu, &cfg, &Bounds::PAPER, &mut ()).unwrap();
     eprintln!(

@@ -553,12 +553,18 @@ fn cli_robust_on_the_gpu_matches_the_cpu() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
+    // The host GA on both devices (on the GPU the modern GA would otherwise run on the device,
+    // with its own random numbers): the comparison is of the evaluators.
+    let host_ga = dir.path().join("host_ga.toml");
+    std::fs::write(&host_ga, "[ga]\non_host = true\n").unwrap();
     for stat in ["mean", "worst", "cvar"] {
         let mut found = Vec::new();
         for device in ["cpu", "gpu"] {
             let json = dir.path().join(format!("{stat}_{device}.json"));
             let (code, _, err) = run_cli(&[
                 "robust",
+                "--config",
+                host_ga.to_str().unwrap(),
                 "--plants",
                 "8",
                 "--eval-plants",
