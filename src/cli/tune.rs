@@ -388,7 +388,15 @@ fn print_summary(run: &TuneRun, r: &Resolved) -> Result<()> {
         report.evaluations_per_s,
         eval_share
     );
-    println!("evaluator: {}", report.evaluator);
+    let breeding = if run.device.ga_on_device {
+        "GA on the device"
+    } else {
+        "GA on the host"
+    };
+    println!(
+        "evaluator: {} ({breeding}; {} read-back(s) from the device)",
+        report.evaluator, run.device.read_backs
+    );
     let h = &report.history.best_so_far;
     let marks: Vec<String> = checkpoints(h.len())
         .into_iter()

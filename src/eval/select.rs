@@ -68,6 +68,8 @@ pub struct DeviceInfo {
     /// GPU-to-host transfers the run waited on (0 on the CPU; a host-bred GPU run waits once a
     /// generation, a device-resident one once at the end plus its polls).
     pub read_backs: u64,
+    /// The GA ran wholly on the device (`crate::ga::device`), not bred on the host.
+    pub ga_on_device: bool,
 }
 
 impl DeviceInfo {
@@ -78,6 +80,7 @@ impl DeviceInfo {
             adapter: None,
             note,
             read_backs: 0,
+            ga_on_device: false,
         }
     }
 
@@ -209,6 +212,7 @@ fn gpu_or_cpu(
                 adapter: Some(summary),
                 note: None,
                 read_backs: 0,
+                ga_on_device: false,
             };
             let mut fb = Fallback::new(Box::new(ev), problem);
             fb.on_fallback = on_fallback;

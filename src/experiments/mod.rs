@@ -91,7 +91,8 @@ pub fn tune_on(
     evaluators: &mut dyn EvaluatorFactory,
     observer: &mut dyn StudyObserver,
 ) -> Result<(tune::TuneReport, Outcome, DeviceInfo)> {
-    let (mut evaluator, device) = evaluators.open(problem)?;
+    let (mut evaluator, mut device) = evaluators.open(problem)?;
+    device.ga_on_device = ga.on_device(evaluator.as_mut());
     let result = tune::tune(
         problem,
         evaluator.as_mut(),
@@ -101,7 +102,6 @@ pub fn tune_on(
     );
     observer.run_finished();
     let (report, outcome) = result?;
-    let mut device = device;
     device.read_backs = evaluator.read_backs();
     Ok((report, outcome, device))
 }

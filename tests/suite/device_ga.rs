@@ -195,7 +195,23 @@ fn a_device_run_reads_back_once() {
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     let rb = v["device"]["read_backs"].as_u64().unwrap();
     assert!((1..=2).contains(&rb), "read_backs {rb}");
+    assert_eq!(v["device"]["ga_on_device"], true);
     assert_eq!(v["generations"], 100);
+    let (code, stdout, stderr) = run_cli(&[
+        "tune",
+        "--device",
+        "gpu",
+        "--pop",
+        "64",
+        "--generations",
+        "10",
+        "--json",
+        "--ga-on-host",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["device"]["ga_on_device"], false);
+    assert_eq!(v["device"]["read_backs"], 10);
 }
 
 /// Target and stall are decided on the device, at the same generation as the twin decides
