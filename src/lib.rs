@@ -68,6 +68,7 @@ pub mod limits;
 pub mod plant;
 pub mod setup;
 pub mod sim;
+pub mod sweep;
 
 pub use error::{Error, Result};
 

@@ -12,6 +12,7 @@ mod margins;
 mod reproduce;
 mod robust;
 mod simulate;
+mod sweep;
 mod track;
 mod tune;
 
@@ -50,6 +51,8 @@ pub enum Command {
     Margins(margins::MarginsArgs),
     /// Time whole GA runs at several population sizes on the CPU and the GPU.
     Bench(bench::BenchArgs),
+    /// Run a cohort sweep's cases (sharded for Slurm or Kubernetes, resumable), or merge its records.
+    Sweep(sweep::SweepArgs),
 }
 
 /// Help and version print and exit 0 (and a bare `ibl-gpu` prints its help); an argument error
@@ -90,5 +93,6 @@ pub fn run() -> anyhow::Result<()> {
         Command::Landscape(a) => landscape::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Margins(a) => margins::run(a),
+        Command::Sweep(a) => sweep::run(a),
     }
 }

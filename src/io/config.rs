@@ -71,7 +71,7 @@ fn is_json(path: &Path) -> bool {
 }
 
 /// First line of a parser's message: the binary prints one line.
-fn one_line(e: impl std::fmt::Display) -> String {
+pub(crate) fn one_line(e: impl std::fmt::Display) -> String {
     e.to_string()
         .lines()
         .filter(|l| !l.trim().is_empty())

@@ -15,6 +15,8 @@ mod margins;
 mod outputs;
 mod robust;
 mod shader_layout;
+mod slurm;
 mod stepinfo;
 mod studies;
+mod sweep;
 mod track;
