@@ -13,6 +13,7 @@ mod margins;
 mod reproduce;
 mod robust;
 mod simulate;
+mod sweep;
 mod track;
 mod tune;
 
@@ -53,6 +54,8 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Check the GPU against the CPU kernel (every plant order, the GA passes) and time both.
     CheckDevice(check_device::CheckDeviceArgs),
+    /// Run a cohort sweep's cases (sharded for Slurm or Kubernetes, resumable), or merge its records.
+    Sweep(sweep::SweepArgs),
 }
 
 /// Help and version print and exit 0 (and a bare `ibl-gpu` prints its help); an argument error
@@ -94,5 +97,6 @@ pub fn run() -> anyhow::Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Margins(a) => margins::run(a),
         Command::CheckDevice(a) => check_device::run(a),
+        Command::Sweep(a) => sweep::run(a),
     }
 }

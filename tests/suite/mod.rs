@@ -16,6 +16,8 @@ mod margins;
 mod outputs;
 mod robust;
 mod shader_layout;
+mod slurm;
 mod stepinfo;
 mod studies;
+mod sweep;
 mod track;
