@@ -14,7 +14,7 @@ use clap::{Args, CommandFactory, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::{Map, Value};
 
-use ibl_gpu::io::output::{write_bytes, write_string};
+use ibl_gpu::io::output::write_bytes;
 use ibl_gpu::sweep::cases::{Case, path_text};
 use ibl_gpu::sweep::merge::{self, Merged};
 use ibl_gpu::sweep::record::{self, Record, Status, axes_json, isa_name, scrub_paths};
@@ -324,7 +324,7 @@ impl Runner<'_> {
         let mut argv: Vec<String> = vec![command.name().to_string()];
         let config = self.out.join(format!(".case-{n:06}.config.toml"));
         if command.takes_config() {
-            write_string(&config, &case.config_text())?;
+            write_scratch(&config, case.config_text().as_bytes())?;
             argv.push("--config".into());
             argv.push(config.to_string_lossy().into_owned());
         }
@@ -424,6 +424,22 @@ impl Runner<'_> {
         };
         Ok(outcome)
     }
+}
+
+/// Writes the case's configuration, a scratch file the case's process reads once and the sweep
+/// then removes: created afresh (never through a link planted at its name), and not synced to
+/// disk as the records are (a crash leaves a stale one, replaced by the next run).
+fn write_scratch(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write as _;
+    let _ = std::fs::remove_file(path);
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .open(path)
+        .with_context(|| format!("{}: cannot write the case's configuration", path.display()))?;
+    f.write_all(bytes)
+        .with_context(|| format!("{}: cannot write the case's configuration", path.display()))
 }
 
 /// The line a finished case prints: its best gains and cost where the report has them.
