@@ -23,6 +23,10 @@ struct MarginOut {
     stable: u32,
     half_turns: i32,
     expected: i32,
+    // The worst phase margin (degrees) and gain margin; infinity where there is none or where
+    // `params.classical` is 0.
+    pm_deg: f32,
+    gm: f32,
 }
 
 struct Params {
@@ -30,7 +34,8 @@ struct Params {
     // Gains are laid out kp[0..stride], kd[stride..2 stride], ki[2 stride..3 stride].
     stride: u32,
     n_scenarios: u32,
-    pad: u32,
+    // 1: also the phase and gain margins.
+    classical: u32,
 }
 
 @group(0) @binding(0) var<storage, read> headers: array<Header>;
@@ -161,6 +166,126 @@ fn refine(h: Header, c_min: u32, g: vec3<f32>) -> f32 {
     return q_peak;
 }
 
+// |L|^2 - 1 at W.
+fn l2m1(w: vec2<f32>) -> f32 {
+    let lr = w.x - 1.0;
+    return fma(lr, lr, w.y * w.y) - 1.0;
+}
+
+// The signed |W|^2 of a gain crossover (|L| = 1): |W| = 2 sin(|PM|/2), PM < 0 where Im L > 0.
+fn pm_key(w: vec2<f32>) -> f32 {
+    let q = norm2(w);
+    return select(q, -q, w.y > 0.0);
+}
+
+fn pm_of_key(k: f32) -> f32 {
+    let half = asin(min(0.5 * sqrt(abs(k)), 1.0));
+    let deg = 2.0 * half * (180.0 / PI);
+    return select(deg, -deg, k < 0.0);
+}
+
+// The gain crossover on the chord a -> b as a pm_key, BIG where there is none.
+fn gain_crossing(a: vec2<f32>, b: vec2<f32>, la: f32, lb: f32) -> f32 {
+    if ((la < 0.0) == (lb < 0.0)) {
+        return BIG;
+    }
+    let t = la / (la - lb);
+    return pm_key(vec2<f32>(fma(t, b.x - a.x, a.x), fma(t, b.y - a.y, a.y)));
+}
+
+// |L| at the phase crossover on the chord a -> b, BIG where there is none.
+fn phase_crossing(a: vec2<f32>, b: vec2<f32>) -> f32 {
+    if ((a.y < 0.0) == (b.y < 0.0)) {
+        return BIG;
+    }
+    let t = a.y / (a.y - b.y);
+    let re = fma(t, b.x - a.x, a.x);
+    return select(BIG, 1.0 - re, re < 1.0);
+}
+
+// The gain crossover between fine points i and i + 1 as a pm_key: Newton's method on
+// |L(x)|^2 - 1 on the complex quadratic through three fine points (the CPU twin's
+// `gain_crossing_fine`).
+fn gain_crossing_fine(off: u32, i: u32, nf: u32, g: vec3<f32>) -> f32 {
+    let c = clamp(i + 1u, 1u, nf - 2u);
+    let wb = w_at(off, c - 1u, g);
+    let w0 = w_at(off, c, g);
+    let wa = w_at(off, c + 1u, g);
+    let b = vec2<f32>(0.5 * (wa.x - wb.x), 0.5 * (wa.y - wb.y));
+    let c2 = vec2<f32>(0.5 * fma(-2.0, w0.x, wa.x + wb.x), 0.5 * fma(-2.0, w0.y, wa.y + wb.y));
+    let lp = l2m1(w_at(off, i, g));
+    let lq = l2m1(w_at(off, i + 1u, g));
+    let lo = f32(i) - f32(c);
+    var x = lo + lp / (lp - lq);
+    for (var it = 0; it < 3; it++) {
+        let l = vec2<f32>(fma(x, fma(x, c2.x, b.x), w0.x) - 1.0, fma(x, fma(x, c2.y, b.y), w0.y));
+        let dl = vec2<f32>(fma(2.0 * x, c2.x, b.x), fma(2.0 * x, c2.y, b.y));
+        let f = fma(l.x, l.x, l.y * l.y) - 1.0;
+        let fp = 2.0 * fma(l.x, dl.x, l.y * dl.y);
+        if (fp != 0.0) {
+            x = clamp(x - f / fp, lo, lo + 1.0);
+        }
+    }
+    return pm_key(vec2<f32>(fma(x, fma(x, c2.x, b.x), w0.x), fma(x, fma(x, c2.y, b.y), w0.y)));
+}
+
+fn gm_key(r: f32) -> f32 {
+    return max(r, 1.0 / r);
+}
+
+// The worst phase margin and the worst crossing's |L| of the scan chords pc, gc (0: none),
+// refined on their fine points, with the band's ends: the CPU twin's `classical`.
+fn classical(h: Header, pc: u32, gc: u32, last: vec2<f32>, g: vec3<f32>) -> vec2<f32> {
+    let off = h.offset;
+    let s = h.stride;
+    var pk = BIG;
+    if (pc > 0u) {
+        let base = s * (pc - 1u);
+        var la = l2m1(w_at(off, base, g));
+        for (var j = 1u; j <= s; j++) {
+            let lb = l2m1(w_at(off, base + j, g));
+            if ((la < 0.0) != (lb < 0.0)) {
+                pk = min(pk, gain_crossing_fine(off, base + j - 1u, h.points, g));
+            }
+            la = lb;
+        }
+    }
+    var r_best = BIG;
+    if (gc > 0u) {
+        let base = s * (gc - 1u);
+        var a = w_at(off, base, g);
+        for (var j = 1u; j <= s; j++) {
+            let b = w_at(off, base + j, g);
+            let r = phase_crossing(a, b);
+            if (r < BIG && gm_key(r) < gm_key(r_best)) {
+                r_best = r;
+            }
+            a = b;
+        }
+    }
+    if (last.x < 1.0) {
+        let r = 1.0 - last.x;
+        if (gm_key(r) < gm_key(r_best)) {
+            r_best = r;
+        }
+    }
+    if (g.z == 0.0 && h.integrators == 0u && g.x * h.g1 < 0.0) {
+        let r = -(g.x * h.g1);
+        if (gm_key(r) < gm_key(r_best)) {
+            r_best = r;
+        }
+    }
+    var pm = BIG;
+    if (pk < BIG) {
+        pm = pm_of_key(pk);
+    }
+    var gm = BIG;
+    if (r_best < BIG) {
+        gm = 1.0 / r_best;
+    }
+    return vec2<f32>(pm, gm);
+}
+
 fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let off = h.offset;
     let s = h.stride;
@@ -173,9 +298,29 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     var q1 = norm2(w1);
     var prev = w1;
     var turns = 0;
+    let cl = params.classical == 1u;
+    var pl = l2m1(w1);
+    var pk = BIG;
+    var gk = BIG;
+    var pc = 0u;
+    var gc = 0u;
     for (var c = 1u; c < h.coarse; c++) {
         let w = w_at(off, s * c, g);
         let q = norm2(w);
+        if (cl) {
+            let lb = l2m1(w);
+            let key = gain_crossing(prev, w, pl, lb);
+            if (key < pk) {
+                pk = key;
+                pc = c;
+            }
+            let r = phase_crossing(prev, w);
+            if (r < BIG && gm_key(r) < gk) {
+                gk = gm_key(r);
+                gc = c;
+            }
+            pl = lb;
+        }
         mins = insert_minimum(mins, q2, q1, q, c - 1u);
         q2 = q1;
         q1 = q;
@@ -213,8 +358,15 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     } else {
         h1 = g.x * h.g1;
     }
+    var pm = BIG;
+    var gm = BIG;
+    if (cl) {
+        let r = classical(h, pc, gc, prev, g);
+        pm = r.x;
+        gm = r.y;
+    }
     if (h1 == 0.0 || not_finite(h1)) {
-        return MarginOut(ms, 0u, 0, expected);
+        return MarginOut(ms, 0u, 0, expected, pm, gm);
     }
     var hv = w1;
     for (var k = 0u; k < m; k++) {
@@ -225,7 +377,7 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let total = first + (atan2(prev.y, prev.x) - atan2(w1.y, w1.x)) + 2.0 * PI * f32(turns)
         + f32(m) * h.tail;
     let half_turns = i32(round(total / PI));
-    return MarginOut(ms, select(0u, 1u, half_turns == expected), half_turns, expected);
+    return MarginOut(ms, select(0u, 1u, half_turns == expected), half_turns, expected, pm, gm);
 }
 
 @compute @workgroup_size(64)
@@ -236,10 +388,10 @@ fn margins(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let g = vec3<f32>(gains[i], gains[params.stride + i], gains[2u * params.stride + i]);
     if (not_finite(g.x) || not_finite(g.y) || not_finite(g.z)) {
-        results[i] = MarginOut(infinity(), 0u, 0, 0);
+        results[i] = MarginOut(infinity(), 0u, 0, 0, infinity(), infinity());
         return;
     }
-    var out = MarginOut(0.0, 1u, 0, 0);
+    var out = MarginOut(0.0, 1u, 0, 0, BIG, BIG);
     for (var sc = 0u; sc < params.n_scenarios; sc++) {
         let r = scenario(headers[sc], g);
         var ms = r.ms;
@@ -247,11 +399,22 @@ fn margins(@builtin(global_invocation_id) gid: vec3<u32>) {
             ms = infinity();
         }
         out.ms = max(out.ms, ms);
+        out.pm_deg = min(out.pm_deg, r.pm_deg);
+        if (r.gm < BIG && gm_key(r.gm) < gm_key(out.gm)) {
+            out.gm = r.gm;
+        }
         if (out.stable == 1u) {
             out.half_turns = r.half_turns;
             out.expected = r.expected;
             out.stable = r.stable;
         }
+    }
+    // BIG stood in for "none": the host reads infinity, as from the CPU twin.
+    if (out.pm_deg >= BIG) {
+        out.pm_deg = infinity();
+    }
+    if (out.gm >= BIG) {
+        out.gm = infinity();
     }
     results[i] = out;
 }

@@ -347,6 +347,7 @@ pub fn robust_study(
         nominal: Problem::single(nominal_settings.scenario()?),
         nominal_plant: nominal,
         drive: settings.drive.clone(),
+        constraints: settings.constraints,
         spec,
     })
 }

@@ -238,6 +238,32 @@ fn print(c: &Comparison) {
             a.actuator_use.work_in, a.actuator_use.work_out
         )
     });
+    let fig = |a: &Arm, f: fn(&ibl_gpu::freq::summary::LoopMargins) -> String| {
+        a.margins_ideal_actuator_loop
+            .as_ref()
+            .map_or("-".to_string(), f)
+    };
+    row("ideal-actuator loop GM dB / PM deg", &|a| {
+        fig(a, |m| {
+            format!(
+                "{} / {}",
+                m.gain_margin_db.map_or("inf".into(), |x| format!("{x:.2}")),
+                m.phase_margin_deg.map_or("inf".into(), |x| format!("{x:.2}"))
+            )
+        })
+    });
+    row("ideal-actuator loop Ms / Mt", &|a| {
+        fig(a, |m| format!("{:.4} / {:.4}", m.ms, m.mt))
+    });
+    row("ideal-actuator loop DM s / stable", &|a| {
+        fig(a, |m| {
+            format!(
+                "{} / {}",
+                m.delay_margin_s.map_or("inf".into(), |x| format!("{x:.4}")),
+                if m.stable { "yes" } else { "no" }
+            )
+        })
+    });
     for (n, a) in NAMES.iter().zip(c.arms()) {
         for g in &a.gains_at_upper_bound {
             println!(

@@ -40,6 +40,9 @@ pub struct LandscapeArgs {
     /// Image format of the heatmaps
     #[arg(long, value_enum, default_value_t = ImageFormat::Png)]
     pub image: ImageFormat,
+    /// The Ms level of the feasible region drawn over J (stable, Ms <= X) [default: 1.4]
+    #[arg(long, value_name = "X", allow_hyphen_values = true)]
+    pub ms_max: Option<f64>,
     /// No progress bar
     #[arg(long, short)]
     pub quiet: bool,
@@ -50,10 +53,12 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
     let bounds = a.search_box.bounds(&settings)?;
     let problem = setup::build_problem(&settings)?;
     let mut progress = Progress::new(a.quiet, "points");
-    let result = landscape::run(
+    let level = a.ms_max.unwrap_or(landscape::DEFAULT_MS_LEVEL);
+    let result = landscape::run_with_level(
         &problem,
         a.grid,
         &bounds,
+        level,
         &mut a.device.evaluators(),
         &mut progress,
     );
@@ -73,10 +78,13 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
                     yc.push(y);
                 }
             }
+            let stable: Vec<f64> = s.stable.iter().map(|&b| f64::from(u8::from(b))).collect();
+            let feasible = s.feasible(level);
+            let feas: Vec<f64> = feasible.iter().map(|&b| f64::from(u8::from(b))).collect();
             write_csv(
                 &dir.join(format!("slice_{na}_{nb}.csv")),
-                &[na, nb, "j_f32"],
-                &[&xc, &yc, &s.values],
+                &[na, nb, "j_f32", "ms_f32", "stable", "feasible"],
+                &[&xc, &yc, &s.values, &s.ms, &stable, &feas],
             )?;
             let fixed = 3 - s.a - s.b;
             let at = m.as_array();
@@ -92,6 +100,30 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
                     xs: s.xs.clone(),
                     ys: s.ys.clone(),
                     values: s.values.clone(),
+                    marker: Some((at[s.a], at[s.b])),
+                    log: true,
+                    clip_quantile: 0.9,
+                },
+            )?;
+            // The Ms layer: J where the loop is stable with Ms <= level, grey elsewhere.
+            let masked: Vec<f64> = s
+                .values
+                .iter()
+                .zip(&feasible)
+                .map(|(&v, &f)| if f { v } else { f64::NAN })
+                .collect();
+            heatmap(
+                &dir.join(format!("slice_{na}_{nb}_ms.{}", a.image.ext())),
+                &Heatmap {
+                    title: format!(
+                        "log10 J where stable with Ms <= {level} (grey: not), {na}, {nb} at {} = {:.4}",
+                        GENES[fixed], at[fixed]
+                    ),
+                    x_label: na.into(),
+                    y_label: nb.into(),
+                    xs: s.xs.clone(),
+                    ys: s.ys.clone(),
+                    values: masked,
                     marker: Some((at[s.a], at[s.b])),
                     log: true,
                     clip_quantile: 0.9,
@@ -151,6 +183,18 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
         r.kp, r.kd, r.ki, r.j, r.evaluations
     );
     println!("J of the paper's gains = {:.6}", land.j_paper_gains);
+    for s in &land.ms_layer.slices {
+        println!(
+            "Ms layer {} - {}: {:.1} % stable, {:.1} % stable with Ms <= {}, lowest J there {}",
+            GENES[s.genes[0]],
+            GENES[s.genes[1]],
+            100.0 * s.stable_fraction,
+            100.0 * s.feasible_fraction,
+            land.ms_layer.ms_level,
+            s.feasible_min_j_f32
+                .map_or("-".to_string(), |j| format!("{j:.4}"))
+        );
+    }
     if let Some(dir) = &a.out {
         println!("wrote {}", dir.display());
     }

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod args;
 mod bench;
+mod constraints;
 mod damper;
 mod devices;
 mod identify;

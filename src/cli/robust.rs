@@ -22,6 +22,7 @@ use ibl_gpu::plant::uncertainty::Uncertainty;
 use ibl_gpu::setup::{self, GaDefaults};
 
 use super::args::{BoxArgs, DeviceArgs, GaChoice, Progress, SimArgs, json_with_settings};
+use super::constraints::{ConstraintArgs, print_constrained};
 
 #[derive(Debug, Args)]
 pub struct RobustArgs {
@@ -31,6 +32,8 @@ pub struct RobustArgs {
     pub search_box: BoxArgs,
     #[command(flatten)]
     pub device: DeviceArgs,
+    #[command(flatten)]
+    pub constraints: ConstraintArgs,
     /// Parameter ranges around the model: `K=10%,T1=20%,L=0.05` (relative %, absolute +-, or
     /// `lo..hi`) on K, T1, T2, T3, Tz, Tw, Zeta, L
     #[arg(long, default_value = "K=10%,T1=20%,T2=20%,L=0.05")]
@@ -127,7 +130,9 @@ pub fn run(a: RobustArgs) -> Result<()> {
         eval_seed: a.eval_seed,
         models: a.models.clone(),
     };
-    let study = setup::robust_study(&settings, spec, robust)?;
+    let constraints = a.constraints.resolve(&settings)?;
+    let mut study = setup::robust_study(&settings, spec, robust)?;
+    study.constraints = constraints;
     let report = robust::run(
         &study,
         &ga,
@@ -184,6 +189,19 @@ pub fn run(a: RobustArgs) -> Result<()> {
         "robust statistic on held-out: robust {:.6}  nominal {:.6}",
         rep_rob.robust, rep_nom_held.robust
     );
+    println!("robust winner {}", report.robust.margins.line());
+    println!("nominal winner {}", report.nominal.margins_tuning_ensemble.line());
+    for n in &report.robust.margins.notes {
+        println!("  note: {n}");
+    }
+    if let Some(c) = &report.robust.constrained {
+        print!("robust winner: ");
+        print_constrained(c);
+    }
+    if let Some(c) = &report.nominal.constrained {
+        print!("nominal winner: ");
+        print_constrained(c);
+    }
     Ok(())
 }
 

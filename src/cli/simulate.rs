@@ -106,6 +106,7 @@ pub fn run(a: SimulateArgs) -> Result<()> {
             "terms": ev.terms,
             "sums": ev.sums,
             "step_info": info,
+            "margins": d.margins,
             "discretisation": { "ts": p.ts, "d": p.d, "tau": p.tau, "order": p.order() },
             "settings": settings,
         });
@@ -141,6 +142,10 @@ pub fn run(a: SimulateArgs) -> Result<()> {
         None => println!("cost ({:?}) = {:.6}", settings.objective.kind, ev.cost),
     }
     print_step_info(info);
+    println!("{}", d.margins.line());
+    for n in &d.margins.notes {
+        println!("  note: {n}");
+    }
     Ok(())
 }
 

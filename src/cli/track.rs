@@ -261,6 +261,12 @@ pub fn run(a: TrackArgs) -> Result<()> {
         None => vec![("PID", m)],
     };
     print_table(&cols);
+    if let Some(m) = &report.margins {
+        println!("{}", m.line());
+        for n in &m.notes {
+            println!("  note: {n}");
+        }
+    }
     for w in &report.warnings {
         println!("warning: {w}");
     }

@@ -23,6 +23,7 @@ use ibl_gpu::setup::{self, GaitExperiment, Pinned, Preset};
 use super::args::{
     BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings, out_dir, set,
 };
+use super::constraints::{ConstraintArgs, print_constrained};
 use super::simulate::print_step_info;
 
 /// The GA flags. Each overrides the `[ga]` table of `--config` and the preset.
@@ -190,6 +191,8 @@ pub struct TuneArgs {
     pub sim: SimArgs,
     #[command(flatten)]
     pub device: DeviceArgs,
+    #[command(flatten)]
+    pub constraints: ConstraintArgs,
     /// Print one JSON object instead of the summary
     #[arg(long)]
     pub json: bool,
@@ -295,12 +298,14 @@ pub fn run(a: TuneArgs) -> Result<()> {
         Some(g) => g.tracking.problem(),
         None => setup::build_problem(&r.settings)?,
     };
-    let run = tune::run(
+    let constraints = a.constraints.resolve(&r.settings)?;
+    let run = tune::run_constrained(
         &problem,
         &r.settings.plant,
         gait.as_ref().map(|g| &g.tracking),
         &r.ga,
         &r.bounds,
+        &constraints,
         &mut a.device.evaluators(),
         &mut Progress::new(a.quiet, "generations"),
     )?;
@@ -313,6 +318,13 @@ pub fn run(a: TuneArgs) -> Result<()> {
         return Ok(());
     }
     print_summary(&run, &r)?;
+    println!("{}", run.details.margins.line());
+    for n in &run.details.margins.notes {
+        println!("  note: {n}");
+    }
+    if let Some(c) = &run.report.constrained {
+        print_constrained(c);
+    }
     match &run.gait {
         Some(g) => super::track::print_gait_comparison(g),
         None => print_step_info(&run.details.info),

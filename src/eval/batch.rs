@@ -213,6 +213,11 @@ pub trait BatchEvaluator: Send {
     fn name(&self) -> String;
     /// `out[i]` is individual i's reduced cost; `+inf` where it is not finite.
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()>;
+    /// The GPU device this evaluator runs on, if any: work added per individual (the margins of
+    /// constrained tuning) runs there too.
+    fn gpu_context(&self) -> Option<crate::eval::gpu::GpuContext> {
+        None
+    }
 }
 
 /// Individuals per rayon task: big enough to amortise scheduling, small enough to balance 2..64

@@ -186,6 +186,10 @@ impl BatchEvaluator for Fallback {
         }
     }
 
+    fn gpu_context(&self) -> Option<GpuContext> {
+        self.primary.as_ref().and_then(|p| p.gpu_context())
+    }
+
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
         if let Some(p) = self.primary.as_mut() {
             match p.evaluate(pop, out) {

@@ -14,6 +14,8 @@
 
 use serde::Serialize;
 
+use crate::freq::summary::{Analyses, LoopMargins};
+
 use crate::control::controller::{Actuator, Gains};
 use crate::control::damper::{ActuatorUse, actuator_use};
 use crate::control::drive::DriveSection;
@@ -88,6 +90,9 @@ pub struct Arm {
     /// Gait metrics over the last stride (gait).
     pub tracking: Option<TrackMetrics>,
     pub actuator_use: ActuatorUse,
+    /// The winner's f64 margins in the loop with the ideal actuator (the damper is nonlinear:
+    /// the linear loop is the same for both arms; the notes say when the damper is in the loop).
+    pub margins_ideal_actuator_loop: Option<LoopMargins>,
     /// Gains of the winner within 0.1 % of the box's width from its upper face.
     pub gains_at_upper_bound: Vec<&'static str>,
     pub tuning: ArmTuning,
@@ -104,9 +109,19 @@ impl Arm {
         terms: Option<PaperTerms>,
         step_info: Option<StepInfo>,
         tracking: Option<TrackMetrics>,
+        loop_of: (&Scenario, &Scenario),
     ) -> Self {
         let r = report;
+        // The linear loop is the ideal arm's; the notes are of the arm's own loop.
+        let margins = Analyses::new(std::slice::from_ref(loop_of.0))
+            .ok()
+            .map(|a| {
+                let mut m = a.summary(r.best.gains());
+                m.notes = crate::freq::notes::nonlinear_notes(loop_of.1, r.best.gains());
+                m
+            });
         Arm {
+            margins_ideal_actuator_loop: margins,
             gains: r.best.gains(),
             cost: r.best.j,
             cost_f32: r.best.j_f32,
@@ -262,6 +277,7 @@ fn step_comparison(
     scenarios: &[Scenario; 2],
     tune: &mut dyn FnMut(&Problem) -> Result<TuneReport>,
 ) -> Result<Comparison> {
+    let ideal = scenarios[0].clone();
     let mut arm = |sc: &Scenario| -> Result<Arm> {
         let report = tune(&Problem::single(sc.clone()))?;
         let ev = sim64::evaluate(sc, report.best.gains());
@@ -281,6 +297,7 @@ fn step_comparison(
             ev.terms,
             Some(info),
             None,
+            (&ideal, sc),
         ))
     };
     let arms = [arm(&scenarios[0])?, arm(&scenarios[1])?];
@@ -305,11 +322,20 @@ fn gait_comparison(
     tracking: &[Tracking; 2],
     tune: &mut dyn FnMut(&Problem) -> Result<TuneReport>,
 ) -> Result<Comparison> {
+    let ideal = tracking[0].scenario.clone();
     let mut arm = |t: &Tracking| -> Result<Arm> {
         let report = tune(&t.problem())?;
         let (ev, m) = t.run(report.best.gains());
         let usage = actuator_use(&t.scenario, &ev.trace, t.window_start());
-        Ok(Arm::new(&report, ev.trace, usage, None, None, Some(m)))
+        Ok(Arm::new(
+            &report,
+            ev.trace,
+            usage,
+            None,
+            None,
+            Some(m),
+            (&ideal, &t.scenario),
+        ))
     };
     let arms = [arm(&tracking[0])?, arm(&tracking[1])?];
     let t = &tracking[0];

@@ -1,6 +1,8 @@
 //! The cost landscape: J on a dense grid of the box through the batch evaluator, the grid's
 //! minimum made precise in f64 (re-scoring, then pattern search), and the three axis-aligned
-//! slices through it: the brute-force check that a GA found the global basin.
+//! slices through it: the brute-force check that a GA found the global basin. Each slice also
+//! carries its Ms layer (the f32 batch's Ms and Nyquist stability per point, docs/model.md
+//! section 8): the region where the loop is stable with Ms at most a level, drawn over J.
 
 use std::time::Instant;
 
@@ -11,6 +13,7 @@ use crate::error::{Error, Result};
 use crate::eval::batch::{BatchEvaluator, Population, Problem, cost_f64};
 use crate::eval::select::DeviceInfo;
 use crate::experiments::{EvaluatorFactory, StudyObserver};
+use crate::freq::batch::{MarginBatch, MarginOut};
 use crate::ga::Bounds;
 use crate::ga::grid::{Grid, Scan, linspace, minimum, scan};
 use crate::ga::local::RefineOptions;
@@ -32,6 +35,40 @@ pub struct Slice {
     pub ys: Vec<f64>,
     /// f32 J, ys-major: values[iy * xs.len() + ix].
     pub values: Vec<f64>,
+    /// The f32 batch's Ms at each point (same layout; the worst over the problem's scenarios).
+    pub ms: Vec<f64>,
+    /// Closed-loop stable at each point (Nyquist count of the batch, on every scenario).
+    pub stable: Vec<bool>,
+}
+
+impl Slice {
+    /// Points that are stable with Ms at most `level`.
+    pub fn feasible(&self, level: f64) -> Vec<bool> {
+        self.ms
+            .iter()
+            .zip(&self.stable)
+            .map(|(&m, &s)| s && m <= level)
+            .collect()
+    }
+}
+
+/// The Ms layer's summary: the level drawn, and per slice the share of stable and of feasible
+/// points.
+#[derive(Debug, Clone, Serialize)]
+pub struct MsLayer {
+    pub ms_level: f64,
+    pub slices: Vec<MsSlice>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MsSlice {
+    /// The two genes varied (0 kp, 1 kd, 2 ki).
+    pub genes: [usize; 2],
+    pub stable_fraction: f64,
+    /// Stable and Ms <= ms_level.
+    pub feasible_fraction: f64,
+    /// The lowest f32 J among the feasible points (None: no feasible point).
+    pub feasible_min_j_f32: Option<f64>,
 }
 
 /// The grid as run.
@@ -76,6 +113,7 @@ pub struct LandscapeReport {
     pub elapsed_s: f64,
     pub evaluations_per_s: f64,
     pub device: DeviceInfo,
+    pub ms_layer: MsLayer,
     /// Every grid point's f32 J.
     #[serde(skip)]
     pub scan: Scan,
@@ -90,7 +128,11 @@ impl LandscapeReport {
     }
 }
 
-/// J of `problem` on an `n`^3 grid of `bounds`, telling `observer` how many points are done.
+/// The Ms level a landscape draws when none is asked for.
+pub const DEFAULT_MS_LEVEL: f64 = 1.4;
+
+/// J of `problem` on an `n`^3 grid of `bounds`, telling `observer` how many points are done;
+/// the slices' Ms layer at [`DEFAULT_MS_LEVEL`].
 pub fn run(
     problem: &Problem,
     n: usize,
@@ -98,6 +140,25 @@ pub fn run(
     evaluators: &mut dyn EvaluatorFactory,
     observer: &mut dyn StudyObserver,
 ) -> Result<LandscapeReport> {
+    run_with_level(problem, n, bounds, DEFAULT_MS_LEVEL, evaluators, observer)
+}
+
+/// [`run`] with the Ms layer's level `ms_level` (> 1).
+pub fn run_with_level(
+    problem: &Problem,
+    n: usize,
+    bounds: &Bounds,
+    ms_level: f64,
+    evaluators: &mut dyn EvaluatorFactory,
+    observer: &mut dyn StudyObserver,
+) -> Result<LandscapeReport> {
+    if !(ms_level.is_finite() && ms_level > 1.0) {
+        return Err(Error::invalid(
+            "ms-max",
+            format!("{ms_level} must be a finite number > 1 (Ms of any loop is at least 1)"),
+        ));
+    }
+    let margins = MarginBatch::new(&problem.scenarios)?;
     let grid = Grid::new([n; 3], *bounds)?;
     let (mut ev, device) = evaluators.open(problem)?;
     let t0 = Instant::now();
@@ -111,8 +172,31 @@ pub fn run(
     let m = refined.gains;
     let mut slices = Vec::new();
     for (i, j) in [(0, 1), (0, 2), (1, 2)] {
-        slices.push(slice(ev.as_mut(), bounds, n, m, i, j)?);
+        slices.push(slice(ev.as_mut(), &margins, bounds, n, m, i, j)?);
     }
+    let ms_layer = MsLayer {
+        ms_level,
+        slices: slices
+            .iter()
+            .map(|s| {
+                let feasible = s.feasible(ms_level);
+                let count = |v: &[bool]| v.iter().filter(|&&b| b).count() as f64;
+                let total = s.values.len().max(1) as f64;
+                MsSlice {
+                    genes: [s.a, s.b],
+                    stable_fraction: count(&s.stable) / total,
+                    feasible_fraction: count(&feasible) / total,
+                    feasible_min_j_f32: s
+                        .values
+                        .iter()
+                        .zip(&feasible)
+                        .filter(|(_, f)| **f)
+                        .map(|(v, _)| *v)
+                        .min_by(f64::total_cmp),
+                }
+            })
+            .collect(),
+    };
     Ok(LandscapeReport {
         version: crate::VERSION,
         command: "landscape",
@@ -139,6 +223,7 @@ pub fn run(
         elapsed_s: sc.elapsed.as_secs_f64(),
         evaluations_per_s: sc.evaluations_per_second(),
         device,
+        ms_layer,
         scan: sc,
         slices,
     })
@@ -146,6 +231,7 @@ pub fn run(
 
 fn slice(
     ev: &mut dyn BatchEvaluator,
+    margins: &MarginBatch,
     bounds: &Bounds,
     n: usize,
     at: Gains,
@@ -169,11 +255,15 @@ fn slice(
     }
     let mut out = vec![0.0f32; pop.len()];
     ev.evaluate(&pop, &mut out)?;
+    let mut mo = vec![MarginOut::NON_FINITE; pop.len()];
+    margins.evaluate(&pop.kp, &pop.kd, &pop.ki, &mut mo)?;
     Ok(Slice {
         a,
         b,
         xs,
         ys,
         values: out.into_iter().map(|v| v as f64).collect(),
+        ms: mo.iter().map(|o| o.ms as f64).collect(),
+        stable: mo.iter().map(|o| o.stable == 1).collect(),
     })
 }

@@ -15,6 +15,7 @@ use std::time::Duration;
 use crate::error::Result;
 use crate::eval::batch::{BatchEvaluator, Problem};
 use crate::eval::select::{Device, DeviceInfo};
+use crate::freq::constraints::Constraints;
 use crate::ga::{Bounds, GaConfig, GenerationStats, Observer, Outcome};
 
 pub mod damper;
@@ -79,12 +80,32 @@ pub fn tune_on(
     evaluators: &mut dyn EvaluatorFactory,
     observer: &mut dyn StudyObserver,
 ) -> Result<(tune::TuneReport, Outcome, DeviceInfo)> {
+    tune_on_constrained(
+        problem,
+        ga,
+        bounds,
+        &Constraints::default(),
+        evaluators,
+        observer,
+    )
+}
+
+/// [`tune_on`] under robustness constraints ([`tune::tune_constrained`]).
+pub fn tune_on_constrained(
+    problem: &Problem,
+    ga: &GaConfig,
+    bounds: &Bounds,
+    constraints: &Constraints,
+    evaluators: &mut dyn EvaluatorFactory,
+    observer: &mut dyn StudyObserver,
+) -> Result<(tune::TuneReport, Outcome, DeviceInfo)> {
     let (mut evaluator, device) = evaluators.open(problem)?;
-    let result = tune::tune(
+    let result = tune::tune_constrained(
         problem,
         evaluator.as_mut(),
         ga,
         bounds,
+        constraints,
         &mut Generations(observer),
     );
     observer.run_finished();

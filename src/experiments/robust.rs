@@ -16,7 +16,10 @@ use crate::eval::batch::Problem;
 use crate::eval::select::DeviceInfo;
 use crate::experiments::statistics::{Distribution, Robust, Statistic, distribution};
 use crate::experiments::tune::Scored;
-use crate::experiments::{EvaluatorFactory, StudyObserver, tune_on};
+use crate::experiments::tune::ConstrainedOutcome;
+use crate::experiments::{EvaluatorFactory, StudyObserver, tune_on_constrained};
+use crate::freq::constraints::Constraints;
+use crate::freq::summary::{Analyses, LoopMargins};
 use crate::ga::{Bounds, GaConfig, History, StopReason};
 use crate::plant::ensemble::Sampling;
 use crate::plant::model::Plant;
@@ -117,6 +120,9 @@ pub struct RobustStudy {
     pub nominal: Problem,
     /// The drive (for the report: the scenarios hold its torque).
     pub drive: DriveSection,
+    /// Robustness limits: on the worst plant of the tuning ensemble for the robust winner, on
+    /// the nominal plant for the nominal one.
+    pub constraints: Constraints,
 }
 
 /// The robust winner's tuning run.
@@ -151,6 +157,13 @@ pub struct RobustWinner {
     pub tuning_statistic: f64,
     pub tuning_statistic_f32: f64,
     pub held_out: EnsembleReport,
+    /// f64 margins, the worst over the tuning ensemble's plants.
+    pub margins: LoopMargins,
+    /// f64 margins on the nominal plant.
+    pub margins_nominal_plant: LoopMargins,
+    /// Under constraints: how the winner meets them (on the worst tuning plant).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub constrained: Option<ConstrainedOutcome>,
 }
 
 /// The gains tuned on the nominal plant alone.
@@ -161,6 +174,13 @@ pub struct NominalWinner {
     pub nominal_cost_f32: f64,
     pub elapsed_s: f64,
     pub held_out: EnsembleReport,
+    /// f64 margins on the nominal plant.
+    pub margins: LoopMargins,
+    /// f64 margins, the worst over the tuning ensemble's plants.
+    pub margins_tuning_ensemble: LoopMargins,
+    /// Under constraints: how the winner meets them (on the nominal plant).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub constrained: Option<ConstrainedOutcome>,
 }
 
 /// What the comparison ran with (the caller adds the settings it came from).
@@ -208,9 +228,14 @@ pub fn run(
     observer: &mut dyn StudyObserver,
 ) -> Result<RobustReport> {
     let robust = study.robust;
-    let (rep, _, device) = tune_on(&study.tuning, ga, bounds, evaluators, observer)?;
-    let (rep_nom, _, _) = tune_on(&study.nominal, ga, bounds, evaluators, observer)?;
+    let c = &study.constraints;
+    let (rep, _, device) =
+        tune_on_constrained(&study.tuning, ga, bounds, c, evaluators, observer)?;
+    let (rep_nom, _, _) =
+        tune_on_constrained(&study.nominal, ga, bounds, c, evaluators, observer)?;
     let (g_rob, g_nom) = (rep.best.gains(), rep_nom.best.gains());
+    let on_tuning = Analyses::new(&study.tuning.scenarios)?;
+    let on_nominal = Analyses::new(&study.nominal.scenarios)?;
     let held_rob = ensemble_report(&study.held_out, g_rob, robust)?;
     let held_nom = ensemble_report(&study.held_out, g_nom, robust)?;
     let plants = study.tuning.scenarios.len();
@@ -250,6 +275,9 @@ pub fn run(
             tuning_statistic: rep.best.j,
             tuning_statistic_f32: rep.best.j_f32,
             held_out: held_rob,
+            margins: on_tuning.summary(g_rob),
+            margins_nominal_plant: on_nominal.summary(g_rob),
+            constrained: rep.constrained.clone(),
         },
         nominal: NominalWinner {
             gains: g_nom,
@@ -257,6 +285,9 @@ pub fn run(
             nominal_cost_f32: rep_nom.best.j_f32,
             elapsed_s: rep_nom.elapsed_s,
             held_out: held_nom,
+            margins: on_nominal.summary(g_nom),
+            margins_tuning_ensemble: on_tuning.summary(g_nom),
+            constrained: rep_nom.constrained.clone(),
         },
         nominal_plant: study.nominal_plant.clone(),
         configuration: RobustConfiguration {

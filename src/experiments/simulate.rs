@@ -4,6 +4,7 @@
 use crate::control::controller::Gains;
 use crate::control::stepinfo::{StepInfo, StepInfoOptions, step_info};
 use crate::error::Result;
+use crate::freq::summary::{self, LoopMargins};
 use crate::plant::model::Plant;
 use crate::sim::scenario::Scenario;
 use crate::sim::sim64;
@@ -32,6 +33,8 @@ pub fn final_value(sc: &Scenario, g: Gains, plant_dc: f64) -> f64 {
 pub struct Details {
     pub ev: sim64::Evaluation,
     pub info: StepInfo,
+    /// The loop's f64 margins (docs/model.md section 8), with the notes on what they leave out.
+    pub margins: LoopMargins,
 }
 
 /// Simulates `g` on `sc`, whose continuous plant is `plant`, and measures the step against the
@@ -45,5 +48,6 @@ pub fn details(sc: &Scenario, plant: &Plant, g: Gains) -> Result<Details> {
         final_value(sc, g, plant_dc),
         StepInfoOptions::default(),
     )?;
-    Ok(Details { ev, info })
+    let margins = summary::summary(std::slice::from_ref(sc), g)?;
+    Ok(Details { ev, info, margins })
 }

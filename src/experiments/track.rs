@@ -5,6 +5,7 @@
 use serde::Serialize;
 
 use crate::control::controller::{Actuator, Gains};
+use crate::freq::summary::{self, LoopMargins};
 use crate::plant::model::Plant;
 use crate::sim::gait::{self, Axis, GaitReference, Seam};
 use crate::sim::sim64::Trace;
@@ -80,6 +81,9 @@ pub struct TrackReport {
     pub feedforward: Option<FeedforwardInfo>,
     pub metrics: TrackMetrics,
     pub metrics_pid_only: Option<TrackMetrics>,
+    /// The gains' f64 margins on the tracking loop (docs/model.md section 8); None where the
+    /// loop cannot be analysed.
+    pub margins: Option<LoopMargins>,
     /// Things the user should know about the run, one sentence each.
     pub warnings: Vec<String>,
     /// The f64 run.
@@ -127,6 +131,7 @@ pub fn run(
     TrackReport {
         version: crate::VERSION,
         command: "track",
+        margins: summary::summary(std::slice::from_ref(&tr.scenario), g).ok(),
         gains: g,
         reference: ReferenceInfo::new(reference, tr.period),
         strides: tr.strides,

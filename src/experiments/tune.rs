@@ -2,7 +2,13 @@
 //! final population re-scored in f64 (docs/model.md section 4: an f32 ranking can misorder
 //! individuals at the rise-time edge) and the best of those taken ([`tune`]); with the winner's
 //! f64 run, step metrics and, on the gait objective, its gait against the paper's gains ([`run`]).
+//!
+//! Under robustness constraints ([`tune_constrained`]) the evaluator also computes each
+//! individual's margins on the same device and folds them into the cost
+//! (`freq::constrained`); the re-scored candidates are then checked in f64 as well, and the
+//! winner is the best f64 cost among those that meet the constraints in f64.
 
+use rayon::prelude::*;
 use serde::{Serialize, Serializer};
 
 use crate::control::controller::Gains;
@@ -13,8 +19,11 @@ use crate::eval::batch::{self, BatchEvaluator, Problem};
 use crate::eval::select::DeviceInfo;
 use crate::experiments::simulate::{Details, details};
 use crate::experiments::track::GaitComparison;
-use crate::experiments::{EvaluatorFactory, StudyObserver, tune_on};
-use crate::ga::{Bounds, GaConfig, History, Observer, Outcome, StopReason};
+use crate::experiments::{EvaluatorFactory, StudyObserver, tune_on_constrained};
+use crate::freq::constrained::{ConstrainedEvaluator, Ranking};
+use crate::freq::constraints::Constraints;
+use crate::freq::summary::{Analyses, LoopMargins};
+use crate::ga::{Bounds, GaConfig, GaKind, History, Observer, Outcome, StopReason};
 use crate::plant::model::Plant;
 use crate::sim::track::Tracking;
 
@@ -26,8 +35,11 @@ pub struct Scored {
     pub ki: f64,
     /// The f64 cost (the truth).
     pub j: f64,
-    /// The cost the GA saw.
+    /// The cost the GA saw (under constraints: the ranking key, see `freq::constrained`).
     pub j_f32: f64,
+    /// Under constraints: whether it meets them in f64.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feasible: Option<bool>,
 }
 
 impl Scored {
@@ -56,6 +68,45 @@ pub struct TuneReport {
     /// The GA settings with every default made explicit.
     pub ga: GaConfig,
     pub bounds: Bounds,
+    /// Under robustness constraints: what they were and how the winner meets them.
+    pub constrained: Option<ConstrainedOutcome>,
+}
+
+/// How a constrained run went: the limits, how the GA ranked, and the winner's f64 check.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConstrainedOutcome {
+    pub constraints: Constraints,
+    pub ranking: Ranking,
+    /// Where each individual's margins were computed.
+    pub margin_device: String,
+    /// Time spent on the margins (inside `evaluate_s`).
+    pub margin_s: f64,
+    /// The winner meets the constraints in f64 (on every plant).
+    pub feasible: bool,
+    /// What the f64 check finds missing, one line per violation.
+    pub violations: Vec<String>,
+    /// The f32 batch's verdict on the winner (the one the GA ranked by).
+    pub feasible_f32: bool,
+    /// The f64 check disagrees with the f32 batch on the winner.
+    pub disagrees: bool,
+    /// The winner's f32 batch figures (worst over the plants).
+    pub ms_f32: f64,
+    pub pm_deg_f32: Option<f64>,
+    pub gm_f32: Option<f64>,
+    /// The winner's f64 margins (worst over the plants).
+    pub margins: LoopMargins,
+    /// Re-scored candidates that meet the constraints in f64.
+    pub feasible_candidates: usize,
+    /// Why the margins moved from the GPU to the CPU mid-run, if they did.
+    pub fallback: Option<String>,
+}
+
+/// The ranking a GA kind needs (`freq::constrained`).
+pub fn ranking_for(kind: GaKind) -> Ranking {
+    match kind {
+        GaKind::Modern => Ranking::FeasibleFirst,
+        GaKind::Paper => Ranking::Penalty,
+    }
 }
 
 /// Candidates for re-scoring: the best-ever individual, then the `k` lowest f32 costs of the
@@ -85,6 +136,7 @@ pub fn rescore(problem: &Problem, cands: &[(Gains, f64)]) -> Vec<Scored> {
             ki: g.ki,
             j,
             j_f32: j32,
+            feasible: None,
         })
         .collect();
     v.sort_by(|a, b| a.j.total_cmp(&b.j));
@@ -99,12 +151,99 @@ pub fn tune(
     bounds: &Bounds,
     observer: &mut dyn Observer,
 ) -> Result<(TuneReport, Outcome)> {
-    let out = ga.run(bounds, evaluator, observer)?;
-    let rescored = rescore(problem, &candidates(&out, ga.rescore));
+    tune_constrained(
+        problem,
+        evaluator,
+        ga,
+        bounds,
+        &Constraints::default(),
+        observer,
+    )
+}
+
+/// [`tune`] under robustness constraints (none: [`tune`] itself). Each individual's margins are
+/// computed on `evaluator`'s device, the candidates re-scored in f64 and checked against
+/// `constraints` in f64 on every plant; the winner is the best f64 cost among the feasible ones
+/// (if none is feasible, the best by the GA's ranking, reported as infeasible).
+pub fn tune_constrained(
+    problem: &Problem,
+    evaluator: &mut dyn BatchEvaluator,
+    ga: &GaConfig,
+    bounds: &Bounds,
+    constraints: &Constraints,
+    observer: &mut dyn Observer,
+) -> Result<(TuneReport, Outcome)> {
+    if constraints.is_empty() {
+        let out = ga.run(bounds, evaluator, observer)?;
+        let rescored = rescore(problem, &candidates(&out, ga.rescore));
+        return Ok((report(rescored, &out, evaluator.name(), ga, bounds, None)?, out));
+    }
+    let ranking = ranking_for(ga.kind);
+    let mut ev = ConstrainedEvaluator::new(evaluator, problem, *constraints, ranking)?;
+    let out = ga.run(bounds, &mut ev, observer)?;
+    let analyses = Analyses::new(&problem.scenarios)?;
+    let mut rescored = rescore(problem, &candidates(&out, ga.rescore));
+    let checks: Vec<_> = rescored
+        .par_iter()
+        .map(|s| analyses.check(constraints, s.gains()))
+        .collect();
+    for (s, (v, _)) in rescored.iter_mut().zip(&checks) {
+        s.feasible = Some(v.feasible);
+    }
+    let feasible_candidates = checks.iter().filter(|c| c.0.feasible).count();
+    // Feasible first, then the f64 cost; with none feasible, the GA's own order.
+    let mut order: Vec<usize> = (0..rescored.len()).collect();
+    if feasible_candidates > 0 {
+        order.sort_by(|&a, &b| {
+            (!checks[a].0.feasible)
+                .cmp(&!checks[b].0.feasible)
+                .then(rescored[a].j.total_cmp(&rescored[b].j))
+        });
+    } else {
+        order.sort_by(|&a, &b| rescored[a].j_f32.total_cmp(&rescored[b].j_f32));
+    }
+    let winner = order[0];
+    let (verdict, margins) = checks[winner].clone();
+    let sorted: Vec<Scored> = order.iter().map(|&i| rescored[i]).collect();
+    let g = sorted[0].gains();
+    let f32m = ev
+        .batch()
+        .individual(g.kp as f32, g.kd as f32, g.ki as f32);
+    let v32 = crate::freq::constrained::violation(constraints, &f32m);
+    let finite = |x: f32| x.is_finite().then_some(x as f64);
+    let outcome = ConstrainedOutcome {
+        constraints: *constraints,
+        ranking,
+        margin_device: ev.margin_device().to_string(),
+        margin_s: ev.margin_time.as_secs_f64(),
+        feasible: verdict.feasible,
+        violations: verdict.violations,
+        feasible_f32: v32 == 0.0,
+        disagrees: (v32 == 0.0) != verdict.feasible,
+        ms_f32: f32m.ms as f64,
+        pm_deg_f32: finite(f32m.pm_deg),
+        gm_f32: finite(f32m.gm),
+        margins,
+        feasible_candidates,
+        fallback: ev.fallback.clone(),
+    };
+    let name = ev.name();
+    drop(ev);
+    Ok((report(sorted, &out, name, ga, bounds, Some(outcome))?, out))
+}
+
+fn report(
+    rescored: Vec<Scored>,
+    out: &Outcome,
+    evaluator: String,
+    ga: &GaConfig,
+    bounds: &Bounds,
+    constrained: Option<ConstrainedOutcome>,
+) -> Result<TuneReport> {
     let best = *rescored
         .first()
         .ok_or_else(|| Error::invalid("population", "nothing to re-score"))?;
-    let report = TuneReport {
+    Ok(TuneReport {
         best,
         rescored,
         history: out.history.clone(),
@@ -114,12 +253,12 @@ pub fn tune(
         evaluate_s: out.evaluating.as_secs_f64(),
         evaluations_per_s: out.evaluations_per_second(),
         stop: out.stop,
-        evaluator: evaluator.name(),
+        evaluator,
         seed: ga.seed,
         ga: ga.resolved(),
         bounds: *bounds,
-    };
-    Ok((report, out))
+        constrained,
+    })
 }
 
 /// A tuning run as `tune` reports it. Serialises as its JSON report.
@@ -147,7 +286,32 @@ pub fn run(
     evaluators: &mut dyn EvaluatorFactory,
     observer: &mut dyn StudyObserver,
 ) -> Result<TuneRun> {
-    let (report, outcome, device) = tune_on(problem, ga, bounds, evaluators, observer)?;
+    run_constrained(
+        problem,
+        plant,
+        gait,
+        ga,
+        bounds,
+        &Constraints::default(),
+        evaluators,
+        observer,
+    )
+}
+
+/// [`run`] under robustness constraints ([`tune_constrained`]).
+#[allow(clippy::too_many_arguments)]
+pub fn run_constrained(
+    problem: &Problem,
+    plant: &Plant,
+    gait: Option<&Tracking>,
+    ga: &GaConfig,
+    bounds: &Bounds,
+    constraints: &Constraints,
+    evaluators: &mut dyn EvaluatorFactory,
+    observer: &mut dyn StudyObserver,
+) -> Result<TuneRun> {
+    let (report, outcome, device) =
+        tune_on_constrained(problem, ga, bounds, constraints, evaluators, observer)?;
     let best = report.best.gains();
     let details = details(&problem.scenarios[0], plant, best)?;
     Ok(TuneRun {
@@ -179,6 +343,10 @@ struct TuneRecord<'a> {
     evaluator: &'a str,
     seed: u64,
     rescored: &'a [Scored],
+    /// The winner's f64 margins on the first scenario.
+    margins: &'a LoopMargins,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    constrained: Option<&'a ConstrainedOutcome>,
     configuration: Configuration<'a>,
     #[serde(skip_serializing_if = "Option::is_none")]
     gait: Option<&'a GaitComparison>,
@@ -213,6 +381,8 @@ impl Serialize for TuneRun {
             evaluator: &r.evaluator,
             seed: r.seed,
             rescored: &r.rescored,
+            margins: &self.details.margins,
+            constrained: r.constrained.as_ref(),
             configuration: Configuration {
                 ga: &r.ga,
                 bounds: &r.bounds,

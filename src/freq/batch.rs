@@ -95,6 +95,26 @@ pub struct MarginOut {
     /// turns, and what stability needs: for diagnostics.
     pub half_turns: i32,
     pub expected: i32,
+    /// The worst (smallest, signed) phase margin in degrees over the gain crossovers on the grid
+    /// and over the scenarios; +inf where there is none. Computed only by a batch built
+    /// [`MarginBatch::with_classical`] (else +inf).
+    pub pm_deg: f32,
+    /// The worst gain margin (closest to 1 in ratio, upwards or downwards) over the phase
+    /// crossovers and the scenarios; +inf where there is none. Only with
+    /// [`MarginBatch::with_classical`].
+    pub gm: f32,
+}
+
+impl MarginOut {
+    /// What an individual with non-finite gains gets: unstable, every figure infinite.
+    pub const NON_FINITE: MarginOut = MarginOut {
+        ms: f32::INFINITY,
+        stable: 0,
+        half_turns: 0,
+        expected: 0,
+        pm_deg: f32::INFINITY,
+        gm: f32::INFINITY,
+    };
 }
 
 /// The tables of one or more scenarios (an ensemble), built once.
@@ -104,6 +124,9 @@ pub struct MarginBatch {
     pub table: Vec<f32>,
     /// Each scenario's grid (rad/s), for reports.
     pub omega: Vec<Vec<f64>>,
+    /// Also the worst phase and gain margins per individual ([`MarginOut::pm_deg`],
+    /// [`MarginOut::gm`]): a few more operations per scan step, so off unless asked for.
+    pub classical: bool,
 }
 
 /// The batch grid of the sampled loop `model` with open-loop facts `ol`.
@@ -202,7 +225,14 @@ impl MarginBatch {
             headers,
             table,
             omega,
+            classical: false,
         })
+    }
+
+    /// The same tables, also computing the phase and gain margins per individual (or not).
+    pub fn with_classical(mut self, on: bool) -> Self {
+        self.classical = on;
+        self
     }
 
     /// Grid points per individual, summed over the scenarios.
@@ -230,22 +260,63 @@ impl MarginBatch {
             for (b, ob) in o.chunks_mut(LANES).enumerate() {
                 let base = c * CHUNK + b * LANES;
                 let lane = |v: &[f32]| std::array::from_fn(|l| v[base + l.min(ob.len() - 1)]);
-                let r = block(&self.headers, &self.table, &lane(kp), &lane(kd), &lane(ki));
+                let r = self.lanes(&lane(kp), &lane(kd), &lane(ki));
                 ob.copy_from_slice(&r[..ob.len()]);
             }
         });
         Ok(())
     }
 
+    /// The individuals at `idx` only (the rest of `out` untouched): for evaluators that need
+    /// margins of part of a population.
+    pub fn evaluate_subset(
+        &self,
+        kp: &[f32],
+        kd: &[f32],
+        ki: &[f32],
+        idx: &[u32],
+        out: &mut [MarginOut],
+    ) -> Result<()> {
+        let n = kp.len();
+        if kd.len() != n || ki.len() != n || out.len() != n {
+            return Err(Error::invalid(
+                "population",
+                "kp, kd, ki and the output differ in length",
+            ));
+        }
+        if idx.iter().any(|&i| i as usize >= n) {
+            return Err(Error::invalid("subset", "an index is outside the population"));
+        }
+        let results: Vec<MarginOut> = idx
+            .par_chunks(LANES)
+            .flat_map_iter(|ix| {
+                let lane = |v: &[f32]| std::array::from_fn(|l| v[ix[l.min(ix.len() - 1)] as usize]);
+                let r = self.lanes(&lane(kp), &lane(kd), &lane(ki));
+                r.into_iter().take(ix.len())
+            })
+            .collect();
+        for (&i, r) in idx.iter().zip(results) {
+            out[i as usize] = r;
+        }
+        Ok(())
+    }
+
     /// One individual over every scenario.
     pub fn individual(&self, kp: f32, kd: f32, ki: f32) -> MarginOut {
-        block(
-            &self.headers,
-            &self.table,
-            &[kp; LANES],
-            &[kd; LANES],
-            &[ki; LANES],
-        )[0]
+        self.lanes(&[kp; LANES], &[kd; LANES], &[ki; LANES])[0]
+    }
+
+    fn lanes(
+        &self,
+        kp: &[f32; LANES],
+        kd: &[f32; LANES],
+        ki: &[f32; LANES],
+    ) -> [MarginOut; LANES] {
+        if self.classical {
+            block::<true>(&self.headers, &self.table, kp, kd, ki)
+        } else {
+            block::<false>(&self.headers, &self.table, kp, kd, ki)
+        }
     }
 }
 
@@ -331,13 +402,115 @@ struct Scan {
     turns: [i32; LANES],
     last_re: [f32; LANES],
     last_im: [f32; LANES],
+    /// With the classical margins: the scan chord (ending at scan point `pm_chord`, 0: none)
+    /// with the worst gain crossover, and the same for the phase crossovers.
+    pm_chord: [u32; LANES],
+    gm_chord: [u32; LANES],
+}
+
+/// The worst-phase-margin key of a gain crossover at W = 1 + L with |L| = 1: there
+/// |W| = 2 sin(|PM|/2), and PM < 0 exactly where Im L > 0, so the signed |W|^2 orders the
+/// crossovers as their phase margins do (smaller: worse).
+#[inline(always)]
+fn pm_key(w: (f32, f32)) -> f32 {
+    let q = norm2(w);
+    if w.1 > 0.0 { -q } else { q }
+}
+
+/// The phase margin in degrees of a [`pm_key`].
+#[inline(always)]
+fn pm_of_key(k: f32) -> f32 {
+    let half = (0.5 * k.abs().sqrt()).min(1.0).asin();
+    let deg = 2.0 * half * (180.0 / std::f32::consts::PI);
+    if k < 0.0 { -deg } else { deg }
+}
+
+/// The gain crossover on the chord from `a` to `b` (where |L|^2 - 1 is `la`, `lb`), as a
+/// [`pm_key`] (+inf: none); linear in W along the chord.
+#[inline(always)]
+fn gain_crossing(a: (f32, f32), b: (f32, f32), la: f32, lb: f32) -> f32 {
+    let hit = (la < 0.0) != (lb < 0.0);
+    let t = la / (la - lb);
+    let w = (t.mul_add(b.0 - a.0, a.0), t.mul_add(b.1 - a.1, a.1));
+    if hit { pm_key(w) } else { f32::INFINITY }
+}
+
+/// |L| at the phase crossover on the chord from `a` to `b` (Im W changes sign with Re L < 0
+/// there), or +inf: none.
+#[inline(always)]
+fn phase_crossing(a: (f32, f32), b: (f32, f32)) -> f32 {
+    let hit = (a.1 < 0.0) != (b.1 < 0.0);
+    let t = a.1 / (a.1 - b.1);
+    let re = t.mul_add(b.0 - a.0, a.0);
+    if hit & (re < 1.0) { 1.0 - re } else { f32::INFINITY }
+}
+
+/// How far a gain margin |L| = `r` is from 1, as max(r, 1/r): the worst crossing is the
+/// smallest.
+#[inline(always)]
+fn gm_key(r: f32) -> f32 {
+    r.max(1.0 / r)
+}
+
+/// |L|^2 - 1 at W.
+#[inline(always)]
+fn l2m1(w: (f32, f32)) -> f32 {
+    let lr = w.0 - 1.0;
+    lr.mul_add(lr, w.1 * w.1) - 1.0
+}
+
+/// The gain crossover between fine points `i` and `i + 1` (where |L|^2 - 1 changes sign) as a
+/// [`pm_key`]: on the complex quadratic through three fine points around it, Newton's method on
+/// |L(x)|^2 - 1 from the chord's linear estimate. Where L runs close to the unit circle the
+/// crossing is ill-conditioned along the curve (the phase changes fast while |L| stays near 1),
+/// and the linear estimate's O(h^2) error in position moves the phase margin by up to 0.1 deg at
+/// the fine step; the quadratic makes it O(h^3).
+#[inline(always)]
+fn gain_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
+    let [kp, kd, ki] = g;
+    // Centre point c with neighbours c - 1, c + 1 inside the grid; x = 0 at c.
+    let c = (i + 1).clamp(1, nf - 2);
+    let wb = w_at(t, c - 1, kp, kd, ki);
+    let w0 = w_at(t, c, kp, kd, ki);
+    let wa = w_at(t, c + 1, kp, kd, ki);
+    let b = (0.5 * (wa.0 - wb.0), 0.5 * (wa.1 - wb.1));
+    let c2 = (
+        0.5 * (-2.0f32).mul_add(w0.0, wa.0 + wb.0),
+        0.5 * (-2.0f32).mul_add(w0.1, wa.1 + wb.1),
+    );
+    // The chord's linear estimate, in x.
+    let (p, q) = (w_at(t, i, kp, kd, ki), w_at(t, i + 1, kp, kd, ki));
+    let (lp, lq) = (l2m1(p), l2m1(q));
+    let mut x = (i as f32 - c as f32) + lp / (lp - lq);
+    let lo = i as f32 - c as f32;
+    for _ in 0..3 {
+        // L(x) = W(x) - 1 and its derivative.
+        let l = (x.mul_add(x.mul_add(c2.0, b.0), w0.0) - 1.0, x.mul_add(x.mul_add(c2.1, b.1), w0.1));
+        let dl = ((2.0 * x).mul_add(c2.0, b.0), (2.0 * x).mul_add(c2.1, b.1));
+        let f = l.0.mul_add(l.0, l.1 * l.1) - 1.0;
+        let fp = 2.0 * l.0.mul_add(dl.0, l.1 * dl.1);
+        if fp != 0.0 {
+            x = (x - f / fp).clamp(lo, lo + 1.0);
+        }
+    }
+    let w = (
+        x.mul_add(x.mul_add(c2.0, b.0), w0.0),
+        x.mul_add(x.mul_add(c2.1, b.1), w0.1),
+    );
+    pm_key(w)
 }
 
 /// The scan over the grid's scan points for `LANES` individuals: the smallest |W|^2 and the
 /// signed crossings of the negative real axis by the chords; a chord that turns by pi/4 or more
 /// is replaced by the fine chords under it (`freq::nyquist` halves such intervals instead).
 #[inline(always)]
-fn scan(h: &Header, t: &[f32], kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; LANES]) -> Scan {
+fn scan<const CLASSICAL: bool>(
+    h: &Header,
+    t: &[f32],
+    kp: &[f32; LANES],
+    kd: &[f32; LANES],
+    ki: &[f32; LANES],
+) -> Scan {
     let s = h.stride as usize;
     let mut pr = [0.0f32; LANES];
     let mut pi = [0.0f32; LANES];
@@ -357,6 +530,18 @@ fn scan(h: &Header, t: &[f32], kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; 
     let mut turns = [0i32; LANES];
     // Individuals with a chord that turns by pi/4 or more: rescanned below, one by one.
     let mut wide = [0u32; LANES];
+    // The classical margins: |L|^2 - 1 at the previous scan point, the worst keys so far and
+    // their chords.
+    let mut pl = [0.0f32; LANES];
+    let mut pk = [f32::INFINITY; LANES];
+    let mut gk = [f32::INFINITY; LANES];
+    let mut pc = [0u32; LANES];
+    let mut gc = [0u32; LANES];
+    if CLASSICAL {
+        for l in 0..LANES {
+            pl[l] = l2m1((pr[l], pi[l]));
+        }
+    }
     let nc = h.coarse as usize;
     for c in 1..nc {
         let b = 6 * s * c;
@@ -375,6 +560,18 @@ fn scan(h: &Header, t: &[f32], kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; 
             let k = crossing(a, (re, im), x);
             turns[l] += if is_wide { 0 } else { k };
             wide[l] |= u32::from(is_wide);
+            if CLASSICAL {
+                let lb = l2m1((re, im));
+                let key = gain_crossing(a, (re, im), pl[l], lb);
+                let worse = key < pk[l];
+                pk[l] = if worse { key } else { pk[l] };
+                pc[l] = if worse { c as u32 } else { pc[l] };
+                let r = gm_key(phase_crossing(a, (re, im)));
+                let worse = r < gk[l];
+                gk[l] = if worse { r } else { gk[l] };
+                gc[l] = if worse { c as u32 } else { gc[l] };
+                pl[l] = lb;
+            }
             pr[l] = re;
             pi[l] = im;
         }
@@ -419,7 +616,73 @@ fn scan(h: &Header, t: &[f32], kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; 
         turns,
         last_re: pr,
         last_im: pi,
+        pm_chord: pc,
+        gm_chord: gc,
     }
+}
+
+/// The worst phase margin (degrees; +inf: no gain crossover) and gain margin (+inf: no phase
+/// crossover) of one individual after the scan: the scan's worst chords refined on the fine
+/// points under them (gain crossovers by [`gain_crossing_fine`], phase crossovers linear in W on
+/// a fine chord, whose error is 1/16 of a scan chord's), plus the phase crossovers at the ends of
+/// the band (L real at w = 0 without integral action and at pi/Ts). The shader's `classical`.
+#[inline(always)]
+fn classical(
+    h: &Header,
+    t: &[f32],
+    chords: (u32, u32),
+    last: (f32, f32),
+    g: [f32; 3],
+) -> (f32, f32) {
+    let [kp, kd, ki] = g;
+    let s = h.stride as usize;
+    let nf = h.points as usize;
+    let mut pk = f32::INFINITY;
+    if chords.0 > 0 {
+        let base = s * (chords.0 as usize - 1);
+        let mut la = l2m1(w_at(t, base, kp, kd, ki));
+        for j in 1..=s {
+            let lb = l2m1(w_at(t, base + j, kp, kd, ki));
+            if (la < 0.0) != (lb < 0.0) {
+                pk = pk.min(gain_crossing_fine(t, base + j - 1, nf, g));
+            }
+            la = lb;
+        }
+    }
+    let mut r_best = f32::INFINITY;
+    let mut consider = |r: f32| {
+        if gm_key(r) < gm_key(r_best) {
+            r_best = r;
+        }
+    };
+    if chords.1 > 0 {
+        let base = s * (chords.1 as usize - 1);
+        let mut a = w_at(t, base, kp, kd, ki);
+        for j in 1..=s {
+            let b = w_at(t, base + j, kp, kd, ki);
+            consider(phase_crossing(a, b));
+            a = b;
+        }
+    }
+    // L(pi/Ts) is real (the table's last point has Im = 0).
+    if last.0 < 1.0 {
+        consider(1.0 - last.0);
+    }
+    // Without integral action or plant integrators, L(0) = kp G(1) is real.
+    if ki == 0.0 && h.integrators == 0 && kp * h.g1 < 0.0 {
+        consider(-(kp * h.g1));
+    }
+    let pm = if pk < f32::INFINITY {
+        pm_of_key(pk)
+    } else {
+        f32::INFINITY
+    };
+    let gm = if r_best < f32::INFINITY {
+        1.0 / r_best
+    } else {
+        f32::INFINITY
+    };
+    (pm, gm)
 }
 
 /// The smallest |W|^2 near scan point `c`: the fine points of the two scan steps around it, then
@@ -520,6 +783,8 @@ fn finish(
             stable: 0,
             half_turns: 0,
             expected,
+            pm_deg: f32::INFINITY,
+            gm: f32::INFINITY,
         };
     }
     // H at the first grid point, W_1 (z_1 - 1)^m, and its arg relative to H(1)'s sign.
@@ -540,6 +805,8 @@ fn finish(
         stable: u32::from(half_turns == expected),
         half_turns,
         expected,
+        pm_deg: f32::INFINITY,
+        gm: f32::INFINITY,
     }
 }
 
@@ -549,7 +816,7 @@ fn finish(
     "x86_64+avx2+fma",
     "aarch64+neon"
 ))]
-fn block(
+fn block<const CLASSICAL: bool>(
     headers: &[Header],
     table: &[f32],
     kp: &[f32; LANES],
@@ -561,20 +828,31 @@ fn block(
         stable: 1,
         half_turns: 0,
         expected: 0,
+        pm_deg: f32::INFINITY,
+        gm: f32::INFINITY,
     }; LANES];
     for h in headers {
         let t = &table[h.offset as usize..h.offset as usize + 6 * h.points as usize];
-        let sc = scan(h, t, kp, kd, ki);
+        let sc = scan::<CLASSICAL>(h, t, kp, kd, ki);
         for l in 0..LANES {
+            let g = [kp[l], kd[l], ki[l]];
+            let last = (sc.last_re[l], sc.last_im[l]);
             let r = finish(
                 h,
                 t,
                 (sc.first[l] as usize, sc.second[l] as usize),
                 sc.turns[l],
-                (sc.last_re[l], sc.last_im[l]),
-                [kp[l], kd[l], ki[l]],
+                last,
+                g,
             );
             let o = &mut out[l];
+            if CLASSICAL {
+                let (pm, gm) = classical(h, t, (sc.pm_chord[l], sc.gm_chord[l]), last, g);
+                o.pm_deg = o.pm_deg.min(pm);
+                if gm_key(gm) < gm_key(o.gm) {
+                    o.gm = gm;
+                }
+            }
             // A NaN Ms (none is expected from finite gains) counts as infinite.
             let ms = if r.ms.is_finite() {
                 r.ms
@@ -591,12 +869,7 @@ fn block(
     }
     for l in 0..LANES {
         if !(kp[l].is_finite() && kd[l].is_finite() && ki[l].is_finite()) {
-            out[l] = MarginOut {
-                ms: f32::INFINITY,
-                stable: 0,
-                half_turns: 0,
-                expected: 0,
-            };
+            out[l] = MarginOut::NON_FINITE;
         }
     }
     out

@@ -28,7 +28,8 @@ pub struct Params {
     pub count: u32,
     pub stride: u32,
     pub n_scenarios: u32,
-    pub pad: u32,
+    /// 1: also the phase and gain margins ([`MarginBatch::classical`]).
+    pub classical: u32,
 }
 
 struct Buffers {
@@ -43,6 +44,7 @@ struct Buffers {
 pub struct GpuMargins {
     ctx: GpuContext,
     n_scenarios: u32,
+    classical: bool,
     layout: wgpu::BindGroupLayout,
     pipeline: wgpu::ComputePipeline,
     headers: wgpu::Buffer,
@@ -181,6 +183,7 @@ impl GpuMargins {
         Ok(GpuMargins {
             ctx,
             n_scenarios: batch.headers.len() as u32,
+            classical: batch.classical,
             layout,
             pipeline,
             headers,
@@ -333,7 +336,7 @@ impl GpuMargins {
             count: len as u32,
             stride: b.cap,
             n_scenarios: self.n_scenarios,
-            pad: 0,
+            classical: u32::from(self.classical),
         };
         q.write_buffer(&self.params, 0, bytemuck::bytes_of(&p));
         let device = &self.ctx.device;

@@ -8,6 +8,7 @@
 //! damper are nonlinear and left out ([`notes`] says when they act).
 
 pub mod batch;
+pub mod constrained;
 pub mod constraints;
 pub mod gpu;
 pub mod grid;
@@ -17,6 +18,7 @@ pub mod nyquist;
 pub mod plot;
 pub mod response;
 pub mod solve;
+pub mod summary;
 
 pub use margins::{Analysis, Margins};
 pub use response::{Domain, LoopModel};

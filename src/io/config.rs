@@ -10,6 +10,7 @@ use crate::control::controller::Controller;
 use crate::control::drive::DriveSection;
 use crate::control::objective::Objective;
 use crate::error::{Error, Result};
+use crate::freq::constraints::Constraints;
 use crate::plant::discretise::DelayMode;
 use crate::plant::ensemble::check_count;
 use crate::plant::model::Plant;
@@ -50,6 +51,10 @@ pub struct Settings {
     pub objective: Objective,
     /// The external drive torque (`[drive]`, `--drive`), see [`crate::control::drive`].
     pub drive: DriveSection,
+    /// Robustness limits of `tune` and `robust` (`[constraints]`: `ms_max`, `pm_min`,
+    /// `gm_min`), see [`crate::freq::constraints`].
+    #[serde(skip_serializing_if = "Constraints::is_empty")]
+    pub constraints: Constraints,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ga: Option<toml::Table>,
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -4,6 +4,7 @@ mod cascade;
 mod cli_simulate;
 mod cli_tune;
 mod closed_loop;
+mod constrained;
 mod damper;
 mod discretisation;
 mod ga;

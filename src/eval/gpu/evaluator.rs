@@ -764,6 +764,10 @@ impl BatchEvaluator for GpuEvaluator {
         format!("gpu {}", self.ctx.describe())
     }
 
+    fn gpu_context(&self) -> Option<GpuContext> {
+        Some(self.ctx.clone())
+    }
+
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
         self.check_device()?;
         check_population(pop)?;

@@ -1,0 +1,203 @@
+//! Tuning under robustness constraints: an evaluator that computes each individual's cost and,
+//! on the same device, its Ms, stability and (when asked) phase and gain margins, and folds the
+//! constraints into the one cost the GA ranks.
+//!
+//! The GA sees one f32 per individual, so the constraint enters through that number:
+//! - [`Ranking::FeasibleFirst`] (the modern GA, whose tournaments and elite compare costs only
+//!   by order): a feasible individual keeps its cost J (capped at [`FEASIBLE_CAP`]); an
+//!   infeasible one gets [`INFEASIBLE`] (1 + v), v its [`violation`] (> 0). Every feasible key is
+//!   below every infeasible one, so the order is exactly feasibility first, then J among the
+//!   feasible and the violation among the infeasible (Deb's feasibility rules, Deb 2000,
+//!   Comput. Methods Appl. Mech. Engrg. 186, 311-338).
+//! - [`Ranking::Penalty`] (the paper GA, whose proportional selection needs a finite fitness
+//!   1/(J + eps) that keeps the cost's scale): J + [`PENALTY`] v, a documented finite penalty;
+//!   it does not guarantee a feasible winner, which is why the f64 check of the winner reports
+//!   whether it is.
+//!
+//! Margins are of the linear loop (docs/model.md section 8); a robust problem's individual is
+//! judged on its worst plant (worst Ms, stable only if stable on every plant, worst margins).
+
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::eval::batch::{BatchEvaluator, Population, Problem};
+use crate::freq::batch::{MarginBatch, MarginOut};
+use crate::freq::constraints::Constraints;
+use crate::freq::gpu::GpuMargins;
+
+/// How the constraints enter the cost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Ranking {
+    /// Feasible individuals by J, then infeasible ones by their violation.
+    FeasibleFirst,
+    /// J + PENALTY x violation.
+    Penalty,
+}
+
+/// The key of an infeasible individual is INFEASIBLE (1 + v): above every feasible cost, and
+/// 1e30 (1 + v) stays a finite f32 for every v up to the cap [`MAX_VIOLATION`].
+pub const INFEASIBLE: f32 = 1.0e30;
+
+/// A feasible individual's cost above this (never one of a stable loop over a finite horizon)
+/// ranks as this.
+pub const FEASIBLE_CAP: f32 = 0.5e30;
+
+/// Violations are capped here (an unstable loop with an infinite grid Ms).
+pub const MAX_VIOLATION: f32 = 1.0e6;
+
+/// The paper GA's penalty per unit of violation, in units of the cost: an unstable individual
+/// pays at least 1000 (the paper's J is about 12 at its optimum), an Ms 1 % above the limit 10.
+pub const PENALTY: f64 = 1000.0;
+
+/// How far an individual's f32 margins are from the limits: 0 when it meets them; otherwise
+/// the sum of the relative excesses (Ms / ms_max - 1, (pm_min - PM) / pm_min, and for the gain
+/// margin (ln gm_min - |ln GM|) / ln gm_min), plus 1 when the closed loop is unstable (a small
+/// grid Ms does not make a loop stable). NaN figures count as the worst.
+pub fn violation(c: &Constraints, o: &MarginOut) -> f32 {
+    let mut v = 0.0f32;
+    if o.stable != 1 {
+        v += 1.0;
+    }
+    let excess = |x: f32| if x > 0.0 { x } else if x.is_nan() { MAX_VIOLATION } else { 0.0 };
+    if let Some(lim) = c.ms_max {
+        v += excess(o.ms / lim as f32 - 1.0);
+    }
+    if let Some(lim) = c.pm_min {
+        v += excess((lim as f32 - o.pm_deg) / lim as f32);
+    }
+    if let Some(lim) = c.gm_min {
+        let l = (lim as f32).ln();
+        v += excess((l - o.gm.ln().abs()) / l);
+    }
+    v.min(MAX_VIOLATION)
+}
+
+/// The cost the GA ranks, from the evaluator's cost `j` and the violation `v`.
+pub fn key(ranking: Ranking, j: f32, v: f32) -> f32 {
+    match ranking {
+        Ranking::FeasibleFirst if v == 0.0 => {
+            if j < FEASIBLE_CAP {
+                j
+            } else {
+                FEASIBLE_CAP
+            }
+        }
+        Ranking::FeasibleFirst => INFEASIBLE * (1.0 + v),
+        Ranking::Penalty => (j as f64 + PENALTY * v as f64) as f32,
+    }
+}
+
+/// Where the margins are computed.
+enum Engine {
+    Cpu,
+    Gpu(Box<GpuMargins>),
+}
+
+/// An evaluator's costs with the constraints folded in (see the module doc).
+pub struct ConstrainedEvaluator<'a> {
+    inner: &'a mut dyn BatchEvaluator,
+    batch: MarginBatch,
+    engine: Engine,
+    constraints: Constraints,
+    ranking: Ranking,
+    margins: Vec<MarginOut>,
+    /// Time spent on the margins.
+    pub margin_time: Duration,
+    /// Why the margins moved from the GPU to the CPU batch mid-run.
+    pub fallback: Option<String>,
+}
+
+impl<'a> ConstrainedEvaluator<'a> {
+    /// Wraps `inner` (built for `problem`): the margins of `problem`'s scenarios on the GPU of
+    /// `inner` when it has one, else on the CPU's f32 batch.
+    pub fn new(
+        inner: &'a mut dyn BatchEvaluator,
+        problem: &Problem,
+        constraints: Constraints,
+        ranking: Ranking,
+    ) -> Result<Self> {
+        constraints.validate()?;
+        if constraints.is_empty() {
+            return Err(Error::invalid(
+                "constraints",
+                "a constrained evaluator needs at least one limit",
+            ));
+        }
+        let classical = constraints.pm_min.is_some() || constraints.gm_min.is_some();
+        let batch = MarginBatch::new(&problem.scenarios)?.with_classical(classical);
+        let engine = match inner.gpu_context() {
+            Some(ctx) => Engine::Gpu(Box::new(GpuMargins::new(&ctx, &batch)?)),
+            None => Engine::Cpu,
+        };
+        Ok(ConstrainedEvaluator {
+            inner,
+            batch,
+            engine,
+            constraints,
+            ranking,
+            margins: Vec::new(),
+            margin_time: Duration::ZERO,
+            fallback: None,
+        })
+    }
+
+    /// The last population's margins.
+    pub fn margins(&self) -> &[MarginOut] {
+        &self.margins
+    }
+
+    pub fn batch(&self) -> &MarginBatch {
+        &self.batch
+    }
+
+    /// Where the margins run.
+    pub fn margin_device(&self) -> &'static str {
+        match self.engine {
+            Engine::Cpu => "cpu f32 batch",
+            Engine::Gpu(_) => "gpu",
+        }
+    }
+
+    fn evaluate_margins(&mut self, pop: &Population) -> Result<()> {
+        let n = pop.len();
+        self.margins.resize(n, MarginOut::NON_FINITE);
+        if let Engine::Gpu(g) = &mut self.engine {
+            match g.evaluate(&pop.kp, &pop.kd, &pop.ki, &mut self.margins) {
+                Ok(()) => return Ok(()),
+                Err(Error::Gpu(m)) => {
+                    self.fallback = Some(format!(
+                        "GPU margins failed ({m}); continuing on the CPU f32 batch"
+                    ));
+                    self.engine = Engine::Cpu;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        self.batch
+            .evaluate(&pop.kp, &pop.kd, &pop.ki, &mut self.margins)
+    }
+}
+
+impl BatchEvaluator for ConstrainedEvaluator<'_> {
+    fn name(&self) -> String {
+        let m = match &self.engine {
+            Engine::Cpu => "the cpu f32 batch".to_string(),
+            Engine::Gpu(_) => "margins.wgsl".to_string(),
+        };
+        format!("{}; margins on {m}", self.inner.name())
+    }
+
+    fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
+        self.inner.evaluate(pop, out)?;
+        let t = Instant::now();
+        self.evaluate_margins(pop)?;
+        for (o, m) in out.iter_mut().zip(&self.margins) {
+            *o = key(self.ranking, *o, violation(&self.constraints, m));
+        }
+        self.margin_time += t.elapsed();
+        Ok(())
+    }
+}
