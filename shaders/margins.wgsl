@@ -179,7 +179,8 @@ fn pm_key(w: vec2<f32>) -> f32 {
 }
 
 fn pm_of_key(k: f32) -> f32 {
-    let half = asin(min(0.5 * sqrt(abs(k)), 1.0));
+    let s = min(0.5 * sqrt(abs(k)), 1.0);
+    let half = atan2(s, sqrt(max(1.0 - s * s, 0.0)));
     let deg = 2.0 * half * (180.0 / PI);
     return select(deg, -deg, k < 0.0);
 }
@@ -229,6 +230,30 @@ fn gain_crossing_fine(off: u32, i: u32, nf: u32, g: vec3<f32>) -> f32 {
     return pm_key(vec2<f32>(fma(x, fma(x, c2.x, b.x), w0.x), fma(x, fma(x, c2.y, b.y), w0.y)));
 }
 
+// |L| at the phase crossover between fine points i and i + 1, BIG where Re L > 0 there:
+// Newton's method on Im W(x) = 0 on the complex quadratic (the CPU twin's `phase_crossing_fine`).
+fn phase_crossing_fine(off: u32, i: u32, nf: u32, g: vec3<f32>) -> f32 {
+    let c = clamp(i + 1u, 1u, nf - 2u);
+    let wb = w_at(off, c - 1u, g);
+    let w0 = w_at(off, c, g);
+    let wa = w_at(off, c + 1u, g);
+    let b = vec2<f32>(0.5 * (wa.x - wb.x), 0.5 * (wa.y - wb.y));
+    let c2 = vec2<f32>(0.5 * fma(-2.0, w0.x, wa.x + wb.x), 0.5 * fma(-2.0, w0.y, wa.y + wb.y));
+    let p = w_at(off, i, g);
+    let q = w_at(off, i + 1u, g);
+    let lo = f32(i) - f32(c);
+    var x = lo + p.y / (p.y - q.y);
+    for (var it = 0; it < 3; it++) {
+        let f = fma(x, fma(x, c2.y, b.y), w0.y);
+        let fp = fma(2.0 * x, c2.y, b.y);
+        if (fp != 0.0) {
+            x = clamp(x - f / fp, lo, lo + 1.0);
+        }
+    }
+    let re = fma(x, fma(x, c2.x, b.x), w0.x);
+    return select(BIG, 1.0 - re, re < 1.0);
+}
+
 fn gm_key(r: f32) -> f32 {
     return max(r, 1.0 / r);
 }
@@ -256,9 +281,11 @@ fn classical(h: Header, pc: u32, gc: u32, last: vec2<f32>, g: vec3<f32>) -> vec2
         var a = w_at(off, base, g);
         for (var j = 1u; j <= s; j++) {
             let b = w_at(off, base + j, g);
-            let r = phase_crossing(a, b);
-            if (r < BIG && gm_key(r) < gm_key(r_best)) {
-                r_best = r;
+            if (phase_crossing(a, b) < BIG) {
+                let r = phase_crossing_fine(off, base + j - 1u, h.points, g);
+                if (r < BIG && gm_key(r) < gm_key(r_best)) {
+                    r_best = r;
+                }
             }
             a = b;
         }

@@ -417,10 +417,12 @@ fn pm_key(w: (f32, f32)) -> f32 {
     if w.1 > 0.0 { -q } else { q }
 }
 
-/// The phase margin in degrees of a [`pm_key`].
+/// The phase margin in degrees of a [`pm_key`]: 2 asin(|W|/2), written with atan2 (which the
+/// shader's adapters implement accurately, as the Nyquist count needs).
 #[inline(always)]
 fn pm_of_key(k: f32) -> f32 {
-    let half = (0.5 * k.abs().sqrt()).min(1.0).asin();
+    let s = (0.5 * k.abs().sqrt()).min(1.0);
+    let half = s.atan2((1.0 - s * s).max(0.0).sqrt());
     let deg = 2.0 * half * (180.0 / std::f32::consts::PI);
     if k < 0.0 { -deg } else { deg }
 }
@@ -457,6 +459,36 @@ fn gm_key(r: f32) -> f32 {
 fn l2m1(w: (f32, f32)) -> f32 {
     let lr = w.0 - 1.0;
     lr.mul_add(lr, w.1 * w.1) - 1.0
+}
+
+/// |L| at the phase crossover between fine points `i` and `i + 1` (where Im W changes sign), or
+/// +inf where Re L > 0 there: Newton's method on Im W(x) = 0 on the complex quadratic through
+/// three fine points, as [`gain_crossing_fine`] (the linear estimate is off by up to 5e-4 in GM
+/// on lower gain margins, where L turns fast).
+#[inline(always)]
+fn phase_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
+    let [kp, kd, ki] = g;
+    let c = (i + 1).clamp(1, nf - 2);
+    let wb = w_at(t, c - 1, kp, kd, ki);
+    let w0 = w_at(t, c, kp, kd, ki);
+    let wa = w_at(t, c + 1, kp, kd, ki);
+    let b = (0.5 * (wa.0 - wb.0), 0.5 * (wa.1 - wb.1));
+    let c2 = (
+        0.5 * (-2.0f32).mul_add(w0.0, wa.0 + wb.0),
+        0.5 * (-2.0f32).mul_add(w0.1, wa.1 + wb.1),
+    );
+    let (p, q) = (w_at(t, i, kp, kd, ki), w_at(t, i + 1, kp, kd, ki));
+    let lo = i as f32 - c as f32;
+    let mut x = lo + p.1 / (p.1 - q.1);
+    for _ in 0..3 {
+        let f = x.mul_add(x.mul_add(c2.1, b.1), w0.1);
+        let fp = (2.0 * x).mul_add(c2.1, b.1);
+        if fp != 0.0 {
+            x = (x - f / fp).clamp(lo, lo + 1.0);
+        }
+    }
+    let re = x.mul_add(x.mul_add(c2.0, b.0), w0.0);
+    if re < 1.0 { 1.0 - re } else { f32::INFINITY }
 }
 
 /// The gain crossover between fine points `i` and `i + 1` (where |L|^2 - 1 changes sign) as a
@@ -623,8 +655,7 @@ fn scan<const CLASSICAL: bool>(
 
 /// The worst phase margin (degrees; +inf: no gain crossover) and gain margin (+inf: no phase
 /// crossover) of one individual after the scan: the scan's worst chords refined on the fine
-/// points under them (gain crossovers by [`gain_crossing_fine`], phase crossovers linear in W on
-/// a fine chord, whose error is 1/16 of a scan chord's), plus the phase crossovers at the ends of
+/// points under them ([`gain_crossing_fine`], [`phase_crossing_fine`]), plus the phase crossovers at the ends of
 /// the band (L real at w = 0 without integral action and at pi/Ts). The shader's `classical`.
 #[inline(always)]
 fn classical(
@@ -660,7 +691,9 @@ fn classical(
         let mut a = w_at(t, base, kp, kd, ki);
         for j in 1..=s {
             let b = w_at(t, base + j, kp, kd, ki);
-            consider(phase_crossing(a, b));
+            if phase_crossing(a, b) < f32::INFINITY {
+                consider(phase_crossing_fine(t, base + j - 1, nf, g));
+            }
             a = b;
         }
     }
