@@ -11,13 +11,28 @@ pub struct ConstraintArgs {
     /// Tune under a maximum sensitivity limit Ms <= X (> 1; e.g. 1.4): every individual's Ms and
     /// closed-loop stability are computed on the evaluator, infeasible ones rank behind every
     /// feasible one (modern GA) or pay a penalty (paper GA); the winner is checked in f64
-    #[arg(long, value_name = "X", allow_hyphen_values = true, help_heading = "Robustness limits")]
+    #[arg(
+        long,
+        value_name = "X",
+        allow_hyphen_values = true,
+        help_heading = "Robustness limits"
+    )]
     pub ms_max: Option<f64>,
     /// Tune under a phase margin limit in degrees at every gain crossover, in (0, 180)
-    #[arg(long, value_name = "DEG", allow_hyphen_values = true, help_heading = "Robustness limits")]
+    #[arg(
+        long,
+        value_name = "DEG",
+        allow_hyphen_values = true,
+        help_heading = "Robustness limits"
+    )]
     pub pm_min: Option<f64>,
     /// Tune under a gain margin limit, a ratio > 1 (2 = 6 dB)
-    #[arg(long, value_name = "RATIO", allow_hyphen_values = true, help_heading = "Robustness limits")]
+    #[arg(
+        long,
+        value_name = "RATIO",
+        allow_hyphen_values = true,
+        help_heading = "Robustness limits"
+    )]
     pub gm_min: Option<f64>,
 }
 

@@ -248,7 +248,8 @@ fn print(c: &Comparison) {
             format!(
                 "{} / {}",
                 m.gain_margin_db.map_or("inf".into(), |x| format!("{x:.2}")),
-                m.phase_margin_deg.map_or("inf".into(), |x| format!("{x:.2}"))
+                m.phase_margin_deg
+                    .map_or("inf".into(), |x| format!("{x:.2}"))
             )
         })
     });

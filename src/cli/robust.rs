@@ -190,7 +190,10 @@ pub fn run(a: RobustArgs) -> Result<()> {
         rep_rob.robust, rep_nom_held.robust
     );
     println!("robust winner {}", report.robust.margins.line());
-    println!("nominal winner {}", report.nominal.margins_tuning_ensemble.line());
+    println!(
+        "nominal winner {}",
+        report.nominal.margins_tuning_ensemble.line()
+    );
     for n in &report.robust.margins.notes {
         println!("  note: {n}");
     }

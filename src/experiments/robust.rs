@@ -15,8 +15,8 @@ use crate::error::Result;
 use crate::eval::batch::Problem;
 use crate::eval::select::DeviceInfo;
 use crate::experiments::statistics::{Distribution, Robust, Statistic, distribution};
-use crate::experiments::tune::Scored;
 use crate::experiments::tune::ConstrainedOutcome;
+use crate::experiments::tune::Scored;
 use crate::experiments::{EvaluatorFactory, StudyObserver, tune_on_constrained};
 use crate::freq::constraints::Constraints;
 use crate::freq::summary::{Analyses, LoopMargins};
@@ -229,10 +229,8 @@ pub fn run(
 ) -> Result<RobustReport> {
     let robust = study.robust;
     let c = &study.constraints;
-    let (rep, _, device) =
-        tune_on_constrained(&study.tuning, ga, bounds, c, evaluators, observer)?;
-    let (rep_nom, _, _) =
-        tune_on_constrained(&study.nominal, ga, bounds, c, evaluators, observer)?;
+    let (rep, _, device) = tune_on_constrained(&study.tuning, ga, bounds, c, evaluators, observer)?;
+    let (rep_nom, _, _) = tune_on_constrained(&study.nominal, ga, bounds, c, evaluators, observer)?;
     let (g_rob, g_nom) = (rep.best.gains(), rep_nom.best.gains());
     let on_tuning = Analyses::new(&study.tuning.scenarios)?;
     let on_nominal = Analyses::new(&study.nominal.scenarios)?;

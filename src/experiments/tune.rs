@@ -176,7 +176,10 @@ pub fn tune_constrained(
     if constraints.is_empty() {
         let out = ga.run(bounds, evaluator, observer)?;
         let rescored = rescore(problem, &candidates(&out, ga.rescore));
-        return Ok((report(rescored, &out, evaluator.name(), ga, bounds, None)?, out));
+        return Ok((
+            report(rescored, &out, evaluator.name(), ga, bounds, None)?,
+            out,
+        ));
     }
     let ranking = ranking_for(ga.kind);
     let mut ev = ConstrainedEvaluator::new(evaluator, problem, *constraints, ranking)?;
@@ -206,9 +209,7 @@ pub fn tune_constrained(
     let (verdict, margins) = checks[winner].clone();
     let sorted: Vec<Scored> = order.iter().map(|&i| rescored[i]).collect();
     let g = sorted[0].gains();
-    let f32m = ev
-        .batch()
-        .individual(g.kp as f32, g.kd as f32, g.ki as f32);
+    let f32m = ev.batch().individual(g.kp as f32, g.kd as f32, g.ki as f32);
     let v32 = crate::freq::constrained::violation(constraints, &f32m);
     let finite = |x: f32| x.is_finite().then_some(x as f64);
     let outcome = ConstrainedOutcome {

@@ -18,6 +18,11 @@
 //!   Stable when that is pi (m + P). A small grid Ms does not make a loop stable (at kp = 20 the
 //!   paper's loop has a grid Ms near 1.1 and is unstable), which is why both are computed.
 //!
+//! - With [`MarginBatch::with_classical`], the worst phase and gain margins: the scan's worst
+//!   crossing chords refined on their fine points. Two phase crossings within one scan step (L
+//!   grazing the negative real axis) leave Im L with one sign at both ends of the chord and are
+//!   missed (2 gains in 4 000 of the paper's box): the f64 check of a constrained winner sees them.
+//!
 //! Over several scenarios (an ensemble) an individual's Ms is the worst one and it is stable when
 //! it is stable on every plant.
 //!
@@ -285,7 +290,10 @@ impl MarginBatch {
             ));
         }
         if idx.iter().any(|&i| i as usize >= n) {
-            return Err(Error::invalid("subset", "an index is outside the population"));
+            return Err(Error::invalid(
+                "subset",
+                "an index is outside the population",
+            ));
         }
         let results: Vec<MarginOut> = idx
             .par_chunks(LANES)
@@ -306,12 +314,7 @@ impl MarginBatch {
         self.lanes(&[kp; LANES], &[kd; LANES], &[ki; LANES])[0]
     }
 
-    fn lanes(
-        &self,
-        kp: &[f32; LANES],
-        kd: &[f32; LANES],
-        ki: &[f32; LANES],
-    ) -> [MarginOut; LANES] {
+    fn lanes(&self, kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; LANES]) -> [MarginOut; LANES] {
         if self.classical {
             block::<true>(&self.headers, &self.table, kp, kd, ki)
         } else {
@@ -444,7 +447,11 @@ fn phase_crossing(a: (f32, f32), b: (f32, f32)) -> f32 {
     let hit = (a.1 < 0.0) != (b.1 < 0.0);
     let t = a.1 / (a.1 - b.1);
     let re = t.mul_add(b.0 - a.0, a.0);
-    if hit & (re < 1.0) { 1.0 - re } else { f32::INFINITY }
+    if hit & (re < 1.0) {
+        1.0 - re
+    } else {
+        f32::INFINITY
+    }
 }
 
 /// How far a gain margin |L| = `r` is from 1, as max(r, 1/r): the worst crossing is the
@@ -517,7 +524,10 @@ fn gain_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
     let lo = i as f32 - c as f32;
     for _ in 0..3 {
         // L(x) = W(x) - 1 and its derivative.
-        let l = (x.mul_add(x.mul_add(c2.0, b.0), w0.0) - 1.0, x.mul_add(x.mul_add(c2.1, b.1), w0.1));
+        let l = (
+            x.mul_add(x.mul_add(c2.0, b.0), w0.0) - 1.0,
+            x.mul_add(x.mul_add(c2.1, b.1), w0.1),
+        );
         let dl = ((2.0 * x).mul_add(c2.0, b.0), (2.0 * x).mul_add(c2.1, b.1));
         let f = l.0.mul_add(l.0, l.1 * l.1) - 1.0;
         let fp = 2.0 * l.0.mul_add(dl.0, l.1 * dl.1);

@@ -61,7 +61,15 @@ pub fn violation(c: &Constraints, o: &MarginOut) -> f32 {
     if o.stable != 1 {
         v += 1.0;
     }
-    let excess = |x: f32| if x > 0.0 { x } else if x.is_nan() { MAX_VIOLATION } else { 0.0 };
+    let excess = |x: f32| {
+        if x > 0.0 {
+            x
+        } else if x.is_nan() {
+            MAX_VIOLATION
+        } else {
+            0.0
+        }
+    };
     if let Some(lim) = c.ms_max {
         v += excess(o.ms / lim as f32 - 1.0);
     }
