@@ -325,7 +325,7 @@ fn constrained_search(c: &Constraints, feasible: &(dyn Fn(Gains) -> bool + Sync)
         .collect();
     starts.sort_by(|a, b| a.1.total_cmp(&b.1));
     assert!(!starts.is_empty(), "no feasible grid point");
-    let best = starts
+    starts
         .par_iter()
         .take(16)
         .map(|&(g0, _)| {
@@ -350,8 +350,7 @@ fn constrained_search(c: &Constraints, feasible: &(dyn Fn(Gains) -> bool + Sync)
             (r.gains, r.cost)
         })
         .min_by(|a, b| a.1.total_cmp(&b.1))
-        .unwrap();
-    best
+        .unwrap()
 }
 
 /// `tune` through the binary with `args`, on the CPU kernel: the JSON report.
