@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 pub mod args;
 mod bench;
 mod check_device;
+mod constraints;
 mod damper;
 mod devices;
 mod identify;

@@ -274,6 +274,10 @@ impl BatchEvaluator for Fallback {
         }
     }
 
+    fn gpu_context(&self) -> Option<GpuContext> {
+        self.primary.as_ref().and_then(|p| p.gpu_context())
+    }
+
     fn read_backs(&self) -> u64 {
         self.primary.as_ref().map_or(0, |p| p.read_backs())
     }

@@ -843,6 +843,10 @@ impl BatchEvaluator for GpuEvaluator {
         format!("gpu {}", self.ctx.describe())
     }
 
+    fn gpu_context(&self) -> Option<GpuContext> {
+        Some(self.ctx.clone())
+    }
+
     fn read_backs(&self) -> u64 {
         GpuEvaluator::read_backs(self)
     }
