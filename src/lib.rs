@@ -60,6 +60,7 @@ pub mod control;
 pub mod error;
 pub mod eval;
 pub mod experiments;
+pub mod export;
 pub mod freq;
 pub mod ga;
 pub mod identify;

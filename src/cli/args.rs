@@ -339,6 +339,7 @@ pub fn json_with_settings(
         slot = &mut slot[*key];
     }
     *slot = serde_json::to_value(settings)?;
+    super::report::stamp(&mut v);
     Ok(v)
 }
 

@@ -9,31 +9,18 @@ use clap::Args;
 use serde_json::{Value, json};
 
 use ibl_gpu::control::controller::Gains;
-use ibl_gpu::error::non_negative;
 use ibl_gpu::freq::constraints::Constraints;
 use ibl_gpu::freq::margins::Margins;
 use ibl_gpu::freq::notes::nonlinear_notes;
 use ibl_gpu::freq::{Analysis, Domain, LoopModel, plot};
 
 use super::args::SimArgs;
+use super::gains::GainArgs;
 
 #[derive(Debug, Args)]
 pub struct MarginsArgs {
-    /// Proportional gain [default: the paper's 0.6733]
-    #[arg(long, allow_hyphen_values = true)]
-    pub kp: Option<f64>,
-    /// Derivative gain (parallel form) [default: the paper's 0.7145]
-    #[arg(long, conflicts_with = "td", allow_hyphen_values = true)]
-    pub kd: Option<f64>,
-    /// Integral gain (parallel form) [default: the paper's 0.0952]
-    #[arg(long, conflicts_with = "ti", allow_hyphen_values = true)]
-    pub ki: Option<f64>,
-    /// Integral time of the ideal form kp (1 + 1/(Ti s) + Td s); `inf` for none
-    #[arg(long, requires = "kp", allow_hyphen_values = true)]
-    pub ti: Option<f64>,
-    /// Derivative time of the ideal form
-    #[arg(long, requires = "kp", allow_hyphen_values = true)]
-    pub td: Option<f64>,
+    #[command(flatten)]
+    pub gains: GainArgs,
     #[command(flatten)]
     pub sim: SimArgs,
     /// `sampled`: the loop the simulators step (exact ZOH with the delay, the discrete PID);
@@ -60,28 +47,12 @@ pub struct MarginsArgs {
     pub plot: Option<PathBuf>,
 }
 
-impl MarginsArgs {
-    fn gains(&self) -> Result<Gains> {
-        let p = Gains::PAPER;
-        let kp = self.kp.unwrap_or(p.kp);
-        let g = if self.ti.is_some() || self.td.is_some() {
-            Gains::from_ideal(kp, self.ti.unwrap_or(f64::INFINITY), self.td.unwrap_or(0.0))?
-        } else {
-            Gains::new(kp, self.kd.unwrap_or(p.kd), self.ki.unwrap_or(p.ki))
-        };
-        non_negative("kp", g.kp)?;
-        non_negative("kd", g.kd)?;
-        non_negative("ki", g.ki)?;
-        Ok(g)
-    }
-}
-
 fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("inf".to_string(), |x| format!("{x:.digits$}"))
 }
 
 pub fn run(a: MarginsArgs) -> Result<()> {
-    let g = a.gains()?;
+    let g = a.gains.one("margins")?.gains;
     let domain = match &a.domain {
         Some(d) => Domain::parse(d)?,
         None => Domain::Sampled,
@@ -147,6 +118,7 @@ pub fn run(a: MarginsArgs) -> Result<()> {
         for (k, v) in extra.as_object().expect("an object") {
             obj.insert(k.clone(), v.clone());
         }
+        super::report::stamp(&mut report);
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }

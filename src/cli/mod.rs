@@ -6,9 +6,12 @@ pub mod args;
 mod bench;
 mod damper;
 mod devices;
+mod export;
+pub mod gains;
 mod identify;
 mod landscape;
 mod margins;
+pub mod report;
 mod reproduce;
 mod robust;
 mod simulate;
@@ -22,6 +25,9 @@ mod tune;
     about = "Identify, GA-tune and check the PID controller of a prosthetic knee (GPU or CPU)"
 )]
 pub struct Cli {
+    /// Size of every figure drawn, in pixels (e.g. 1200x800) [default: each figure's own]
+    #[arg(long, global = true, value_name = "WxH")]
+    pub plot_size: Option<String>,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -48,6 +54,8 @@ pub enum Command {
     Landscape(landscape::LandscapeArgs),
     /// Gain, phase and delay margins, Ms, Mt and bandwidth of the loop with given gains; Bode and Nyquist.
     Margins(margins::MarginsArgs),
+    /// Export the controller for a target: C99 source (--format c), or C(z), the difference equation and C(s) (--format tf or json).
+    Export(export::ExportArgs),
     /// Time whole GA runs at several population sizes on the CPU and the GPU.
     Bench(bench::BenchArgs),
 }
@@ -78,6 +86,10 @@ pub fn run() -> anyhow::Result<()> {
         Ok(c) => c,
         Err(e) => return Err(usage_error(e)),
     };
+    if let Some(s) = &cli.plot_size {
+        let (w, h) = ibl_gpu::io::plot::parse_size(s)?;
+        ibl_gpu::io::plot::set_size(w, h)?;
+    }
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Identify(a) => identify::run(a),
@@ -90,5 +102,6 @@ pub fn run() -> anyhow::Result<()> {
         Command::Landscape(a) => landscape::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Margins(a) => margins::run(a),
+        Command::Export(a) => export::run(a),
     }
 }

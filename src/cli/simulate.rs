@@ -1,4 +1,5 @@
-//! `ibl-gpu simulate`: one closed-loop run with given gains, scored in f64.
+//! `ibl-gpu simulate`: closed-loop runs with given gains, scored in f64; several gain sets
+//! (`--gains A --gains B`) share the settings and are overlaid in one table, CSV and figure.
 
 use std::path::PathBuf;
 
@@ -6,38 +7,25 @@ use anyhow::{Result, bail};
 use clap::Args;
 use serde_json::json;
 
-use ibl_gpu::control::controller::Gains;
 use ibl_gpu::control::stepinfo::StepInfo;
-use ibl_gpu::error::non_negative;
-use ibl_gpu::experiments::simulate::details;
+use ibl_gpu::experiments::simulate::{Details, MarginSummary, details, margin_summary};
 use ibl_gpu::io::output::write_csv;
-use ibl_gpu::io::plot::{draw, step_panels};
+use ibl_gpu::io::plot::{draw, overlay_step_panels};
 
 use super::args::SimArgs;
+use super::gains::{GainArgs, GainSet};
+use super::report::{csv_label, num, stamp};
 
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
-    /// Proportional gain [default: the paper's 0.6733]
-    #[arg(long, allow_hyphen_values = true)]
-    pub kp: Option<f64>,
-    /// Derivative gain (parallel form) [default: the paper's 0.7145]
-    #[arg(long, conflicts_with = "td", allow_hyphen_values = true)]
-    pub kd: Option<f64>,
-    /// Integral gain (parallel form) [default: the paper's 0.0952]
-    #[arg(long, conflicts_with = "ti", allow_hyphen_values = true)]
-    pub ki: Option<f64>,
-    /// Integral time of the ideal form kp (1 + 1/(Ti s) + Td s); `inf` for none
-    #[arg(long, requires = "kp", allow_hyphen_values = true)]
-    pub ti: Option<f64>,
-    /// Derivative time of the ideal form
-    #[arg(long, requires = "kp", allow_hyphen_values = true)]
-    pub td: Option<f64>,
+    #[command(flatten)]
+    pub gains: GainArgs,
     #[command(flatten)]
     pub sim: SimArgs,
     /// Print one JSON object instead of the summary
     #[arg(long)]
     pub json: bool,
-    /// Write t, r, y, u, e per sample to this CSV file
+    /// Write t, r, y, u, e per sample to this CSV file (y, u, e per gain set with several)
     #[arg(long, value_name = "FILE.csv")]
     pub out: Option<PathBuf>,
     /// Draw the step response and the torque (.svg or .png)
@@ -45,89 +33,135 @@ pub struct SimulateArgs {
     pub plot: Option<PathBuf>,
 }
 
-impl SimulateArgs {
-    fn gains(&self) -> Result<Gains> {
-        let p = Gains::PAPER;
-        let kp = self.kp.unwrap_or(p.kp);
-        let g = if self.ti.is_some() || self.td.is_some() {
-            Gains::from_ideal(kp, self.ti.unwrap_or(f64::INFINITY), self.td.unwrap_or(0.0))?
-        } else {
-            Gains::new(kp, self.kd.unwrap_or(p.kd), self.ki.unwrap_or(p.ki))
-        };
-        non_negative("kp", g.kp)?;
-        non_negative("kd", g.kd)?;
-        non_negative("ki", g.ki)?;
-        Ok(g)
-    }
+/// One gain set's run.
+struct Run {
+    set: GainSet,
+    d: Details,
+    margins: Option<MarginSummary>,
 }
 
 pub fn run(a: SimulateArgs) -> Result<()> {
-    let g = a.gains()?;
+    let sets = a.gains.sets()?;
     let settings = a.sim.settings()?;
     let sc = settings.scenario()?;
-    let d = details(&sc, &settings.plant, g)?;
-    let (ev, info) = (&d.ev, &d.info);
-    let tr = &ev.trace;
+    if let Some(path) = &a.plot
+        && path.extension().is_none()
+    {
+        bail!(
+            "--plot {}: the name must end in .svg or .png",
+            path.display()
+        );
+    }
+    let mut runs = Vec::with_capacity(sets.len());
+    for set in sets {
+        let d = details(&sc, &settings.plant, set.gains)?;
+        // The margins are of the linear loop: only where the ideal actuator makes it one.
+        let margins = margin_summary(&sc, set.gains).ok();
+        runs.push(Run { set, d, margins });
+    }
+    let many = runs.len() > 1;
 
     if let Some(path) = &a.out {
-        write_csv(
-            path,
-            &["t", "r", "y", "u", "e"],
-            &[&tr.t, &tr.r, &tr.y, &tr.u, &tr.e],
-        )?;
+        let tr0 = &runs[0].d.ev.trace;
+        if many {
+            let mut header = vec!["t".to_string(), "r".to_string()];
+            let mut cols: Vec<&[f64]> = vec![&tr0.t, &tr0.r];
+            for r in &runs {
+                let l = csv_label(&r.set.label);
+                header.extend([format!("y_{l}"), format!("u_{l}"), format!("e_{l}")]);
+                let tr = &r.d.ev.trace;
+                cols.extend([tr.y.as_slice(), tr.u.as_slice(), tr.e.as_slice()]);
+            }
+            let header: Vec<&str> = header.iter().map(String::as_str).collect();
+            write_csv(path, &header, &cols)?;
+        } else {
+            write_csv(
+                path,
+                &["t", "r", "y", "u", "e"],
+                &[&tr0.t, &tr0.r, &tr0.y, &tr0.u, &tr0.e],
+            )?;
+        }
     }
     if let Some(path) = &a.plot {
-        if path.extension().is_none() {
-            bail!(
-                "--plot {}: the name must end in .svg or .png",
-                path.display()
-            );
-        }
-        draw(
-            path,
-            &step_panels(
-                format!(
-                    "Step response, kp={} kd={} ki={}, J={:.4}",
-                    g.kp, g.kd, g.ki, ev.cost
-                ),
-                tr,
-            ),
-        )?;
+        let title = if many {
+            format!("Step response, {} gain sets", runs.len())
+        } else {
+            let (g, j) = (runs[0].set.gains, runs[0].d.ev.cost);
+            format!(
+                "Step response, kp={} kd={} ki={}, J={}",
+                num(g.kp),
+                num(g.kd),
+                num(g.ki),
+                num(j)
+            )
+        };
+        let traces: Vec<(&str, &ibl_gpu::sim::sim64::Trace)> = runs
+            .iter()
+            .map(|r| {
+                let l = if many { r.set.label.as_str() } else { "" };
+                (l, &r.d.ev.trace)
+            })
+            .collect();
+        draw(path, &overlay_step_panels(title, &traces))?;
     }
 
     let p = &sc.plant;
     if a.json {
-        let report = json!({
+        let one = |r: &Run| {
+            json!({
+                "label": r.set.label,
+                "gains_source": r.set.source,
+                "gains": r.set.gains,
+                "cost": r.d.ev.cost,
+                "terms": r.d.ev.terms,
+                "sums": r.d.ev.sums,
+                "step_info": r.d.info,
+                "margins": r.margins,
+            })
+        };
+        let mut report = json!({
             "version": ibl_gpu::VERSION,
             "command": "simulate",
-            "gains": g,
-            "cost": ev.cost,
             "objective": settings.objective.kind,
-            "terms": ev.terms,
-            "sums": ev.sums,
-            "step_info": info,
             "discretisation": { "ts": p.ts, "d": p.d, "tau": p.tau, "order": p.order() },
             "settings": settings,
         });
+        let obj = report.as_object_mut().expect("an object");
+        if many {
+            obj.insert("runs".into(), runs.iter().map(one).collect());
+        } else if let serde_json::Value::Object(m) = one(&runs[0]) {
+            obj.extend(m);
+        }
+        stamp(&mut report);
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
     println!("ibl-gpu {} simulate", ibl_gpu::VERSION);
     println!(
-        "plant {}: delay {} s = {} samples + {:.6} s at Ts = {} s ({} mode), horizon {} samples",
+        "plant {} ({}): delay {} s = {} samples + {} s at Ts = {} s ({} mode); actuator {}; horizon {} samples ({} s)",
         settings.plant.kind(),
-        settings.plant.delay(),
+        plant_source(&a.sim),
+        num(settings.plant.delay()),
         p.d,
-        p.tau,
-        p.ts,
+        num(p.tau),
+        num(p.ts),
         settings.simulation.delay_mode.name(),
-        sc.horizon
+        settings.controller.actuator.name(),
+        sc.horizon,
+        num(sc.horizon as f64 * p.ts)
     );
+    if many {
+        print_table(&runs, &settings);
+        return Ok(());
+    }
+    let r = &runs[0];
+    let (g, ev, info) = (r.set.gains, &r.d.ev, &r.d.info);
     println!(
-        "gains kp = {}, kd = {}, ki = {}   loop {}",
-        g.kp,
-        g.kd,
-        g.ki,
+        "gains kp = {}, kd = {}, ki = {} (from {})   loop {}",
+        num(g.kp),
+        num(g.kd),
+        num(g.ki),
+        r.set.source,
         settings.controller.loop_order.name()
     );
     match ev.terms {
@@ -136,12 +170,76 @@ pub fn run(a: SimulateArgs) -> Result<()> {
             println!("  w1 sum|e|      = {:.6}", t.error);
             println!("  w2 sum u^2     = {:.6}", t.effort);
             println!("  w4 penalty     = {:.6}", t.penalty);
-            println!("  w3 t_u         = {:.6}   (t_u = {} s)", t.rise, t.t_u);
+            println!("  w3 t_u         = {:.6}   (t_u = {} s)", t.rise, num(t.t_u));
         }
         None => println!("cost ({:?}) = {:.6}", settings.objective.kind, ev.cost),
     }
     print_step_info(info);
+    if let Some(m) = &r.margins {
+        println!(
+            "margins (sampled loop, linear): GM {} dB, PM {} deg, Ms {:.3}{}",
+            opt(m.gain_margin_db, 2),
+            opt(m.phase_margin_deg, 1),
+            m.ms,
+            if m.stable { "" } else { ", unstable" }
+        );
+    }
     Ok(())
+}
+
+/// Where the plant came from, for the header.
+pub fn plant_source(sim: &SimArgs) -> String {
+    match (&sim.plant, &sim.config) {
+        (Some(p), _) => format!("from {}", p.display()),
+        (None, Some(c)) => format!("from the configuration {}", c.display()),
+        (None, None) => "the paper's eq. 4".into(),
+    }
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("inf".to_string(), |x| format!("{x:.digits$}"))
+}
+
+/// One row per gain set: gains, J, step metrics and margins.
+fn print_table(runs: &[Run], settings: &ibl_gpu::io::config::Settings) {
+    let w = runs
+        .iter()
+        .map(|r| r.set.label.len())
+        .max()
+        .unwrap_or(5)
+        .max(5);
+    println!(
+        "{:w$}  {:>8} {:>8} {:>8}  {:>10}  {:>7} {:>8} {:>7}  {:>7} {:>7} {:>6}",
+        "label",
+        "kp",
+        "kd",
+        "ki",
+        if settings.objective.kind == ibl_gpu::control::objective::ObjectiveKind::Paper {
+            "J"
+        } else {
+            "cost"
+        },
+        "rise/s",
+        "settle/s",
+        "OS/%",
+        "GM/dB",
+        "PM/deg",
+        "Ms"
+    );
+    for r in runs {
+        let (g, i) = (r.set.gains, &r.d.info);
+        let (gm, pm, ms) = match &r.margins {
+            Some(m) => (opt(m.gain_margin_db, 2), opt(m.phase_margin_deg, 1), format!("{:.3}", m.ms)),
+            None => ("-".into(), "-".into(), "-".into()),
+        };
+        println!(
+            "{:w$}  {:>8.4} {:>8.4} {:>8.4}  {:>10.4}  {:>7.3} {:>8.3} {:>7.2}  {:>7} {:>7} {:>6}",
+            r.set.label, g.kp, g.kd, g.ki, r.d.ev.cost, i.rise_time, i.settling_time, i.overshoot, gm, pm, ms
+        );
+    }
+    for r in runs {
+        println!("  {}: {}", r.set.label, r.set.source);
+    }
 }
 
 pub fn print_step_info(i: &StepInfo) {

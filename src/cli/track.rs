@@ -8,7 +8,6 @@ use clap::Args;
 
 use ibl_gpu::control::controller::Gains;
 use ibl_gpu::control::objective::ObjectiveKind;
-use ibl_gpu::error::non_negative;
 use ibl_gpu::experiments::track::{self, GaitComparison};
 use ibl_gpu::io::output::write_csv;
 use ibl_gpu::io::plot::{Panel, Series, draw};
@@ -18,18 +17,13 @@ use ibl_gpu::sim::sim64::Trace;
 use ibl_gpu::sim::track::{TrackMetrics, Tracking};
 
 use super::args::{SimArgs, json_with_settings};
+use super::gains::{GainArgs, GainSet};
+use super::report::{csv_label, num};
 
 #[derive(Debug, Args)]
 pub struct TrackArgs {
-    /// Proportional gain [default: the paper's 0.6733]
-    #[arg(long)]
-    pub kp: Option<f64>,
-    /// Derivative gain (parallel form) [default: the paper's 0.7145]
-    #[arg(long)]
-    pub kd: Option<f64>,
-    /// Integral gain (parallel form) [default: the paper's 0.0952]
-    #[arg(long)]
-    pub ki: Option<f64>,
+    #[command(flatten)]
+    pub gains: GainArgs,
     /// Reference CSV: (percent of the gait cycle or time in s, knee angle in deg), header optional
     /// [default: the embedded mean curve of Fukuchi et al. 2018, CC BY 4.0]
     #[arg(long, value_name = "FILE.csv", help_heading = "Gait")]
@@ -74,19 +68,6 @@ pub struct TrackArgs {
 }
 
 impl TrackArgs {
-    fn gains(&self) -> Result<Gains> {
-        let p = Gains::PAPER;
-        let g = Gains::new(
-            self.kp.unwrap_or(p.kp),
-            self.kd.unwrap_or(p.kd),
-            self.ki.unwrap_or(p.ki),
-        );
-        non_negative("kp", g.kp)?;
-        non_negative("kd", g.kd)?;
-        non_negative("ki", g.ki)?;
-        Ok(g)
-    }
-
     /// `[track]` from the settings file, then the flags.
     fn section(&self, base: TrackSection) -> TrackSection {
         let mut s = base;
@@ -139,12 +120,23 @@ pub fn run(a: TrackArgs) -> Result<()> {
     {
         bail!("--plot {}: the name must end in .svg or .png", p.display());
     }
-    let g = a.gains()?;
+    let sets = a.gains.sets()?;
     let settings = a.sim.settings()?;
     let section = a.section(TrackSection::from_settings(&settings)?);
     let exp = GaitExperiment::new(&settings, section, a.sim.ts)?;
     let tr = &exp.tracking;
-    let report = track::run(&exp.reference, tr, exp.feedforward_plant.as_ref(), g);
+    let reports: Vec<(GainSet, track::TrackReport)> = sets
+        .into_iter()
+        .map(|set| {
+            let r = track::run(&exp.reference, tr, exp.feedforward_plant.as_ref(), set.gains);
+            (set, r)
+        })
+        .collect();
+    if reports.len() > 1 {
+        return overlay(&a, &exp, &reports, settings);
+    }
+    let (set, report) = &reports[0];
+    let g = set.gains;
     let (m, c) = (&report.metrics, &tr.scenario.controller);
 
     let ff_col: Vec<f64> = (0..tr.horizon())
@@ -170,7 +162,8 @@ pub fn run(a: TrackArgs) -> Result<()> {
     settings.simulation.horizon = tr.horizon();
     let p = &tr.scenario.plant;
     if a.json {
-        let mut v = json_with_settings(&report, &["settings"], &settings)?;
+        let mut v = json_with_settings(report, &["settings"], &settings)?;
+        v["gains_source"] = serde_json::Value::from(set.source.clone());
         v["track"] = serde_json::to_value(&exp.section)?;
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
@@ -236,10 +229,11 @@ pub fn run(a: TrackArgs) -> Result<()> {
         c.u_max
     );
     println!(
-        "gains kp = {}, kd = {}, ki = {}   loop {}, actuator {}",
-        g.kp,
-        g.kd,
-        g.ki,
+        "gains kp = {}, kd = {}, ki = {} (from {})   loop {}, actuator {}",
+        num(g.kp),
+        num(g.kd),
+        num(g.ki),
+        set.source,
         c.loop_order.name(),
         c.actuator.name()
     );
@@ -264,6 +258,137 @@ pub fn run(a: TrackArgs) -> Result<()> {
     for w in &report.warnings {
         println!("warning: {w}");
     }
+    if let Some(note) = cannot_track(report, exp.feedforward_plant.is_some()) {
+        println!("note: {note}");
+    }
+    Ok(())
+}
+
+/// The last stride's RMS error above a tenth of the reference's range: the gains do not track
+/// this gait at this cadence. Says so, and where better tracking comes from.
+fn cannot_track(r: &track::TrackReport, feedforward: bool) -> Option<String> {
+    let m = &r.metrics;
+    let w = r.window_start.min(r.trace.r.len());
+    let last = &r.trace.r[w..];
+    let (lo, hi) = last
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+    let range = hi - lo;
+    if !(range > 0.0) || m.last_stride.rms <= 0.1 * range {
+        return None;
+    }
+    let mut s = format!(
+        "these gains cannot track this gait at this cadence: RMS error {:.1} deg over a {:.1} deg range",
+        m.last_stride.rms, range
+    );
+    if !feedforward {
+        s.push_str("; add --feedforward (the inverse model's torque), or tune for the gait with `ibl-gpu tune --objective gait` and pass its --gains");
+    } else {
+        s.push_str("; tune for the gait with `ibl-gpu tune --objective gait` and pass its --gains");
+    }
+    Some(s)
+}
+
+/// Several gain sets on the same gait: one table, one CSV, one figure.
+fn overlay(
+    a: &TrackArgs,
+    exp: &GaitExperiment,
+    reports: &[(GainSet, track::TrackReport)],
+    mut settings: ibl_gpu::io::config::Settings,
+) -> Result<()> {
+    let tr = &exp.tracking;
+    let t0 = &reports[0].1.trace;
+    if let Some(path) = &a.out {
+        let ff_col: Vec<f64> = (0..tr.horizon())
+            .map(|k| tr.scenario.feedforward_at(k))
+            .collect();
+        let mut header = vec!["t".to_string(), "reference".to_string()];
+        let mut cols: Vec<&[f64]> = vec![&t0.t, &t0.r];
+        for (set, r) in reports {
+            let l = csv_label(&set.label);
+            header.extend([format!("angle_{l}"), format!("error_{l}"), format!("torque_{l}")]);
+            cols.extend([r.trace.y.as_slice(), r.trace.e.as_slice(), r.trace.u.as_slice()]);
+        }
+        header.push("feedforward".into());
+        cols.push(&ff_col);
+        let header: Vec<&str> = header.iter().map(String::as_str).collect();
+        write_csv(path, &header, &cols)?;
+    }
+    if let Some(path) = &a.plot {
+        let mut angle = vec![Series::new("reference (gait)", &t0.t, &t0.r, 7).dashed()];
+        let mut err = Vec::new();
+        let mut torque = Vec::new();
+        for (i, (set, r)) in reports.iter().enumerate() {
+            let t = &r.trace;
+            angle.push(Series::new(set.label.clone(), &t.t, &t.y, i));
+            err.push(Series::new(set.label.clone(), &t.t, &t.e, i));
+            torque.push(Series::stairs(set.label.clone(), &t.t, &t.u, i));
+        }
+        let panel = |title: &str, y: &str, series| Panel {
+            title: title.into(),
+            x_label: "time / s".into(),
+            y_label: y.into(),
+            series,
+            log_y: false,
+        };
+        draw(
+            path,
+            &[
+                panel("Gait tracking of the knee (Fig. 14)", "knee flexion / deg", angle),
+                panel("Tracking error (Fig. 15)", "reference - angle / deg", err),
+                panel("Knee torque (zero-order hold)", "torque u / N m", torque),
+            ],
+        )?;
+    }
+    settings.simulation.ts = tr.ts();
+    settings.simulation.horizon = tr.horizon();
+    if a.json {
+        let runs: Vec<serde_json::Value> = reports
+            .iter()
+            .map(|(set, r)| {
+                let mut v = serde_json::to_value(r).unwrap_or_default();
+                v["label"] = set.label.clone().into();
+                v["gains_source"] = set.source.clone().into();
+                v
+            })
+            .collect();
+        let mut v = serde_json::json!({
+            "version": ibl_gpu::VERSION,
+            "command": "track",
+            "runs": runs,
+        });
+        v["track"] = serde_json::to_value(&exp.section)?;
+        v["settings"] = serde_json::to_value(&settings)?;
+        super::report::stamp(&mut v);
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!("ibl-gpu {} track: {} gain sets", ibl_gpu::VERSION, reports.len());
+    println!(
+        "stride {} s x {} strides, Ts = {} s, {} samples; plant {}, actuator {}",
+        num(tr.period),
+        tr.strides,
+        num(tr.ts()),
+        tr.horizon(),
+        settings.plant.kind(),
+        tr.scenario.controller.actuator.name()
+    );
+    for (set, _) in reports {
+        let g = set.gains;
+        println!(
+            "  {}: kp = {}, kd = {}, ki = {} (from {})",
+            set.label,
+            num(g.kp),
+            num(g.kd),
+            num(g.ki),
+            set.source
+        );
+    }
+    let cols: Vec<(&str, &TrackMetrics)> = reports
+        .iter()
+        .map(|(s, r)| (s.label.as_str(), &r.metrics))
+        .collect();
+    print_table(&cols);
     Ok(())
 }
 
@@ -338,11 +463,11 @@ fn panels(
         &t.e,
         1,
     )];
-    let mut torque = vec![Series::new("torque u", &t.t, &t.u, 2)];
+    let mut torque = vec![Series::stairs("torque u", &t.t, &t.u, 2)];
     if let Some(p) = pid_only {
         angle.push(Series::new("knee angle (PID alone)", &p.t, &p.y, 3));
         err.push(Series::new("error (PID alone)", &p.t, &p.e, 3));
-        torque.push(Series::new("torque (PID alone)", &p.t, &p.u, 3));
+        torque.push(Series::stairs("torque (PID alone)", &p.t, &p.u, 3));
     }
     let mut out = vec![
         Panel {
@@ -350,7 +475,7 @@ fn panels(
                 "Gait tracking of the knee (Fig. 14), kp={} kd={} ki={}",
                 g.kp, g.kd, g.ki
             ),
-            x_label: "t / s".into(),
+            x_label: "time / s".into(),
             y_label: "knee flexion / deg".into(),
             series: angle,
             log_y: false,
@@ -360,15 +485,15 @@ fn panels(
                 "Tracking error (Fig. 15), last stride RMS {:.3} deg, max {:.3} deg",
                 m.last_stride.rms, m.last_stride.max_abs
             ),
-            x_label: "t / s".into(),
+            x_label: "time / s".into(),
             y_label: "reference - angle / deg".into(),
             series: err,
             log_y: false,
         },
         Panel {
             title: "Knee torque".into(),
-            x_label: "t / s".into(),
-            y_label: "u / N m".into(),
+            x_label: "time / s".into(),
+            y_label: "torque u / N m".into(),
             series: torque,
             log_y: false,
         },
@@ -380,8 +505,8 @@ fn panels(
             .collect();
         out.push(Panel {
             title: "Feedforward torque (before the limits)".into(),
-            x_label: "t / s".into(),
-            y_label: "u_ff / N m".into(),
+            x_label: "time / s".into(),
+            y_label: "feedforward u_ff / N m".into(),
             series: vec![Series::new("u_ff", &t.t, &ff, 4)],
             log_y: false,
         });

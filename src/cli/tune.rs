@@ -193,7 +193,7 @@ pub struct TuneArgs {
     /// Print one JSON object instead of the summary
     #[arg(long)]
     pub json: bool,
-    /// Write history.csv, population.csv, rescored.csv, step.csv, report.json and the plots
+    /// Write history.csv, population.csv, rescored.csv, step.csv, report.json, gains.toml and the plots
     /// convergence and step (the paper's Figs. 11 and 12) into this folder
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -246,6 +246,7 @@ fn write_outputs(dir: &Path, image: ImageFormat, run: &TuneRun, json_report: &Va
         &dir.join("report.json"),
         &serde_json::to_string_pretty(json_report)?,
     )?;
+    write_string(&dir.join("gains.toml"), &gains_file(report))?;
     // Fig. 11: the best J per generation. The mean spans decades, so it goes below as log10.
     let log_mean: Vec<f64> = h.mean.iter().map(|m| m.log10()).collect();
     draw(
@@ -284,6 +285,39 @@ fn write_outputs(dir: &Path, image: ImageFormat, run: &TuneRun, json_report: &Va
     Ok(())
 }
 
+/// The winner as a gains file (`--gains DIR/gains.toml`), what produced it in comments.
+fn gains_file(report: &tune::TuneReport) -> String {
+    let b = &report.best;
+    ibl_gpu::io::gains::gains_toml(
+        b.gains(),
+        &[
+            format!("ibl-gpu {} tune: the best gains, J = {:?} (f64)", ibl_gpu::VERSION, b.j),
+            format!(
+                "{} GA, {} x {} generations, seed {}; report.json beside this file holds the settings",
+                report.ga.kind.name(),
+                report.ga.pop,
+                report.generations,
+                report.seed
+            ),
+        ],
+    )
+}
+
+/// The gains of `best` that sit on a face of `b` (within 1e-9 of its width): the optimum may lie
+/// outside the box.
+pub fn on_faces(best: [f64; 3], b: &Bounds) -> Vec<String> {
+    let mut out = Vec::new();
+    for ((name, x), [lo, hi]) in ["kp", "kd", "ki"].into_iter().zip(best).zip([b.kp, b.kd, b.ki]) {
+        let tol = 1e-9 * (hi - lo).abs().max(1e-300);
+        if (x - lo).abs() <= tol && lo != 0.0 {
+            out.push(format!("{name} = {x} on the lower face"));
+        } else if (x - hi).abs() <= tol {
+            out.push(format!("{name} = {x} on the upper face"));
+        }
+    }
+    out
+}
+
 pub fn run(a: TuneArgs) -> Result<()> {
     let r = resolve(&a.sim, &a.ga, &a.search_box)?;
     // Gait tracking: the `[track]` experiment is the problem, and the winner is shown on it
@@ -304,6 +338,13 @@ pub fn run(a: TuneArgs) -> Result<()> {
         &mut a.device.evaluators(),
         &mut Progress::new(a.quiet, "generations"),
     )?;
+    let faces = on_faces(run.report.best.gains().as_array(), &r.bounds);
+    if !faces.is_empty() {
+        eprintln!(
+            "warning: the winner sits on the search box ({}): the optimum may lie outside it; widen it with --kp-range/--kd-range/--ki-range",
+            faces.join(", ")
+        );
+    }
     let json_report = json_with_settings(&run, &["configuration", "settings"], &r.settings)?;
     if let Some(dir) = &a.out {
         write_outputs(dir, a.image, &run, &json_report)?;
@@ -362,7 +403,7 @@ fn print_summary(run: &TuneRun, r: &Resolved) -> Result<()> {
             println!("  w1 sum|e|      = {:.6}", t.error);
             println!("  w2 sum u^2     = {:.6}", t.effort);
             println!("  w4 penalty     = {:.6}", t.penalty);
-            println!("  w3 t_u         = {:.6}   (t_u = {} s)", t.rise, t.t_u);
+            println!("  w3 t_u         = {:.6}   (t_u = {} s)", t.rise, super::report::num(t.t_u));
         }
         None => println!(
             "cost ({:?}) = {:.6} (f64; f32 {:.6})",

@@ -47,3 +47,25 @@ pub fn details(sc: &Scenario, plant: &Plant, g: Gains) -> Result<Details> {
     )?;
     Ok(Details { ev, info })
 }
+
+/// The margins of a loop in a metrics table: the sampled loop's (docs/model.md section 8).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct MarginSummary {
+    pub gain_margin_db: Option<f64>,
+    pub phase_margin_deg: Option<f64>,
+    pub delay_margin_s: Option<f64>,
+    pub ms: f64,
+    pub stable: bool,
+}
+
+/// The sampled loop's margins of `g` on `sc`.
+pub fn margin_summary(sc: &Scenario, g: Gains) -> Result<MarginSummary> {
+    let m = crate::freq::Analysis::sampled(sc, None)?.margins(g);
+    Ok(MarginSummary {
+        gain_margin_db: m.gain_margin_db,
+        phase_margin_deg: m.phase_margin_deg,
+        delay_margin_s: m.delay_margin_s,
+        ms: m.ms,
+        stable: m.stable,
+    })
+}

@@ -88,10 +88,50 @@ impl Settings {
         let text = read(path)?;
         let name = path.display().to_string();
         if is_json(path) {
-            serde_json::from_str(&text).map_err(|e| Error::input(name, one_line(e)))
+            let v: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| Error::input(&name, one_line(e)))?;
+            if v.get("command").is_some() {
+                return Settings::from_report(&v).map_err(|e| Error::input(name, e));
+            }
+            serde_json::from_value(v).map_err(|e| Error::input(name, one_line(e)))
         } else {
             toml::from_str(&text).map_err(|e| Error::input(name, one_line(e)))
         }
+    }
+
+    /// The settings a JSON report ran with (recognised by its `command` field): its
+    /// configuration section (`configuration.settings`, or `settings`), read as strictly as a
+    /// settings file; the rest of the report is ignored. The resolved GA and search box a tuning
+    /// report records beside its settings (`configuration.ga`, `configuration.bounds`) fill the
+    /// `[ga]` and `[bounds]` tables the settings leave out, so a tune from a report's
+    /// configuration reruns it.
+    pub fn from_report(v: &serde_json::Value) -> std::result::Result<Settings, String> {
+        let command = v["command"].as_str().unwrap_or("?");
+        let conf = v.get("configuration");
+        let section = conf
+            .and_then(|c| c.get("settings"))
+            .or_else(|| v.get("settings"))
+            .ok_or_else(|| format!("a `{command}` report without a configuration section"))?;
+        let mut s: Settings = serde_json::from_value(section.clone())
+            .map_err(|e| format!("configuration of a `{command}` report: {}", one_line(e)))?;
+        let table = |key: &str| -> Option<toml::Table> {
+            let obj = conf?.get(key)?.as_object()?;
+            let mut t = toml::Table::new();
+            for (k, x) in obj {
+                // JSON's null is an unset option (no stall limit, ...): TOML has none.
+                if let Ok(x) = toml::Value::try_from(x) {
+                    t.insert(k.clone(), x);
+                }
+            }
+            Some(t)
+        };
+        if s.ga.is_none() {
+            s.ga = table("ga");
+        }
+        if s.bounds.is_none() {
+            s.bounds = table("bounds");
+        }
+        Ok(s)
     }
 
     /// The step-response scenario these settings describe, with their drive.

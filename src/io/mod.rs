@@ -3,6 +3,7 @@
 //! outputs ([`output`]) and figures ([`plot`]).
 
 pub mod config;
+pub mod gains;
 pub mod mat;
 pub mod output;
 pub mod plot;

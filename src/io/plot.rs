@@ -10,6 +10,44 @@ use crate::io::output::write_bytes;
 
 static FONT: Once = Once::new();
 
+/// The figure size the command line asked for (`--plot-size WxH`), in pixels; `None`: each
+/// figure's own default. Set once, before any figure is drawn.
+static SIZE: std::sync::OnceLock<(u32, u32)> = std::sync::OnceLock::new();
+
+/// Largest side `--plot-size` accepts: a figure is rendered in memory (3 bytes a pixel for PNG).
+pub const MAX_SIDE: u32 = 8192;
+
+/// Sets the size every figure of this process is drawn at (the first call wins).
+pub fn set_size(width: u32, height: u32) -> Result<()> {
+    if !(200..=MAX_SIDE).contains(&width) || !(150..=MAX_SIDE).contains(&height) {
+        return Err(Error::invalid(
+            "plot size",
+            format!("{width}x{height}: width 200..{MAX_SIDE}, height 150..{MAX_SIDE} pixels"),
+        ));
+    }
+    let _ = SIZE.set((width, height));
+    Ok(())
+}
+
+/// `WxH` (e.g. 1200x800) as pixels.
+pub fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let bad = || Error::invalid("plot size", format!("'{s}' is not WIDTHxHEIGHT (e.g. 1200x800)"));
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let w: u32 = w.trim().parse().map_err(|_| bad())?;
+    let h: u32 = h.trim().parse().map_err(|_| bad())?;
+    Ok((w, h))
+}
+
+/// `default`, or the size the command line set.
+fn size_or(default: (u32, u32)) -> (u32, u32) {
+    SIZE.get().copied().unwrap_or(default)
+}
+
+/// Tick labels and axis titles, in points: readable when a figure is printed at column width.
+const TICK_FONT: u32 = 15;
+const DESC_FONT: u32 = 17;
+const TITLE_FONT: u32 = 19;
+
 /// plotters' ab_glyph backend has no system fonts: register the bundled DejaVu Sans.
 pub(crate) fn register_font() {
     FONT.call_once(|| {
@@ -33,6 +71,30 @@ impl Series {
         Series {
             name: name.into(),
             points: xs.iter().copied().zip(ys.iter().copied()).collect(),
+            color,
+            dashed: false,
+        }
+    }
+
+    /// A sampled signal held between samples (a zero-order hold, as the plant sees the torque):
+    /// each value drawn flat until the next sample time, the last for one more interval.
+    pub fn stairs(name: impl Into<String>, xs: &[f64], ys: &[f64], color: usize) -> Self {
+        let n = xs.len().min(ys.len());
+        let mut points = Vec::with_capacity(2 * n);
+        for k in 0..n {
+            let next = if k + 1 < n {
+                xs[k + 1]
+            } else if n > 1 {
+                xs[k] + (xs[k] - xs[k - 1])
+            } else {
+                xs[k]
+            };
+            points.push((xs[k], ys[k]));
+            points.push((next, ys[k]));
+        }
+        Series {
+            name: name.into(),
+            points,
             color,
             dashed: false,
         }
@@ -106,28 +168,84 @@ fn log_range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo / 1.25, hi * 1.25)
 }
 
-/// The step response over the reference, and the control torque under it: the pair of panels
-/// `simulate --plot` and `tune --out` draw (the paper's Fig. 12).
+/// The step response over the reference, and the control torque under it (held, as the plant
+/// sees it): the pair of panels `simulate --plot` and `tune --out` draw (the paper's Fig. 12).
 pub fn step_panels(title: String, tr: &crate::sim::sim64::Trace) -> Vec<Panel> {
+    overlay_step_panels(title, &[("", tr)])
+}
+
+/// Several runs of the same scenario in one figure: the reference once, each run's knee angle
+/// and torque in its own colour, named by its label.
+pub fn overlay_step_panels(title: String, runs: &[(&str, &crate::sim::sim64::Trace)]) -> Vec<Panel> {
+    let mut angle = Vec::new();
+    let mut torque = Vec::new();
+    if let Some((_, first)) = runs.first() {
+        angle.push(Series::new("reference r", &first.t, &first.r, 7).dashed());
+    }
+    for (i, (label, tr)) in runs.iter().enumerate() {
+        let (y_name, u_name) = if label.is_empty() {
+            ("output y".to_string(), "u".to_string())
+        } else {
+            (format!("y, {label}"), format!("u, {label}"))
+        };
+        let c = if runs.len() == 1 { 0 } else { i };
+        angle.push(Series::new(y_name, &tr.t, &tr.y, c));
+        torque.push(Series::stairs(u_name, &tr.t, &tr.u, if runs.len() == 1 { 1 } else { i }));
+    }
     vec![
         Panel {
             title,
-            x_label: "t / s".into(),
-            y_label: "knee angle".into(),
-            series: vec![
-                Series::new("reference r", &tr.t, &tr.r, 7).dashed(),
-                Series::new("output y", &tr.t, &tr.y, 0),
-            ],
+            x_label: "time / s".into(),
+            y_label: "knee angle / deg".into(),
+            series: angle,
             log_y: false,
         },
         Panel {
-            title: "Control torque".into(),
-            x_label: "t / s".into(),
-            y_label: "u / N m".into(),
-            series: vec![Series::new("u", &tr.t, &tr.u, 1)],
+            title: "Control torque (zero-order hold)".into(),
+            x_label: "time / s".into(),
+            y_label: "torque u / N m".into(),
+            series: torque,
             log_y: false,
         },
     ]
+}
+
+/// The corner of the plot area whose quarter holds the fewest points of `series` (the legend
+/// goes there, off the curves as far as one corner allows).
+fn emptiest_corner(series: &[Series], x: (f64, f64), y: (f64, f64)) -> SeriesLabelPosition {
+    let (wx, wy) = ((x.1 - x.0).max(1e-300), (y.1 - y.0).max(1e-300));
+    // Upper left, upper right, lower left, lower right: the legend box's share of the area.
+    let mut count = [0usize; 4];
+    for p in series.iter().flat_map(|s| s.points.iter()) {
+        let (fx, fy) = ((p.0 - x.0) / wx, (p.1 - y.0) / wy);
+        if !(fx.is_finite() && fy.is_finite()) {
+            continue;
+        }
+        let left = fx < 0.4;
+        let right = fx > 0.6;
+        let top = fy > 0.6;
+        let bottom = fy < 0.4;
+        count[0] += (left && top) as usize;
+        count[1] += (right && top) as usize;
+        count[2] += (left && bottom) as usize;
+        count[3] += (right && bottom) as usize;
+    }
+    let order = [
+        SeriesLabelPosition::UpperRight,
+        SeriesLabelPosition::LowerRight,
+        SeriesLabelPosition::UpperLeft,
+        SeriesLabelPosition::LowerLeft,
+    ];
+    let idx = |p: &SeriesLabelPosition| match p {
+        SeriesLabelPosition::UpperLeft => 0,
+        SeriesLabelPosition::UpperRight => 1,
+        SeriesLabelPosition::LowerLeft => 2,
+        _ => 3,
+    };
+    order
+        .into_iter()
+        .min_by_key(|p| count[idx(p)])
+        .unwrap_or(SeriesLabelPosition::UpperRight)
 }
 
 /// The image formats the figures are rendered in, chosen by the file's extension.
@@ -187,7 +305,7 @@ pub(crate) fn render_bytes(
 
 /// Panels stacked vertically, as the bytes of the file `path` names (.svg or .png).
 pub fn render_panels(path: &Path, panels: &[Panel]) -> Result<Vec<u8>> {
-    let size = (900, 360 * panels.len().max(1) as u32);
+    let size = size_or((960, 380 * panels.len().max(1) as u32));
     render_bytes(
         format_of(path)?,
         size,
@@ -214,10 +332,10 @@ where
         let (x0, x1) = range(p.series.iter().flat_map(|s| s.points.iter().map(|q| q.0)));
         let ys = p.series.iter().flat_map(|s| s.points.iter().map(|q| q.1));
         let mut b = ChartBuilder::on(area);
-        b.caption(&p.title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(64);
+        b.caption(&p.title, ("sans-serif", TITLE_FONT))
+            .margin(14)
+            .x_label_area_size(48)
+            .y_label_area_size(76);
         if p.log_y {
             let (lo, hi) = log_range(ys);
             let mut chart = b
@@ -227,8 +345,24 @@ where
                 .configure_mesh()
                 .x_desc(&p.x_label)
                 .y_desc(&p.y_label)
+                .label_style(("sans-serif", TICK_FONT))
+                .axis_desc_style(("sans-serif", DESC_FONT))
                 .draw()
                 .map_err(plot_err)?;
+            let log_pts: Vec<Series> = p
+                .series
+                .iter()
+                .map(|s| Series {
+                    points: s
+                        .points
+                        .iter()
+                        .filter(|q| q.1 > 0.0)
+                        .map(|q| (q.0, q.1.log10()))
+                        .collect(),
+                    ..s.clone()
+                })
+                .collect();
+            let corner = emptiest_corner(&log_pts, (x0, x1), (lo.log10(), hi.log10()));
             for s in &p.series {
                 let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(|q| q.1 > 0.0).collect();
                 let c = color(s.color);
@@ -240,7 +374,9 @@ where
             }
             chart
                 .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
+                .position(corner)
+                .label_font(("sans-serif", TICK_FONT))
+                .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .draw()
                 .map_err(plot_err)?;
@@ -251,8 +387,11 @@ where
                 .configure_mesh()
                 .x_desc(&p.x_label)
                 .y_desc(&p.y_label)
+                .label_style(("sans-serif", TICK_FONT))
+                .axis_desc_style(("sans-serif", DESC_FONT))
                 .draw()
                 .map_err(plot_err)?;
+            let corner = emptiest_corner(&p.series, (x0, x1), (y0, y1));
             for s in &p.series {
                 let c = color(s.color);
                 let pts: Vec<(f64, f64)> = s
@@ -275,7 +414,9 @@ where
             }
             chart
                 .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
+                .position(corner)
+                .label_font(("sans-serif", TICK_FONT))
+                .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .draw()
                 .map_err(plot_err)?;
@@ -354,7 +495,7 @@ pub fn render_heatmap_bytes(path: &Path, h: &Heatmap) -> Result<Vec<u8>> {
     }
     render_bytes(
         format_of(path)?,
-        (900, 720),
+        size_or((960, 760)),
         |a| render_heatmap(a, h),
         |a| render_heatmap(a, h),
     )
