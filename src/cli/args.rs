@@ -261,16 +261,19 @@ pub struct DeviceArgs {
 impl DeviceArgs {
     /// The evaluators the flags choose, each announced on stderr.
     pub fn evaluators(&self) -> Evaluators {
-        Evaluators(Device {
-            choice: self.device,
-            adapter: self.adapter.clone(),
-        })
+        Evaluators(
+            Device {
+                choice: self.device,
+                adapter: self.adapter.clone(),
+            },
+            None,
+        )
     }
 }
 
-/// The library's evaluator choice, saying on stderr which evaluator each problem gets and when a
-/// GPU fails mid-run.
-pub struct Evaluators(Device);
+/// The library's evaluator choice, saying on stderr which evaluator the problems get (once, and
+/// again only when it changes) and when a GPU fails mid-run.
+pub struct Evaluators(Device, Option<String>);
 
 impl EvaluatorFactory for Evaluators {
     fn open(
@@ -279,7 +282,11 @@ impl EvaluatorFactory for Evaluators {
     ) -> ibl_gpu::Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
         let warn = Box::new(|m: &str| eprintln!("warning: {m}"));
         let (ev, info) = self.0.evaluator(problem, Some(warn))?;
-        eprintln!("{}", info.line());
+        let line = info.line();
+        if self.1.as_deref() != Some(line.as_str()) {
+            eprintln!("{line}");
+            self.1 = Some(line);
+        }
         Ok((ev, info))
     }
 }

@@ -291,6 +291,7 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
         v["options"] = serde_json::to_value(&opts)?;
         v["preprocess"] = serde_json::to_value(&pp)?;
         v["format"] = serde_json::to_value(&load_opts.format)?;
+        super::report::stamp(&mut v);
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }

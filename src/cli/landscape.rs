@@ -87,12 +87,17 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
                         "log10 J over {na}, {nb} at {} = {:.4} (minimum J = {:.4})",
                         GENES[fixed], at[fixed], land.minimum.j
                     ),
-                    x_label: na.into(),
-                    y_label: nb.into(),
+                    x_label: gain_axis(na),
+                    y_label: gain_axis(nb),
                     xs: s.xs.clone(),
                     ys: s.ys.clone(),
                     values: s.values.clone(),
                     marker: Some((at[s.a], at[s.b])),
+                    reference: {
+                        let p = ibl_gpu::control::controller::Gains::PAPER.as_array();
+                        Some((p[s.a], p[s.b], "paper's gains".into()))
+                    },
+                    value_label: "J".into(),
                     log: true,
                     clip_quantile: 0.9,
                 },
@@ -155,4 +160,14 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
         println!("wrote {}", dir.display());
     }
     Ok(())
+}
+
+/// A gain's axis title with its unit (torque in N m over knee angle in deg).
+fn gain_axis(name: &str) -> String {
+    match name {
+        "kp" => "kp / (N m/deg)".into(),
+        "kd" => "kd / (N m s/deg)".into(),
+        "ki" => "ki / (N m/(deg s))".into(),
+        other => other.into(),
+    }
 }

@@ -274,7 +274,7 @@ fn cannot_track(r: &track::TrackReport, feedforward: bool) -> Option<String> {
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
     let range = hi - lo;
-    if !(range > 0.0) || m.last_stride.rms <= 0.1 * range {
+    if !range.is_finite() || range <= 0.0 || m.last_stride.rms <= 0.1 * range {
         return None;
     }
     let mut s = format!(

@@ -353,7 +353,7 @@ pub fn run(a: TuneArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&json_report)?);
         return Ok(());
     }
-    print_summary(&run, &r)?;
+    print_summary(&run, &r, &a.sim)?;
     match &run.gait {
         Some(g) => super::track::print_gait_comparison(g),
         None => print_step_info(&run.details.info),
@@ -364,7 +364,7 @@ pub fn run(a: TuneArgs) -> Result<()> {
     Ok(())
 }
 
-fn print_summary(run: &TuneRun, r: &Resolved) -> Result<()> {
+fn print_summary(run: &TuneRun, r: &Resolved, sim: &SimArgs) -> Result<()> {
     let (report, ev) = (&run.report, &run.details.ev);
     let g = &report.ga;
     let b = &report.bounds;
@@ -388,6 +388,13 @@ fn print_summary(run: &TuneRun, r: &Resolved) -> Result<()> {
         r.settings.simulation.horizon,
         r.settings.simulation.delay_mode.name(),
         r.settings.controller.loop_order.name()
+    );
+    println!(
+        "plant {} ({}), actuator {}, {}",
+        r.settings.plant.kind(),
+        super::simulate::plant_source(sim),
+        r.settings.controller.actuator.name(),
+        run.device.line()
     );
     let best = &report.best;
     println!(

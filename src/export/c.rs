@@ -102,65 +102,87 @@ pub fn generate(t: &Target, ty: CType, provenance: &[String]) -> Source {
         .map(|l| format!(" * {}\n", l.replace("*/", "* /")))
         .collect();
     let liu = c.loop_order == LoopOrder::Liu;
+    let lines = |v: &[String]| v.iter().map(|l| format!("{l}\n")).collect::<String>();
     let header = format!(
-        "/*\n{comment} */\n#ifndef IBL_PID_H\n#define IBL_PID_H\n\n\
-/* The controller's state; ibl_pid_init sets it to rest (all signals zero before t = 0). */\n\
-struct ibl_pid {{\n\
-    {r} s_prev; /* beta r - y of the previous sample */\n\
-    {r} deriv;  /* the (filtered) derivative term, N m */\n\
-    {r} integ;  /* the integral term ki sum(e Ts), N m */\n\
-    {r} u_prev; /* the command computed at the previous sample (Liu order) */\n\
-}};\n\n\
-void ibl_pid_init(struct ibl_pid *c);\n\
-{r} ibl_pid_step(struct ibl_pid *c, {r} r, {r} y);\n\n\
-#endif /* IBL_PID_H */\n"
+        "/*\n{comment} */\n{}",
+        lines(&[
+            "#ifndef IBL_PID_H".into(),
+            "#define IBL_PID_H".into(),
+            String::new(),
+            "/* The controller's state; ibl_pid_init sets it to rest (all signals zero before t = 0). */".into(),
+            "struct ibl_pid {".into(),
+            format!("    {r} s_prev; /* beta r - y of the previous sample */"),
+            format!("    {r} deriv;  /* the (filtered) derivative term, N m */"),
+            format!("    {r} integ;  /* the integral term ki sum(e Ts), N m */"),
+            format!("    {r} u_prev; /* the command computed at the previous sample (Liu order) */"),
+            "};".into(),
+            String::new(),
+            "void ibl_pid_init(struct ibl_pid *c);".into(),
+            format!("{r} ibl_pid_step(struct ibl_pid *c, {r} r, {r} y);"),
+            String::new(),
+            "#endif /* IBL_PID_H */".into(),
+        ])
     );
     let s_expr = match c.derivative_on {
         DerivativeOn::Error => "r - y",
         DerivativeOn::Measurement => "-y",
     };
-    let umin = lit(c.u_min);
-    let umax = lit(c.u_max);
-    let windup = match c.anti_windup {
-        AntiWindup::None => "    c->integ = integ_new;\n".to_string(),
-        AntiWindup::Clamping => format!(
-            "    /* clamping: hold the integral while the output is limited and e pushes further out */\n\
-    if (!((v > {umax} && e > 0) || (v < {umin} && e < 0))) {{\n\
-        c->integ = integ_new;\n\
-    }}\n"
-        ),
-        AntiWindup::BackCalculation => format!(
-            "    /* back-calculation: feed Kb (u - v) into the integral */\n\
-    c->integ = integ_new + {} * {} * (u_c - v);\n",
-            lit(c.back_calc_gain),
-            lit(t.ts)
-        ),
-    };
-    let out = if liu {
-        "    {\n        const REAL u = c->u_prev; /* Liu order: the command computed one sample ago */\n        c->u_prev = u_c;\n        return u;\n    }\n".replace("REAL", r)
+    let (umin, umax) = (lit(c.u_min), lit(c.u_max));
+    let (tf, kd, ts, ki, kp) = (lit(c.filter_tf), lit(g.kd), lit(t.ts), lit(g.ki), lit(g.kp));
+    let mut body: Vec<String> = vec![
+        "#include \"ibl_pid.h\"".into(),
+        String::new(),
+        "void ibl_pid_init(struct ibl_pid *c)".into(),
+        "{".into(),
+        "    c->s_prev = 0;".into(),
+        "    c->deriv = 0;".into(),
+        "    c->integ = 0;".into(),
+        "    c->u_prev = 0;".into(),
+        "}".into(),
+        String::new(),
+        format!("{r} ibl_pid_step(struct ibl_pid *c, {r} r, {r} y)"),
+        "{".into(),
+        format!("    const {r} e = r - y;"),
+        format!("    const {r} s = {s_expr};"),
+        "    /* backward-Euler kd s/(Tf s + 1); with Tf = 0 exactly kd (s[k] - s[k-1]) / Ts */".into(),
+        format!("    c->deriv = ({tf} * c->deriv + {kd} * (s - c->s_prev)) / ({tf} + {ts});"),
+        "    c->s_prev = s;".into(),
+        "    {".into(),
+        format!("        const {r} integ_new = c->integ + {ki} * e * {ts};"),
+        format!("        const {r} v = {kp} * e + c->deriv + integ_new;"),
+        format!("        const {r} u_c = v < {umin} ? {umin} : (v > {umax} ? {umax} : v);"),
+    ];
+    match c.anti_windup {
+        AntiWindup::None => body.push("        c->integ = integ_new;".into()),
+        AntiWindup::Clamping => body.extend([
+            "        /* clamping: hold the integral while the output is limited and e pushes it further out */".into(),
+            format!("        if (!((v > {umax} && e > 0) || (v < {umin} && e < 0))) {{"),
+            "            c->integ = integ_new;".into(),
+            "        }".into(),
+        ]),
+        AntiWindup::BackCalculation => body.extend([
+            "        /* back-calculation: Kb (u - v) fed into the integral */".into(),
+            format!(
+                "        c->integ = integ_new + {} * {ts} * (u_c - v);",
+                lit(c.back_calc_gain)
+            ),
+        ]),
+    }
+    if liu {
+        body.extend([
+            "        {".into(),
+            format!("            const {r} u = c->u_prev; /* Liu order: the command computed one sample ago */"),
+            "            c->u_prev = u_c;".into(),
+            "            return u;".into(),
+            "        }".into(),
+        ]);
     } else {
-        "    c->u_prev = u_c;\n    return u_c;\n".to_string()
-    };
-    let source = format!(
-        "/*\n{comment} */\n#include \"ibl_pid.h\"\n\n\
-void ibl_pid_init(struct ibl_pid *c)\n{{\n\
-    c->s_prev = 0;\n    c->deriv = 0;\n    c->integ = 0;\n    c->u_prev = 0;\n}}\n\n\
-{r} ibl_pid_step(struct ibl_pid *c, {r} r, {r} y)\n{{\n\
-    const {r} e = r - y;\n\
-    const {r} s = {s_expr};\n\
-    /* backward-Euler kd s/(Tf s + 1); with Tf = 0 exactly kd (s[k] - s[k-1]) / Ts */\n\
-    c->deriv = ({tf} * c->deriv + {kd} * (s - c->s_prev)) / ({tf} + {ts});\n\
-    c->s_prev = s;\n\
-    {{\n\
-    const {r} integ_new = c->integ + {ki} * e * {ts};\n\
-    const {r} v = {kp} * e + c->deriv + integ_new;\n\
-    const {r} u_c = v < {umin} ? {umin} : (v > {umax} ? {umax} : v);\n\
-{windup}{out}    }}\n}}\n",
-        tf = lit(c.filter_tf),
-        kd = lit(g.kd),
-        ts = lit(t.ts),
-        ki = lit(g.ki),
-        kp = lit(g.kp),
-    );
+        body.extend([
+            "        c->u_prev = u_c;".into(),
+            "        return u_c;".into(),
+        ]);
+    }
+    body.extend(["    }".into(), "}".into()]);
+    let source = format!("/*\n{comment} */\n{}", lines(&body));
     Source { header, source }
 }

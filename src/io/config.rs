@@ -114,22 +114,16 @@ impl Settings {
             .ok_or_else(|| format!("a `{command}` report without a configuration section"))?;
         let mut s: Settings = serde_json::from_value(section.clone())
             .map_err(|e| format!("configuration of a `{command}` report: {}", one_line(e)))?;
-        let table = |key: &str| -> Option<toml::Table> {
-            let obj = conf?.get(key)?.as_object()?;
-            let mut t = toml::Table::new();
-            for (k, x) in obj {
-                // JSON's null is an unset option (no stall limit, ...): TOML has none.
-                if let Ok(x) = toml::Value::try_from(x) {
-                    t.insert(k.clone(), x);
-                }
-            }
-            Some(t)
-        };
+        let table = |key: &str| json_table(conf?.get(key)?);
         if s.ga.is_none() {
             s.ga = table("ga");
         }
         if s.bounds.is_none() {
             s.bounds = table("bounds");
+        }
+        // A track report keeps its resolved [track] section at the top level.
+        if s.track.is_none() && command == "track" {
+            s.track = v.get("track").and_then(json_table);
         }
         Ok(s)
     }
@@ -174,6 +168,18 @@ impl Settings {
                 .map_err(|e| Error::input(format!("[{name}]"), one_line(e))),
         }
     }
+}
+
+/// A JSON object as a TOML table, its null entries (unset options: no stall limit, no reference
+/// file) left out, as TOML has no null.
+fn json_table(v: &serde_json::Value) -> Option<toml::Table> {
+    let mut t = toml::Table::new();
+    for (k, x) in v.as_object()? {
+        if let Ok(x) = toml::Value::try_from(x) {
+            t.insert(k.clone(), x);
+        }
+    }
+    Some(t)
 }
 
 /// Reads a plant file: a `Plant` object (`{"type": "P2D", "Kp": ..}`), or a document with a

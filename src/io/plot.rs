@@ -437,8 +437,12 @@ pub struct Heatmap {
     pub ys: Vec<f64>,
     /// `values[iy * xs.len() + ix]`; non-finite cells are drawn grey.
     pub values: Vec<f64>,
-    /// A point to mark (e.g. the minimum).
+    /// A point to mark (e.g. the minimum), drawn as a red cross named "optimum".
     pub marker: Option<(f64, f64)>,
+    /// Another point to mark and its name (e.g. the paper's gains), drawn as a white circle.
+    pub reference: Option<(f64, f64, String)>,
+    /// What the colours are, with its unit (e.g. "J"): the colour bar's label.
+    pub value_label: String,
     /// Colour by log10 of the value (costs spanning decades).
     pub log: bool,
     /// Values at or above this quantile of the finite ones share the top colour, so a few huge
@@ -540,10 +544,11 @@ where
     let level = |v: f64| (tr(v) - lo) / (hi - lo);
 
     root.fill(&WHITE).map_err(plot_err)?;
-    let (main, bar) = root.split_horizontally(780);
+    let width = root.dim_in_pixel().0;
+    let (main, bar) = root.split_horizontally(width.saturating_sub(190).max(width / 2));
     let (ex, ey) = (edges(&h.xs), edges(&h.ys));
     let mut chart = ChartBuilder::on(&main)
-        .caption(&h.title, ("sans-serif", 20))
+        .caption(&h.title, ("sans-serif", TITLE_FONT))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(64)
@@ -554,8 +559,8 @@ where
         .disable_mesh()
         .x_desc(&h.x_label)
         .y_desc(&h.y_label)
-        .label_style(("sans-serif", 14))
-        .axis_desc_style(("sans-serif", 16))
+        .label_style(("sans-serif", TICK_FONT))
+        .axis_desc_style(("sans-serif", DESC_FONT))
         .draw()
         .map_err(plot_err)?;
     let nx = h.xs.len();
@@ -573,6 +578,7 @@ where
             })
         }))
         .map_err(plot_err)?;
+    let mut marked = false;
     if let Some((mx, my)) = h.marker {
         chart
             .draw_series(std::iter::once(Cross::new(
@@ -580,23 +586,57 @@ where
                 8,
                 RED.stroke_width(3),
             )))
+            .map_err(plot_err)?
+            .label("optimum")
+            .legend(|(x, y)| Cross::new((x + 10, y), 6, RED.stroke_width(3)));
+        marked = true;
+    }
+    if let Some((rx, ry, name)) = &h.reference {
+        chart
+            .draw_series(std::iter::once(Circle::new(
+                (*rx, *ry),
+                7,
+                WHITE.stroke_width(3),
+            )))
+            .map_err(plot_err)?
+            .label(name.as_str())
+            .legend(|(x, y)| Circle::new((x + 10, y), 6, BLACK.stroke_width(2)));
+        marked = true;
+    }
+    if marked {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font(("sans-serif", TICK_FONT))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
             .map_err(plot_err)?;
     }
 
-    let label = if h.log { "log10 value" } else { "value" };
+    let name = if h.value_label.is_empty() {
+        "value"
+    } else {
+        h.value_label.as_str()
+    };
+    let label = if h.log {
+        format!("log10 {name}")
+    } else {
+        name.to_string()
+    };
     let mut cb = ChartBuilder::on(&bar)
         .margin_top(44)
-        .margin_bottom(52)
-        .margin_right(8)
-        .y_label_area_size(70)
+        .margin_bottom(60)
+        .margin_right(12)
+        .y_label_area_size(96)
         .build_cartesian_2d(0.0..1.0, lo..hi)
         .map_err(plot_err)?;
     cb.configure_mesh()
         .disable_mesh()
         .disable_x_axis()
         .y_desc(label)
-        .label_style(("sans-serif", 14))
-        .axis_desc_style(("sans-serif", 16))
+        .label_style(("sans-serif", TICK_FONT))
+        .axis_desc_style(("sans-serif", DESC_FONT))
         .draw()
         .map_err(plot_err)?;
     let steps = 128;

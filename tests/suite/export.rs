@@ -2,9 +2,8 @@
 //! compiler and driven by a simulated r and y, and the transfer functions against the control
 //! law's own state-space response and the frequency domain's C(z).
 
-use std::io::Write;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use nalgebra::{Complex, DMatrix, DVector};
 
@@ -60,55 +59,72 @@ fn compiler() -> Option<String> {
     }
 }
 
-const DRIVER: &str = r#"#include <stdio.h>
-#include "ibl_pid.h"
-int main(void)
-{
-    struct ibl_pid c;
-    double r, y;
-    ibl_pid_init(&c);
-    while (scanf("%lf %lf", &r, &y) == 2) {
-        printf("%.17g\n", (double)ibl_pid_step(&c, r, y));
-    }
-    return 0;
-}
-"#;
-
-/// Compiles the export of `t` in `ty` with a driver and runs it on (r, y): its u.
-fn run_c(cc: &str, dir: &Path, t: &Target, ty: CType, r: &[f64], y: &[f64]) -> Vec<f64> {
-    let src = generate(t, ty, &["test".into()]);
+/// Compiles the exports of every target in `targets` (in `ty`) into one program, each renamed
+/// by macros, with a driver that reads r and each target's y from a file and prints each
+/// target's u on a line: one compiler run covers every combination.
+fn run_c(cc: &str, dir: &Path, targets: &[Target], ty: CType, r: &[f64], ys: &[Vec<f64>]) -> Vec<Vec<f64>> {
     std::fs::create_dir_all(dir).unwrap();
-    std::fs::write(dir.join("ibl_pid.h"), &src.header).unwrap();
-    std::fs::write(dir.join("ibl_pid.c"), &src.source).unwrap();
-    std::fs::write(dir.join("main.c"), DRIVER).unwrap();
+    let (nv, n) = (targets.len(), r.len());
+    let mut main = String::from("#include <stdio.h>\n#include <stdlib.h>\n");
+    for (i, t) in targets.iter().enumerate() {
+        let src = generate(t, ty, &["test".into()]);
+        let sub = dir.join(format!("v{i}"));
+        std::fs::create_dir_all(&sub).unwrap();
+        std::fs::write(sub.join("ibl_pid.h"), &src.header).unwrap();
+        std::fs::write(sub.join("ibl_pid.c"), &src.source).unwrap();
+        main.push_str(&format!(
+            "#define ibl_pid ibl_pid_v{i}\n#define ibl_pid_init ibl_pid_init_v{i}\n\
+             #define ibl_pid_step ibl_pid_step_v{i}\n#undef IBL_PID_H\n#include \"v{i}/ibl_pid.c\"\n\
+             #undef ibl_pid\n#undef ibl_pid_init\n#undef ibl_pid_step\n"
+        ));
+    }
+    main.push_str(&format!(
+        "int main(int argc, char **argv)\n{{\n    double *r = malloc(sizeof(double) * {n});\n\
+         double *y = malloc(sizeof(double) * {n} * {nv});\n    int k, v;\n\
+         FILE *f = fopen(argv[argc - 1], \"r\");\n\
+         if (!f || !r || !y) return 1;\n\
+         for (k = 0; k < {n}; k++) {{\n\
+         if (fscanf(f, \"%lf\", &r[k]) != 1) return 2;\n\
+         for (v = 0; v < {nv}; v++) if (fscanf(f, \"%lf\", &y[v * {n} + k]) != 1) return 2;\n\
+         }}\n    fclose(f);\n"
+    ));
+    for i in 0..nv {
+        main.push_str(&format!(
+            "    {{\n        struct ibl_pid_v{i} c;\n        ibl_pid_init_v{i}(&c);\n\
+             for (k = 0; k < {n}; k++) printf(\"%.17g \", (double)ibl_pid_step_v{i}(&c, r[k], y[{i} * {n} + k]));\n\
+             printf(\"\\n\");\n    }}\n"
+        ));
+    }
+    main.push_str("    free(r);\n    free(y);\n    return 0;\n}\n");
+    std::fs::write(dir.join("main.c"), &main).unwrap();
     let exe = dir.join("pid");
     let out = Command::new(cc)
         .args(["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O1", "-o"])
         .arg(&exe)
         .arg(dir.join("main.c"))
-        .arg(dir.join("ibl_pid.c"))
+        .current_dir(dir)
         .output()
         .unwrap();
     assert!(
         out.status.success(),
-        "cc failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        src.source
+        "cc failed: {}",
+        String::from_utf8_lossy(&out.stderr)
     );
-    let mut child = Command::new(&exe)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
     let mut input = String::new();
-    for (a, b) in r.iter().zip(y) {
-        input.push_str(&format!("{a:?} {b:?}\n"));
+    for k in 0..n {
+        input.push_str(&format!("{:?}", r[k]));
+        for y in ys {
+            input.push_str(&format!(" {:?}", y[k]));
+        }
+        input.push('\n');
     }
-    child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
-    let out = child.wait_with_output().unwrap();
+    let input_path = dir.join("input.txt");
+    std::fs::write(&input_path, input).unwrap();
+    let out = Command::new(&exe).arg(&input_path).output().unwrap();
+    assert!(out.status.success(), "driver failed");
     String::from_utf8_lossy(&out.stdout)
         .lines()
-        .map(|l| l.parse().unwrap())
+        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
         .collect()
 }
 
@@ -160,7 +176,7 @@ fn c_against_sim(cc: &str, root: &Path, controllers: &[Controller], ts: f64) -> 
     let g = Gains::PAPER;
     let horizon = (10.0 / ts).round() as usize;
     let mut worst_of = [0.0f64; 2];
-    for (i, c) in controllers.iter().enumerate() {
+    for c in controllers {
         let sc = scenario_with(DelayMode::Exact, *c, ts, horizon);
         let tr = sim64::simulate(&sc, g);
         let (u, v, e) = law(c, g, ts, &tr.r, &tr.y);
@@ -182,11 +198,22 @@ fn c_against_sim(cc: &str, root: &Path, controllers: &[Controller], ts: f64) -> 
                 }
             }
         }
-        let t = Target::new(g, *c, ts, 0.1).unwrap();
-        for (j, ty) in [CType::Float, CType::Double].into_iter().enumerate() {
-            let dir = root.join(format!("{ts}-{i}-{}", ty.name()));
-            let u_c = run_c(cc, &dir, &t, ty, &tr.r, &tr.y);
-            worst_of[j] = worst_of[j].max(worst(&u_c, &tr.u));
+    }
+    let targets: Vec<Target> = controllers
+        .iter()
+        .map(|c| Target::new(g, *c, ts, 0.1).unwrap())
+        .collect();
+    let runs: Vec<sim64::Trace> = controllers
+        .iter()
+        .map(|c| sim64::simulate(&scenario_with(DelayMode::Exact, *c, ts, horizon), g))
+        .collect();
+    let ys: Vec<Vec<f64>> = runs.iter().map(|t| t.y.clone()).collect();
+    for (j, ty) in [CType::Float, CType::Double].into_iter().enumerate() {
+        let dir = root.join(format!("{ts}-{}", ty.name()));
+        let u_c = run_c(cc, &dir, &targets, ty, &runs[0].r, &ys);
+        assert_eq!(u_c.len(), controllers.len());
+        for (u, tr) in u_c.iter().zip(&runs) {
+            worst_of[j] = worst_of[j].max(worst(u, &tr.u));
         }
     }
     worst_of
