@@ -172,27 +172,40 @@ fn worst(a: &[f64], b: &[f64]) -> f64 {
 
 /// The exported C against the simulator over the paper's step at `ts` (10 s): the relative
 /// error of u per arithmetic, worst over `controllers`.
-fn c_against_sim(cc: &str, root: &Path, controllers: &[Controller], ts: f64) -> [f64; 2] {
+fn c_against_sim(
+    cc: &str,
+    root: &Path,
+    controllers: &[Controller],
+    ts: f64,
+    float_bound: f64,
+) -> [f64; 2] {
     let g = Gains::PAPER;
     let horizon = (10.0 / ts).round() as usize;
     let mut worst_of = [0.0f64; 2];
-    for c in controllers {
-        let sc = scenario_with(DelayMode::Exact, *c, ts, horizon);
-        let tr = sim64::simulate(&sc, g);
+    let runs: Vec<sim64::Trace> = controllers
+        .iter()
+        .map(|c| sim64::simulate(&scenario_with(DelayMode::Exact, *c, ts, horizon), g))
+        .collect();
+    for (c, tr) in controllers.iter().zip(&runs) {
         let (u, v, e) = law(c, g, ts, &tr.r, &tr.y);
         // The replica is the simulator's law: the same u, bit for bit.
         assert_eq!(u, tr.u, "{c:?}");
         // The limits themselves are continuous in v (a v within rounding of a limit changes u
         // by at most that rounding), and so is back-calculation. The one decision with a lasting
         // effect is the clamping integrator's hold: float rounding could flip it where v lies
-        // within rounding of a limit or e within rounding of zero while v is beyond one. The
-        // test asserts that no sample comes near either (1e-5 N m of v, 1e-6 deg of e, both far
-        // above float's rounding of them), so only rounding, never a flipped decision, is
-        // compared; the options and limits are chosen so.
+        // within float's error of a limit, or e within rounding of zero while v is beyond one.
+        // The test asserts that no sample comes that near (v: the float bound asserted below,
+        // times the peak; e: 1e-6 deg, far above float's rounding of r - y), so only rounding,
+        // never a flipped decision, is compared; the options and limits are chosen so.
+        let peak = tr.u.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         if c.anti_windup == AntiWindup::Clamping {
             for k in 0..v.len() {
                 let margin = (v[k] - c.u_max).abs().min((v[k] - c.u_min).abs());
-                assert!(margin > 1e-5, "{c:?} at Ts {ts}: v[{k}] = {} at a limit", v[k]);
+                assert!(
+                    margin > float_bound * peak,
+                    "{c:?} at Ts {ts}: v[{k}] = {} at a limit",
+                    v[k]
+                );
                 if v[k] > c.u_max || v[k] < c.u_min {
                     assert!(e[k].abs() > 1e-6, "{c:?}: e[{k}] = {} at the switch", e[k]);
                 }
@@ -202,10 +215,6 @@ fn c_against_sim(cc: &str, root: &Path, controllers: &[Controller], ts: f64) -> 
     let targets: Vec<Target> = controllers
         .iter()
         .map(|c| Target::new(g, *c, ts, 0.1).unwrap())
-        .collect();
-    let runs: Vec<sim64::Trace> = controllers
-        .iter()
-        .map(|c| sim64::simulate(&scenario_with(DelayMode::Exact, *c, ts, horizon), g))
         .collect();
     let ys: Vec<Vec<f64>> = runs.iter().map(|t| t.y.clone()).collect();
     for (j, ty) in [CType::Float, CType::Double].into_iter().enumerate() {
@@ -225,15 +234,15 @@ fn exported_c_reproduces_the_simulated_command() {
     let dir = tempfile::tempdir().unwrap();
     let all = combinations();
     // The paper's Ts and step, every combination.
-    let [float, double] = c_against_sim(&cc, dir.path(), &all, 0.1);
+    let [float, double] = c_against_sim(&cc, dir.path(), &all, 0.1, 1e-5);
     eprintln!("exported C vs sim64 at Ts 0.1: float {float:.2e}, double {double:.2e} of peak u");
     assert!(float < 1e-5, "float {float}");
     assert!(double < 1e-12, "double {double}");
-    // Smaller Ts, where kd/Ts grows: the unfiltered law without anti-windup and the filtered one
-    // with back-calculation (docs/export.md states these bounds).
-    let some = [all[0], all[5]];
-    for (ts, float_bound) in [(0.01, 1e-5), (0.001, 1e-4)] {
-        let [float, double] = c_against_sim(&cc, dir.path(), &some, ts);
+    // Smaller Ts, where float's rounding of y times kd/Ts grows (docs/export.md states the
+    // bounds seen: float 1.2e-6, 1.2e-5, 1.2e-4 of the peak at Ts 0.1, 0.01, 0.001; double 0).
+    let some = all.clone();
+    for (ts, float_bound) in [(0.01, 2e-5), (0.001, 2e-4)] {
+        let [float, double] = c_against_sim(&cc, dir.path(), &some, ts, float_bound);
         eprintln!("exported C vs sim64 at Ts {ts}: float {float:.2e}, double {double:.2e}");
         assert!(float < float_bound, "float at Ts {ts}: {float}");
         assert!(double < 1e-12, "double at Ts {ts}: {double}");
