@@ -7,9 +7,9 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use clap::Args;
 
+use ibl_gpu::export::Target;
 use ibl_gpu::export::c::{CType, generate};
 use ibl_gpu::export::tf::{script, transfer};
-use ibl_gpu::export::Target;
 use ibl_gpu::io::output::write_string;
 
 use super::args::SimArgs;
@@ -38,7 +38,10 @@ pub struct ExportArgs {
 pub fn run(a: ExportArgs) -> Result<()> {
     let format = a.format.trim().to_ascii_lowercase();
     if !["c", "tf", "json"].contains(&format.as_str()) {
-        bail!("--format {}: unknown export format (c, tf or json)", a.format);
+        bail!(
+            "--format {}: unknown export format (c, tf or json)",
+            a.format
+        );
     }
     if let Some(dir) = &a.out
         && dir.exists()
@@ -53,7 +56,12 @@ pub fn run(a: ExportArgs) -> Result<()> {
         Some(p) => ibl_gpu::io::config::Settings::load(p)?.simulation.ts,
         None => ibl_gpu::io::config::Simulation::default().ts,
     };
-    let target = Target::new(set.gains, settings.controller, settings.simulation.ts, tuned_ts)?;
+    let target = Target::new(
+        set.gains,
+        settings.controller,
+        settings.simulation.ts,
+        tuned_ts,
+    )?;
     let provenance = vec![
         format!("gains from {}", set.source),
         match &a.sim.config {

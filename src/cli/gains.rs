@@ -16,10 +16,20 @@ pub struct GainArgs {
     #[arg(long, allow_hyphen_values = true, help_heading = "Gains")]
     pub kp: Option<f64>,
     /// Derivative gain (parallel form) [default: the paper's 0.7145]
-    #[arg(long, conflicts_with = "td", allow_hyphen_values = true, help_heading = "Gains")]
+    #[arg(
+        long,
+        conflicts_with = "td",
+        allow_hyphen_values = true,
+        help_heading = "Gains"
+    )]
     pub kd: Option<f64>,
     /// Integral gain (parallel form) [default: the paper's 0.0952]
-    #[arg(long, conflicts_with = "ti", allow_hyphen_values = true, help_heading = "Gains")]
+    #[arg(
+        long,
+        conflicts_with = "ti",
+        allow_hyphen_values = true,
+        help_heading = "Gains"
+    )]
     pub ki: Option<f64>,
     /// Integral time of the ideal form kp (1 + 1/(Ti s) + Td s); `inf` for none
     #[arg(long, allow_hyphen_values = true, help_heading = "Gains")]

@@ -124,6 +124,17 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             c.paper_ga.runs
         );
     }
+    for c in &report.cases {
+        let faces = super::tune::on_faces(c.best.gains().as_array(), &report.bounds);
+        if !faces.is_empty() {
+            println!(
+                "warning: the best gains of {} / {} sit on the search box ({}): the optimum may lie outside it",
+                c.delay_mode.name(),
+                c.loop_order.name(),
+                faces.join(", ")
+            );
+        }
+    }
     println!();
     println!("nearest local optimum to the paper's gains (f64 pattern search from them):");
     for c in &report.cases {

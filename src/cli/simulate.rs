@@ -170,7 +170,11 @@ pub fn run(a: SimulateArgs) -> Result<()> {
             println!("  w1 sum|e|      = {:.6}", t.error);
             println!("  w2 sum u^2     = {:.6}", t.effort);
             println!("  w4 penalty     = {:.6}", t.penalty);
-            println!("  w3 t_u         = {:.6}   (t_u = {} s)", t.rise, num(t.t_u));
+            println!(
+                "  w3 t_u         = {:.6}   (t_u = {} s)",
+                t.rise,
+                num(t.t_u)
+            );
         }
         None => println!("cost ({:?}) = {:.6}", settings.objective.kind, ev.cost),
     }
@@ -229,12 +233,26 @@ fn print_table(runs: &[Run], settings: &ibl_gpu::io::config::Settings) {
     for r in runs {
         let (g, i) = (r.set.gains, &r.d.info);
         let (gm, pm, ms) = match &r.margins {
-            Some(m) => (opt(m.gain_margin_db, 2), opt(m.phase_margin_deg, 1), format!("{:.3}", m.ms)),
+            Some(m) => (
+                opt(m.gain_margin_db, 2),
+                opt(m.phase_margin_deg, 1),
+                format!("{:.3}", m.ms),
+            ),
             None => ("-".into(), "-".into(), "-".into()),
         };
         println!(
             "{:w$}  {:>8.4} {:>8.4} {:>8.4}  {:>10.4}  {:>7.3} {:>8.3} {:>7.2}  {:>7} {:>7} {:>6}",
-            r.set.label, g.kp, g.kd, g.ki, r.d.ev.cost, i.rise_time, i.settling_time, i.overshoot, gm, pm, ms
+            r.set.label,
+            g.kp,
+            g.kd,
+            g.ki,
+            r.d.ev.cost,
+            i.rise_time,
+            i.settling_time,
+            i.overshoot,
+            gm,
+            pm,
+            ms
         );
     }
     for r in runs {

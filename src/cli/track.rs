@@ -128,7 +128,12 @@ pub fn run(a: TrackArgs) -> Result<()> {
     let reports: Vec<(GainSet, track::TrackReport)> = sets
         .into_iter()
         .map(|set| {
-            let r = track::run(&exp.reference, tr, exp.feedforward_plant.as_ref(), set.gains);
+            let r = track::run(
+                &exp.reference,
+                tr,
+                exp.feedforward_plant.as_ref(),
+                set.gains,
+            );
             (set, r)
         })
         .collect();
@@ -272,7 +277,9 @@ fn cannot_track(r: &track::TrackReport, feedforward: bool) -> Option<String> {
     let last = &r.trace.r[w..];
     let (lo, hi) = last
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+            (l.min(v), h.max(v))
+        });
     let range = hi - lo;
     if !range.is_finite() || range <= 0.0 || m.last_stride.rms <= 0.1 * range {
         return None;
@@ -306,8 +313,16 @@ fn overlay(
         let mut cols: Vec<&[f64]> = vec![&t0.t, &t0.r];
         for (set, r) in reports {
             let l = csv_label(&set.label);
-            header.extend([format!("angle_{l}"), format!("error_{l}"), format!("torque_{l}")]);
-            cols.extend([r.trace.y.as_slice(), r.trace.e.as_slice(), r.trace.u.as_slice()]);
+            header.extend([
+                format!("angle_{l}"),
+                format!("error_{l}"),
+                format!("torque_{l}"),
+            ]);
+            cols.extend([
+                r.trace.y.as_slice(),
+                r.trace.e.as_slice(),
+                r.trace.u.as_slice(),
+            ]);
         }
         header.push("feedforward".into());
         cols.push(&ff_col);
@@ -334,7 +349,11 @@ fn overlay(
         draw(
             path,
             &[
-                panel("Gait tracking of the knee (Fig. 14)", "knee flexion / deg", angle),
+                panel(
+                    "Gait tracking of the knee (Fig. 14)",
+                    "knee flexion / deg",
+                    angle,
+                ),
                 panel("Tracking error (Fig. 15)", "reference - angle / deg", err),
                 panel("Knee torque (zero-order hold)", "torque u / N m", torque),
             ],
@@ -363,7 +382,11 @@ fn overlay(
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
-    println!("ibl-gpu {} track: {} gain sets", ibl_gpu::VERSION, reports.len());
+    println!(
+        "ibl-gpu {} track: {} gain sets",
+        ibl_gpu::VERSION,
+        reports.len()
+    );
     println!(
         "stride {} s x {} strides, Ts = {} s, {} samples; plant {}, actuator {}",
         num(tr.period),

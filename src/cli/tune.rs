@@ -291,7 +291,11 @@ fn gains_file(report: &tune::TuneReport) -> String {
     ibl_gpu::io::gains::gains_toml(
         b.gains(),
         &[
-            format!("ibl-gpu {} tune: the best gains, J = {:?} (f64)", ibl_gpu::VERSION, b.j),
+            format!(
+                "ibl-gpu {} tune: the best gains, J = {:?} (f64)",
+                ibl_gpu::VERSION,
+                b.j
+            ),
             format!(
                 "{} GA, {} x {} generations, seed {}; report.json beside this file holds the settings",
                 report.ga.kind.name(),
@@ -307,7 +311,11 @@ fn gains_file(report: &tune::TuneReport) -> String {
 /// outside the box.
 pub fn on_faces(best: [f64; 3], b: &Bounds) -> Vec<String> {
     let mut out = Vec::new();
-    for ((name, x), [lo, hi]) in ["kp", "kd", "ki"].into_iter().zip(best).zip([b.kp, b.kd, b.ki]) {
+    for ((name, x), [lo, hi]) in ["kp", "kd", "ki"]
+        .into_iter()
+        .zip(best)
+        .zip([b.kp, b.kd, b.ki])
+    {
         let tol = 1e-9 * (hi - lo).abs().max(1e-300);
         if (x - lo).abs() <= tol && lo != 0.0 {
             out.push(format!("{name} = {x} on the lower face"));
@@ -410,7 +418,11 @@ fn print_summary(run: &TuneRun, r: &Resolved, sim: &SimArgs) -> Result<()> {
             println!("  w1 sum|e|      = {:.6}", t.error);
             println!("  w2 sum u^2     = {:.6}", t.effort);
             println!("  w4 penalty     = {:.6}", t.penalty);
-            println!("  w3 t_u         = {:.6}   (t_u = {} s)", t.rise, super::report::num(t.t_u));
+            println!(
+                "  w3 t_u         = {:.6}   (t_u = {} s)",
+                t.rise,
+                super::report::num(t.t_u)
+            );
         }
         None => println!(
             "cost ({:?}) = {:.6} (f64; f32 {:.6})",

@@ -144,7 +144,8 @@ pub fn generate(t: &Target, ty: CType, provenance: &[String]) -> Source {
         "{".into(),
         format!("    const {r} e = r - y;"),
         format!("    const {r} s = {s_expr};"),
-        "    /* backward-Euler kd s/(Tf s + 1); with Tf = 0 exactly kd (s[k] - s[k-1]) / Ts */".into(),
+        "    /* backward-Euler kd s/(Tf s + 1); with Tf = 0 exactly kd (s[k] - s[k-1]) / Ts */"
+            .into(),
         format!("    c->deriv = ({tf} * c->deriv + {kd} * (s - c->s_prev)) / ({tf} + {ts});"),
         "    c->s_prev = s;".into(),
         "    {".into(),

@@ -222,7 +222,10 @@ pub fn script(tr: &Transfer) -> String {
             one("C_r", r);
         }
     }
-    s.push_str(&format!("% difference equation: {}\n", tr.difference_equation));
+    s.push_str(&format!(
+        "% difference equation: {}\n",
+        tr.difference_equation
+    ));
     s.push_str(&format!(
         "% continuous view: C(s) = tf([{}], [{}]){}\n",
         list(&tr.c_s.num),

@@ -149,7 +149,9 @@ fn report_slot<'a>(
             match offered.iter().find(|o| o.0 == a) {
                 Some(o) => o.clone(),
                 None if names.is_empty() => {
-                    return Err(format!("a `{command}` report has one set of gains, no arm '{a}'"));
+                    return Err(format!(
+                        "a `{command}` report has one set of gains, no arm '{a}'"
+                    ));
                 }
                 None => {
                     return Err(format!(
@@ -163,7 +165,10 @@ fn report_slot<'a>(
     let slot = v
         .pointer(&pointer)
         .ok_or_else(|| format!("a `{command}` report holds no best gains (no {pointer})"))?;
-    Ok((slot, (!name.is_empty() && offered.len() > 1).then_some(name)))
+    Ok((
+        slot,
+        (!name.is_empty() && offered.len() > 1).then_some(name),
+    ))
 }
 
 fn number(obj: &serde_json::Map<String, Value>, key: &str) -> std::result::Result<f64, String> {
@@ -248,7 +253,10 @@ pub fn gains_toml(g: Gains, comment: &[String]) -> String {
         s.push('\n');
     }
     // `{:?}` of an f64 is its shortest round-trip form, always with a decimal point or exponent.
-    s.push_str(&format!("kp = {:?}\nkd = {:?}\nki = {:?}\n", g.kp, g.kd, g.ki));
+    s.push_str(&format!(
+        "kp = {:?}\nkd = {:?}\nki = {:?}\n",
+        g.kp, g.kd, g.ki
+    ));
     s
 }
 
@@ -281,5 +289,8 @@ fn toml_to_json(v: toml::Value) -> Value {
 }
 
 fn one_line(e: impl std::fmt::Display) -> String {
-    e.to_string().split_whitespace().collect::<Vec<_>>().join(" ")
+    e.to_string()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
 }

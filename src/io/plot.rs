@@ -31,7 +31,12 @@ pub fn set_size(width: u32, height: u32) -> Result<()> {
 
 /// `WxH` (e.g. 1200x800) as pixels.
 pub fn parse_size(s: &str) -> Result<(u32, u32)> {
-    let bad = || Error::invalid("plot size", format!("'{s}' is not WIDTHxHEIGHT (e.g. 1200x800)"));
+    let bad = || {
+        Error::invalid(
+            "plot size",
+            format!("'{s}' is not WIDTHxHEIGHT (e.g. 1200x800)"),
+        )
+    };
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
     let w: u32 = w.trim().parse().map_err(|_| bad())?;
     let h: u32 = h.trim().parse().map_err(|_| bad())?;
@@ -176,7 +181,10 @@ pub fn step_panels(title: String, tr: &crate::sim::sim64::Trace) -> Vec<Panel> {
 
 /// Several runs of the same scenario in one figure: the reference once, each run's knee angle
 /// and torque in its own colour, named by its label.
-pub fn overlay_step_panels(title: String, runs: &[(&str, &crate::sim::sim64::Trace)]) -> Vec<Panel> {
+pub fn overlay_step_panels(
+    title: String,
+    runs: &[(&str, &crate::sim::sim64::Trace)],
+) -> Vec<Panel> {
     let mut angle = Vec::new();
     let mut torque = Vec::new();
     if let Some((_, first)) = runs.first() {
@@ -190,7 +198,12 @@ pub fn overlay_step_panels(title: String, runs: &[(&str, &crate::sim::sim64::Tra
         };
         let c = if runs.len() == 1 { 0 } else { i };
         angle.push(Series::new(y_name, &tr.t, &tr.y, c));
-        torque.push(Series::stairs(u_name, &tr.t, &tr.u, if runs.len() == 1 { 1 } else { i }));
+        torque.push(Series::stairs(
+            u_name,
+            &tr.t,
+            &tr.u,
+            if runs.len() == 1 { 1 } else { i },
+        ));
     }
     vec![
         Panel {

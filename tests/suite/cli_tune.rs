@@ -212,9 +212,10 @@ fn out_writes_csv_json_and_plots() {
     let v: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert!(v["best"]["j"].is_number());
+    assert!(out.join("gains.toml").is_file());
     assert_eq!(
         std::fs::read_dir(&out).unwrap().count(),
-        7,
+        8,
         "no temporary files left"
     );
 }

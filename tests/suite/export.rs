@@ -62,7 +62,14 @@ fn compiler() -> Option<String> {
 /// Compiles the exports of every target in `targets` (in `ty`) into one program, each renamed
 /// by macros, with a driver that reads r and each target's y from a file and prints each
 /// target's u on a line: one compiler run covers every combination.
-fn run_c(cc: &str, dir: &Path, targets: &[Target], ty: CType, r: &[f64], ys: &[Vec<f64>]) -> Vec<Vec<f64>> {
+fn run_c(
+    cc: &str,
+    dir: &Path,
+    targets: &[Target],
+    ty: CType,
+    r: &[f64],
+    ys: &[Vec<f64>],
+) -> Vec<Vec<f64>> {
     std::fs::create_dir_all(dir).unwrap();
     let (nv, n) = (targets.len(), r.len());
     let mut main = String::from("#include <stdio.h>\n#include <stdlib.h>\n");
@@ -99,7 +106,15 @@ fn run_c(cc: &str, dir: &Path, targets: &[Target], ty: CType, r: &[f64], ys: &[V
     std::fs::write(dir.join("main.c"), &main).unwrap();
     let exe = dir.join("pid");
     let out = Command::new(cc)
-        .args(["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O1", "-o"])
+        .args([
+            "-std=c99",
+            "-pedantic",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-O1",
+            "-o",
+        ])
         .arg(&exe)
         .arg(dir.join("main.c"))
         .current_dir(dir)
@@ -152,7 +167,11 @@ fn law(c: &Controller, g: Gains, ts: f64, r: &[f64], y: &[f64]) -> (Vec<f64>, Ve
             }
             AntiWindup::BackCalculation => integ_new + c.back_calc_gain * ts * (u_c - v),
         };
-        u.push(if c.loop_order == LoopOrder::Liu { u_prev } else { u_c });
+        u.push(if c.loop_order == LoopOrder::Liu {
+            u_prev
+        } else {
+            u_c
+        });
         u_prev = u_c;
         v_all.push(v);
         e_all.push(e);
@@ -251,7 +270,11 @@ fn exported_c_reproduces_the_simulated_command() {
 
 /// The control law without limits as a state-space system from (r, y) to u, by probing the
 /// law's update with unit vectors: state (s_prev, deriv, integ, u_prev).
-fn law_state_space(c: &Controller, g: Gains, ts: f64) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+fn law_state_space(
+    c: &Controller,
+    g: Gains,
+    ts: f64,
+) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
     let step = |x: &[f64; 4], r: f64, y: f64| -> ([f64; 4], f64) {
         let [s_prev, deriv, integ, u_prev] = *x;
         let e = r - y;
@@ -259,7 +282,11 @@ fn law_state_space(c: &Controller, g: Gains, ts: f64) -> (DMatrix<f64>, DMatrix<
         let deriv = (c.filter_tf * deriv + g.kd * (s - s_prev)) / (c.filter_tf + ts);
         let integ = integ + g.ki * e * ts;
         let v = g.kp * e + deriv + integ;
-        let u = if c.loop_order == LoopOrder::Liu { u_prev } else { v };
+        let u = if c.loop_order == LoopOrder::Liu {
+            u_prev
+        } else {
+            v
+        };
         ([s, deriv, integ, v], u)
     };
     let mut a = DMatrix::zeros(4, 4);
@@ -302,7 +329,10 @@ fn response(
 #[test]
 fn transfer_functions_are_the_control_law_and_the_margins_controller() {
     let mut checked = 0;
-    for mut c in combinations().into_iter().filter(|c| c.anti_windup == AntiWindup::None) {
+    for mut c in combinations()
+        .into_iter()
+        .filter(|c| c.anti_windup == AntiWindup::None)
+    {
         for (g, ts) in [
             (Gains::PAPER, 0.1),
             (Gains::new(1.3, 0.4, 0.0), 0.01),
@@ -331,14 +361,20 @@ fn transfer_functions_are_the_control_law_and_the_margins_controller() {
                 let freq_r = model.reference_controller(g, w);
                 let scale = c_z.norm();
                 for (what, got) in [("z^-1 form", c_zinv), ("law", law_y), ("freq", freq)] {
-                    assert!((got - c_z).norm() < 1e-12 * scale, "{what} {c:?} {g:?} {ts} w {w}: {got} vs {c_z}");
+                    assert!(
+                        (got - c_z).norm() < 1e-12 * scale,
+                        "{what} {c:?} {g:?} {ts} w {w}: {got} vs {c_z}"
+                    );
                 }
                 let c_r = match &tf.c_r {
                     Some(r) => eval(&r.z.num, z) / eval(&r.z.den, z),
                     None => c_z,
                 };
                 for (what, got) in [("law r", law_r), ("freq r", freq_r)] {
-                    assert!((got - c_r).norm() < 1e-12 * c_r.norm(), "{what} {c:?}: {got} vs {c_r}");
+                    assert!(
+                        (got - c_r).norm() < 1e-12 * c_r.norm(),
+                        "{what} {c:?}: {got} vs {c_r}"
+                    );
                 }
                 checked += 1;
             }
@@ -390,9 +426,13 @@ fn export_writes_c_tf_and_json_through_the_binary() {
     assert_eq!(code, 0, "{err}");
     let src = std::fs::read_to_string(out.join("ibl_pid.c")).unwrap();
     assert!(src.contains("double ibl_pid_step(struct ibl_pid *c, double r, double y)"));
-    assert!(src.contains("tuned at 0.1 s"), "the re-discretisation is stated");
+    assert!(
+        src.contains("tuned at 0.1 s"),
+        "the re-discretisation is stated"
+    );
     assert!(err.contains("Ts = 0.01"), "{err}");
-    let (code, text, err) = super::util::run_cli(&["export", "--format", "json", "--derivative", "measurement"]);
+    let (code, text, err) =
+        super::util::run_cli(&["export", "--format", "json", "--derivative", "measurement"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert!(v["transfer"]["c_r"]["z"]["num"].is_array());

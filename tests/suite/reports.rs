@@ -81,11 +81,15 @@ fn a_tune_report_reruns_its_winner_exactly() {
     let j_default = simulate_cost(&["--gains", r]);
     assert!(rel(j_default, j) > 1e-6, "{j_default} vs {j}");
     // Flags win over the file: --kp replaces the file's kp.
-    let v = json_of(&["simulate", "--json", "--config", r, "--gains", r, "--kp", "0.5"]);
+    let v = json_of(&[
+        "simulate", "--json", "--config", r, "--gains", r, "--kp", "0.5",
+    ]);
     assert_eq!(v["gains"]["kp"].as_f64(), Some(0.5));
     assert_eq!(v["gains"]["kd"], report["best"]["kd"]);
     // A tune from the report's configuration reruns the same GA: the same winner.
-    let again = json_of(&["tune", "--config", r, "--json", "--device", "cpu", "--quiet"]);
+    let again = json_of(&[
+        "tune", "--config", r, "--json", "--device", "cpu", "--quiet",
+    ]);
     assert_eq!(again["best"], report["best"]);
 }
 
@@ -139,7 +143,10 @@ fn robust_and_damper_reports_give_each_arm_its_nominal_cost() {
     let want = step["mr_damper"]["cost"].as_f64().unwrap();
     assert!(rel(mr, want) < 1e-12, "mr damper {mr} vs {want}");
     // The default arm is the damper's, which the report's settings hold.
-    assert_eq!(simulate_cost(&["--config", d, "--gains", d]).to_bits(), mr.to_bits());
+    assert_eq!(
+        simulate_cost(&["--config", d, "--gains", d]).to_bits(),
+        mr.to_bits()
+    );
     let ideal = simulate_cost(&[
         "--config",
         d,
@@ -181,7 +188,11 @@ fn small_gains_files_in_both_forms() {
     let (kp, kd, ki) = (0.6733f64, 0.7145f64, 0.0952f64);
     std::fs::write(
         &ideal,
-        format!(r#"{{"kp": {kp}, "ti": {:?}, "td": {:?}}}"#, kp / ki, kd / kp),
+        format!(
+            r#"{{"kp": {kp}, "ti": {:?}, "td": {:?}}}"#,
+            kp / ki,
+            kd / kp
+        ),
     )
     .unwrap();
     let a = simulate_cost(&["--gains", p(&par)]);
@@ -220,10 +231,18 @@ fn two_gain_sets_overlay_in_one_csv_table_and_figure() {
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
     assert_eq!(
         header,
-        ["t", "r", "y_paper", "u_paper", "e_paper", "y_faster", "u_faster", "e_faster"]
+        [
+            "t", "r", "y_paper", "u_paper", "e_paper", "y_faster", "u_faster", "e_faster"
+        ]
     );
     // The two y columns are the two runs.
-    let row: Vec<f64> = text.lines().nth(30).unwrap().split(',').map(|x| x.parse().unwrap()).collect();
+    let row: Vec<f64> = text
+        .lines()
+        .nth(30)
+        .unwrap()
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
     assert_ne!(row[2], row[5]);
     // The table has a row per set, with its J; the paper's is 12.5101 (docs/model.md section 4).
     let paper_row = out.lines().find(|l| l.starts_with("paper ")).expect(&out);
@@ -261,7 +280,10 @@ fn two_gain_sets_overlay_in_one_csv_table_and_figure() {
     assert_eq!(code, 0, "{err}");
     let text = std::fs::read_to_string(&csv).unwrap();
     let header = text.lines().next().unwrap();
-    assert!(header.contains("angle_paper") && header.contains("angle_faster"), "{header}");
+    assert!(
+        header.contains("angle_paper") && header.contains("angle_faster"),
+        "{header}"
+    );
     let svg_text = std::fs::read_to_string(&svg).unwrap();
     assert!(svg_text.contains("knee flexion / deg") && svg_text.contains("faster"));
 }
@@ -284,7 +306,10 @@ fn track_without_gains_says_which_and_where_better_tracking_comes_from() {
     let (code, out, err) = run_cli(&["track", "--strides", "2"]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("the paper's gains"), "{out}");
-    assert!(out.contains("--feedforward") && out.contains("tune --objective gait"), "{out}");
+    assert!(
+        out.contains("--feedforward") && out.contains("tune --objective gait"),
+        "{out}"
+    );
 }
 
 /// One line on stderr, exit code 2, and `unwritten` not created.
@@ -293,7 +318,11 @@ fn refused(args: &[&str], unwritten: &Path, says: &str) {
     assert_eq!(code, 2, "{args:?}: {err}");
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
     assert!(err.contains(says), "{args:?}: '{err}' lacks '{says}'");
-    assert!(!unwritten.exists(), "{args:?} wrote {}", unwritten.display());
+    assert!(
+        !unwritten.exists(),
+        "{args:?} wrote {}",
+        unwritten.display()
+    );
 }
 
 #[test]
@@ -316,11 +345,21 @@ fn bad_gains_and_export_input_is_one_line_and_writes_nothing() {
     );
     let inf = dir.path().join("inf.json");
     std::fs::write(&inf, r#"{"kp": 1e999, "kd": 0.7, "ki": 0.1}"#).unwrap();
-    refused(&["track", "--gains", p(&inf), "--out", p(&csv)], &csv, "inf.json");
+    refused(
+        &["track", "--gains", p(&inf), "--out", p(&csv)],
+        &csv,
+        "inf.json",
+    );
     let no_best = dir.path().join("devices.json");
     std::fs::write(&no_best, r#"{"command": "devices", "adapters": []}"#).unwrap();
     refused(
-        &["margins", "--gains", p(&no_best), "--plot", p(&dir.path().join("m.svg"))],
+        &[
+            "margins",
+            "--gains",
+            p(&no_best),
+            "--plot",
+            p(&dir.path().join("m.svg")),
+        ],
         &dir.path().join("m.svg"),
         "holds no best gains",
     );
