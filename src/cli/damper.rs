@@ -145,8 +145,8 @@ fn write(c: &Comparison, dir: &Path, image: ImageFormat) -> Result<()> {
                     "{}: ideal actuator (cost {ji:.4}) vs MR damper (cost {jd:.4})",
                     c.name
                 ),
-                x_label: "t / s".into(),
-                y_label: "knee angle".into(),
+                x_label: "time / s".into(),
+                y_label: "knee angle / deg".into(),
                 series: vec![
                     Series::new("reference r", &ti.t, &ti.r, 7).dashed(),
                     Series::new("ideal actuator", &ti.t, &ti.y, 0),
@@ -156,11 +156,11 @@ fn write(c: &Comparison, dir: &Path, image: ImageFormat) -> Result<()> {
             },
             Panel {
                 title: "Torque on the knee (interval means, after the dead time)".into(),
-                x_label: "t / s".into(),
-                y_label: "N m".into(),
+                x_label: "time / s".into(),
+                y_label: "torque / N m".into(),
                 series: vec![
-                    Series::new("ideal actuator", &ti.t, &torque_i, 0),
-                    Series::new("MR damper", &td.t, &torque_d, 1),
+                    Series::stairs("ideal actuator", &ti.t, &torque_i, 0),
+                    Series::stairs("MR damper", &td.t, &torque_d, 1),
                     Series::new("drive (body)", &ti.t, &drive, 2).dashed(),
                 ],
                 log_y: false,

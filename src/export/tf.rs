@@ -1,6 +1,8 @@
 //! The controller as transfer functions at the target's Ts (docs/model.md sections 3 and 8):
 //!
-//!     C(z) = kp + ki Ts z/(z - 1) + kd (z - 1)/((Tf + Ts) z - Tf)      (times z^-1, Liu order)
+//! ```text
+//! C(z) = kp + ki Ts z/(z - 1) + kd (z - 1)/((Tf + Ts) z - Tf)      (times z^-1, Liu order)
+//! ```
 //!
 //! over the common denominator (z - 1)((Tf + Ts) z - Tf), made monic; the (z - 1) cancels when
 //! ki = 0 and is then dropped. With the derivative on the measurement the controller has two
@@ -80,8 +82,9 @@ fn c_z(t: &Target, beta: f64) -> (Vec<f64>, Vec<f64>) {
 
 fn discrete(num: Vec<f64>, den: Vec<f64>) -> Discrete {
     let lead = den[0];
-    let num: Vec<f64> = num.iter().map(|x| x / lead).collect();
-    let den: Vec<f64> = den.iter().map(|x| x / lead).collect();
+    // + 0.0 turns a -0 (from negating a zero Tf) into 0.
+    let num: Vec<f64> = num.iter().map(|x| x / lead + 0.0).collect();
+    let den: Vec<f64> = den.iter().map(|x| x / lead + 0.0).collect();
     Discrete {
         z: Rational {
             num: num.clone(),
@@ -120,7 +123,7 @@ fn terms(coeffs: &[f64], signal: &str, negate: bool) -> Vec<String> {
             } else {
                 format!("k-{i}")
             };
-            format!("{c:+e} {signal}[{k}]")
+            format!("{c:+?} {signal}[{k}]")
         })
         .collect()
 }
@@ -167,7 +170,7 @@ pub fn transfer(t: &Target) -> Transfer {
     }
 }
 
-/// "x u[k-i]" -> "x u[k-(i+1)]" (terms of a[1..] start at u[k-1]).
+/// Shifts the index of a `u` term by one: the terms of `a[1..]` start at `u[k-1]`.
 fn shift_index(s: &str) -> String {
     let Some(open) = s.rfind('[') else {
         return s.to_string();
