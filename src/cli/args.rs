@@ -14,7 +14,7 @@ use ibl_gpu::control::controller::{Actuator, AntiWindup, DerivativeOn, LoopOrder
 use ibl_gpu::control::drive::DriveSource;
 use ibl_gpu::control::objective::{ObjectiveKind, Penalty};
 use ibl_gpu::eval::batch::{BatchEvaluator, Problem};
-use ibl_gpu::eval::select::{Device, DeviceChoice, DeviceInfo};
+use ibl_gpu::eval::select::{Device, DeviceChoice, DeviceInfo, Probe};
 use ibl_gpu::experiments::{EvaluatorFactory, StudyObserver};
 use ibl_gpu::ga::{Bounds, GaConfig, GaKind, GenerationStats};
 use ibl_gpu::io::config::{Settings, load_plant};
@@ -259,13 +259,14 @@ pub struct DeviceArgs {
 }
 
 impl DeviceArgs {
-    /// The evaluators the flags choose, each announced on stderr.
+    /// The evaluators the flags choose, each announced on stderr. The adapter probe starts
+    /// here, on its own thread: call it before the setup it may overlap.
     pub fn evaluators(&self) -> Evaluators {
         Evaluators(
-            Device {
+            Probe::start(Device {
                 choice: self.device,
                 adapter: self.adapter.clone(),
-            },
+            }),
             None,
         )
     }
@@ -273,7 +274,7 @@ impl DeviceArgs {
 
 /// The library's evaluator choice, saying on stderr which evaluator the problems get (once, and
 /// again only when it changes) and when a GPU fails mid-run.
-pub struct Evaluators(Device, Option<String>);
+pub struct Evaluators(Probe, Option<String>);
 
 impl EvaluatorFactory for Evaluators {
     fn open(
@@ -281,7 +282,7 @@ impl EvaluatorFactory for Evaluators {
         problem: &Problem,
     ) -> ibl_gpu::Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
         let warn = Box::new(|m: &str| eprintln!("warning: {m}"));
-        let (ev, info) = self.0.evaluator(problem, Some(warn))?;
+        let (ev, info) = self.0.open(problem, Some(warn))?;
         let line = info.line();
         if self.1.as_deref() != Some(line.as_str()) {
             eprintln!("{line}");
@@ -403,6 +404,10 @@ impl Progress {
 
 /// A bar per tuning run (over its generations), or over a study's own steps.
 impl StudyObserver for Progress {
+    fn live(&self) -> bool {
+        self.enabled
+    }
+
     fn generation(&mut self, s: &GenerationStats) {
         self.update(
             s.generation as u64,

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod args;
 mod bench;
+mod check_device;
 mod damper;
 mod devices;
 mod export;
@@ -58,6 +59,8 @@ pub enum Command {
     Export(export::ExportArgs),
     /// Time whole GA runs at several population sizes on the CPU and the GPU.
     Bench(bench::BenchArgs),
+    /// Check the GPU against the CPU kernel (every plant order, the GA passes) and time both.
+    CheckDevice(check_device::CheckDeviceArgs),
 }
 
 /// Help and version print and exit 0 (and a bare `ibl-gpu` prints its help); an argument error
@@ -103,5 +106,6 @@ pub fn run() -> anyhow::Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Margins(a) => margins::run(a),
         Command::Export(a) => export::run(a),
+        Command::CheckDevice(a) => check_device::run(a),
     }
 }

@@ -90,6 +90,10 @@ pub struct GaArgs {
     /// Individuals kept unchanged each generation [default: 1 % of the population]
     #[arg(long, help_heading = "Modern GA")]
     pub elite: Option<usize>,
+    /// Breed on the host even on a GPU (by default the modern GA then runs wholly on the
+    /// device and reads back once)
+    #[arg(long, help_heading = "Modern GA")]
+    pub ga_on_host: bool,
     /// Stop once the best cost is at or below J
     #[arg(
         long,
@@ -130,6 +134,9 @@ impl GaArgs {
         set(&mut c.eta_m, self.eta_m);
         if self.elite.is_some() {
             c.elite = self.elite;
+        }
+        if self.ga_on_host {
+            c.on_host = true;
         }
         if self.target.is_some() {
             c.target = self.target;
@@ -327,6 +334,8 @@ pub fn on_faces(best: [f64; 3], b: &Bounds) -> Vec<String> {
 }
 
 pub fn run(a: TuneArgs) -> Result<()> {
+    // The adapter probe runs while the settings and the problem are built.
+    let mut evaluators = a.device.evaluators();
     let r = resolve(&a.sim, &a.ga, &a.search_box)?;
     // Gait tracking: the `[track]` experiment is the problem, and the winner is shown on it
     // against the paper's gains.
@@ -343,7 +352,7 @@ pub fn run(a: TuneArgs) -> Result<()> {
         gait.as_ref().map(|g| &g.tracking),
         &r.ga,
         &r.bounds,
-        &mut a.device.evaluators(),
+        &mut evaluators,
         &mut Progress::new(a.quiet, "generations"),
     )?;
     let faces = on_faces(run.report.best.gains().as_array(), &r.bounds);
@@ -439,7 +448,15 @@ fn print_summary(run: &TuneRun, r: &Resolved, sim: &SimArgs) -> Result<()> {
         report.evaluations_per_s,
         eval_share
     );
-    println!("evaluator: {}", report.evaluator);
+    let breeding = if run.device.ga_on_device {
+        "GA on the device"
+    } else {
+        "GA on the host"
+    };
+    println!(
+        "evaluator: {} ({breeding}; {} read-back(s) from the device)",
+        report.evaluator, run.device.read_backs
+    );
     let h = &report.history.best_so_far;
     let marks: Vec<String> = checkpoints(h.len())
         .into_iter()

@@ -213,6 +213,20 @@ pub trait BatchEvaluator: Send {
     fn name(&self) -> String;
     /// `out[i]` is individual i's reduced cost; `+inf` where it is not finite.
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> Result<()>;
+    /// Device-to-host transfers waited on so far (0 where nothing crosses a bus).
+    fn read_backs(&self) -> u64 {
+        0
+    }
+    /// The WGSL evaluator underneath, where there is one that still works: a GA can then keep
+    /// its population on that device (`crate::ga::device`).
+    fn gpu(&mut self) -> Option<&mut crate::eval::gpu::GpuEvaluator> {
+        None
+    }
+}
+
+thread_local! {
+    /// The kernel's scratch of this thread, reused by every evaluation on it.
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
 }
 
 /// Individuals per rayon task: big enough to amortise scheduling, small enough to balance 2..64
@@ -265,16 +279,18 @@ impl BatchEvaluator for CpuEvaluator {
                 "length differs from the population",
             ));
         }
+        // Each thread keeps its scratch across calls: a small population's call then allocates
+        // nothing.
         if n <= CHUNK {
-            let mut scratch = Scratch::default();
-            self.chunk(&pop.kp, &pop.kd, &pop.ki, out, &mut scratch);
+            SCRATCH.with_borrow_mut(|scratch| {
+                self.chunk(&pop.kp, &pop.kd, &pop.ki, out, scratch);
+            });
             return Ok(());
         }
         let this = &*self;
-        out.par_chunks_mut(CHUNK)
-            .enumerate()
-            .for_each_init(Scratch::default, |scratch, (c, o)| {
-                let r = c * CHUNK..c * CHUNK + o.len();
+        out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+            let r = c * CHUNK..c * CHUNK + o.len();
+            SCRATCH.with_borrow_mut(|scratch| {
                 this.chunk(
                     &pop.kp[r.clone()],
                     &pop.kd[r.clone()],
@@ -283,6 +299,7 @@ impl BatchEvaluator for CpuEvaluator {
                     scratch,
                 );
             });
+        });
         Ok(())
     }
 }
