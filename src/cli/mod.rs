@@ -16,6 +16,7 @@ pub mod report;
 mod reproduce;
 mod robust;
 mod simulate;
+mod sweep;
 mod track;
 mod tune;
 
@@ -61,6 +62,8 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Check the GPU against the CPU kernel (every plant order, the GA passes) and time both.
     CheckDevice(check_device::CheckDeviceArgs),
+    /// Run a cohort sweep's cases (sharded for Slurm or Kubernetes, resumable), or merge its records.
+    Sweep(sweep::SweepArgs),
 }
 
 /// Help and version print and exit 0 (and a bare `ibl-gpu` prints its help); an argument error
@@ -107,5 +110,6 @@ pub fn run() -> anyhow::Result<()> {
         Command::Margins(a) => margins::run(a),
         Command::Export(a) => export::run(a),
         Command::CheckDevice(a) => check_device::run(a),
+        Command::Sweep(a) => sweep::run(a),
     }
 }
