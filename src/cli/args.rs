@@ -262,16 +262,19 @@ impl DeviceArgs {
     /// The evaluators the flags choose, each announced on stderr. The adapter probe starts
     /// here, on its own thread: call it before the setup it may overlap.
     pub fn evaluators(&self) -> Evaluators {
-        Evaluators(Probe::start(Device {
-            choice: self.device,
-            adapter: self.adapter.clone(),
-        }))
+        Evaluators(
+            Probe::start(Device {
+                choice: self.device,
+                adapter: self.adapter.clone(),
+            }),
+            None,
+        )
     }
 }
 
-/// The library's evaluator choice, saying on stderr which evaluator each problem gets and when a
-/// GPU fails mid-run.
-pub struct Evaluators(Probe);
+/// The library's evaluator choice, saying on stderr which evaluator the problems get (once, and
+/// again only when it changes) and when a GPU fails mid-run.
+pub struct Evaluators(Probe, Option<String>);
 
 impl EvaluatorFactory for Evaluators {
     fn open(
@@ -280,7 +283,11 @@ impl EvaluatorFactory for Evaluators {
     ) -> ibl_gpu::Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
         let warn = Box::new(|m: &str| eprintln!("warning: {m}"));
         let (ev, info) = self.0.open(problem, Some(warn))?;
-        eprintln!("{}", info.line());
+        let line = info.line();
+        if self.1.as_deref() != Some(line.as_str()) {
+            eprintln!("{line}");
+            self.1 = Some(line);
+        }
         Ok((ev, info))
     }
 }
@@ -340,6 +347,7 @@ pub fn json_with_settings(
         slot = &mut slot[*key];
     }
     *slot = serde_json::to_value(settings)?;
+    super::report::stamp(&mut v);
     Ok(v)
 }
 
