@@ -100,3 +100,66 @@ pub fn check_within(
         )),
     }
 }
+
+/// Host bytes one individual of a GA run costs, every scenario aside: its genes twice (this
+/// generation and the next, 3 x f32 each), its cost (f32), the selection's keys (3 x u64 in the
+/// modern GA; the paper GA's slots, order, fitness, copies and remainders come to 48 bytes) and
+/// the final ranking's index (usize), rounded up.
+pub const BYTES_PER_INDIVIDUAL: u64 = 96;
+
+/// Host bytes a landscape grid point costs: its f32 cost and the ranking's index, rounded up.
+pub const BYTES_PER_GRID_POINT: u64 = 16;
+
+/// Refuses a population of `pop` individuals evaluated on `scenarios` plants (an f32 cost per
+/// plant and individual on top of [`BYTES_PER_INDIVIDUAL`]) that would not fit the [`budget`].
+pub fn population(pop: usize, scenarios: usize) -> Result<()> {
+    let each = (scenarios as u64)
+        .checked_mul(4)
+        .and_then(|b| b.checked_add(BYTES_PER_INDIVIDUAL))
+        .unwrap_or(u64::MAX);
+    let what = if scenarios > 1 {
+        format!("{pop} individuals x {scenarios} plants")
+    } else {
+        format!("{pop} individuals")
+    };
+    check("pop", &what, pop as u64, each)
+}
+
+/// Refuses an `n` x `n` x `n` grid that would not fit the [`budget`] (or whose size overflows).
+pub fn grid(n: usize) -> Result<()> {
+    let n64 = n as u64;
+    let points = n64.checked_mul(n64).and_then(|m| m.checked_mul(n64));
+    let what = format!("{n}^3 grid points");
+    match points {
+        Some(p) => check("n", &what, p, BYTES_PER_GRID_POINT),
+        None => check("n", &what, u64::MAX, BYTES_PER_GRID_POINT),
+    }
+}
+
+/// Refuses a device buffer of `bytes` for `what` above the adapter's `limit` (its
+/// `max_buffer_size` or `max_storage_buffer_binding_size`, named by `limit_name`).
+pub fn device_buffer(what: &str, bytes: u64, limit: u64, limit_name: &str) -> Result<()> {
+    if bytes <= limit {
+        return Ok(());
+    }
+    Err(Error::Gpu(format!(
+        "{what} need a {} buffer, more than the adapter's {limit_name} of {}",
+        show_bytes(bytes),
+        show_bytes(limit)
+    )))
+}
+
+/// Host bytes one plant of an ensemble costs beside its per-sample vectors: its sampled
+/// realisation (matrices of order up to 4 on the heap), the scenario and the kernel's parameter
+/// block, rounded up.
+pub const BYTES_PER_PLANT: u64 = 2048;
+
+/// Refuses an ensemble of `plants` scenarios of `horizon` samples (each with up to three f64
+/// per-sample vectors: reference, feedforward, drive) that would not fit the [`budget`].
+pub fn ensemble(what: &str, plants: usize, horizon: usize) -> Result<()> {
+    let each = (horizon as u64)
+        .checked_mul(24)
+        .and_then(|b| b.checked_add(BYTES_PER_PLANT))
+        .unwrap_or(u64::MAX);
+    check(what, &format!("{plants} plants"), plants as u64, each)
+}

@@ -3,10 +3,10 @@
 //! device, a study's GA size, image formats, and the progress bar the studies report to.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context as _, Result, bail};
+use anyhow::{Result, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
@@ -319,11 +319,6 @@ impl ImageFormat {
             ImageFormat::Png => "png",
         }
     }
-}
-
-/// Creates `dir` (and its parents) for output.
-pub fn out_dir(dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("--out {}: cannot create", dir.display()))
 }
 
 /// A report as the JSON the commands print: through a `serde_json::Value`, whose map keeps keys

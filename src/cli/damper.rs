@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use ibl_gpu::control::controller::Actuator;
@@ -18,15 +18,15 @@ use ibl_gpu::control::stepinfo::StepInfo;
 use ibl_gpu::experiments::damper::{self, Arm, Comparison, Experiment};
 use ibl_gpu::ga::{GaConfig, GaKind};
 use ibl_gpu::io::config::Settings;
-use ibl_gpu::io::output::{write_csv, write_string};
-use ibl_gpu::io::plot::{Panel, Series, draw};
+use ibl_gpu::io::output::Outputs;
+use ibl_gpu::io::plot::{Panel, Series};
 use ibl_gpu::setup::{self, GaDefaults};
 use ibl_gpu::sim::scenario::Scenario;
 use ibl_gpu::sim::track::TrackMetrics;
 
 use super::args::{
     ActuatorKind, BoxArgs, DeviceArgs, GaChoice, ImageFormat, Progress, SimArgs,
-    json_with_settings, out_dir,
+    json_with_settings,
 };
 
 #[derive(Debug, Args)]
@@ -112,14 +112,14 @@ fn drive_felt(sc: &Scenario, n: usize) -> Vec<f64> {
     mean_torque(sc, &a, &b)
 }
 
-fn write(c: &Comparison, dir: &Path, image: ImageFormat) -> Result<()> {
+fn write(out: &mut Outputs, c: &Comparison, dir: &Path, image: ImageFormat) -> Result<()> {
     let [ti, td] = [&c.ideal.trace, &c.mr_damper.trace];
     let sc = &c.scenarios[1];
     let n = ti.t.len();
     let torque_i = mean_torque(&c.scenarios[0], &ti.torque_a, &ti.torque_b);
     let torque_d = mean_torque(sc, &td.torque_a, &td.torque_b);
     let drive = drive_felt(sc, n);
-    write_csv(
+    out.put_csv(
         &dir.join(format!("{}.csv", c.name)),
         &[
             "t",
@@ -137,7 +137,7 @@ fn write(c: &Comparison, dir: &Path, image: ImageFormat) -> Result<()> {
         ],
     )?;
     let (ji, jd) = (c.ideal.cost, c.mr_damper.cost);
-    draw(
+    out.put_plot(
         &dir.join(format!("{}.{}", c.name, image.ext())),
         &[
             Panel {
@@ -265,11 +265,6 @@ pub fn run(a: DamperArgs) -> Result<()> {
             "--drive none does not apply to damper: a damper alone never moves the knee from rest (use inverse or a CSV file)"
         );
     }
-    if let Some(p) = &a.out
-        && p.is_file()
-    {
-        bail!("--out {}: is a file, not a folder", p.display());
-    }
     let mut sim = a.sim.clone();
     sim.actuator = Some(ActuatorKind::MrDamper);
     let mut settings = sim.settings()?;
@@ -285,6 +280,10 @@ pub fn run(a: DamperArgs) -> Result<()> {
     let ga = ga_config(&a, &settings)?;
     let bounds = a.search_box.bounds(&settings)?;
     let study = setup::damper_study(&settings, a.experiment, a.sim.ts)?;
+    let mut outputs = Outputs::new();
+    if let Some(dir) = &a.out {
+        outputs.folder(dir).context("--out")?;
+    }
     let report = damper::run(
         &study,
         &ga,
@@ -294,14 +293,14 @@ pub fn run(a: DamperArgs) -> Result<()> {
     )?;
     let json = json_with_settings(&report, &["configuration", "settings"], &settings)?;
     if let Some(dir) = &a.out {
-        out_dir(dir)?;
         for c in report.experiments.iter() {
-            write(c, dir, a.image)?;
+            write(&mut outputs, c, dir, a.image)?;
         }
-        write_string(
+        outputs.put(
             &dir.join("report.json"),
-            &serde_json::to_string_pretty(&json)?,
+            serde_json::to_string_pretty(&json)?.into_bytes(),
         )?;
+        outputs.publish()?;
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&json)?);

@@ -1,7 +1,7 @@
 //! `ibl-gpu identify`: process models and ARX from a lab record of any input (the paper's
 //! section 3), with validation data and a residual analysis.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -10,7 +10,7 @@ use ibl_gpu::identify::{
     self, ArxSearch, Criterion, LoadOptions, Lowpass, Offset, Options, Preprocess, Search,
     TimeUnit, Validation, load, parse_models, prepare, process::MAX_CANDIDATES, report,
 };
-use ibl_gpu::io::output::write_string;
+use ibl_gpu::io::output::Outputs;
 use ibl_gpu::io::table::{Delimiter, Format};
 
 #[derive(Debug, Args)]
@@ -117,46 +117,18 @@ enum Out {
     File(PathBuf),
 }
 
-fn parent(p: &Path) -> &Path {
-    match p.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    }
-}
-
-/// Checks the output paths before any work, so that a bad one costs nothing.
-fn check_outputs(a: &IdentifyArgs) -> Result<Option<Out>> {
+/// Checks the output paths (and locks an output folder) before any work, so that a bad one
+/// costs nothing; `outputs` then publishes them together.
+fn plan_outputs(a: &IdentifyArgs, outputs: &mut Outputs) -> Result<Option<Out>> {
     if let Some(p) = &a.plot {
-        let ext = p
-            .extension()
-            .map(|e| e.to_string_lossy().to_ascii_lowercase())
-            .unwrap_or_default();
-        if ext != "svg" && ext != "png" {
-            bail!("--plot {}: the name must end in .svg or .png", p.display());
-        }
-        if !parent(p).is_dir() {
-            bail!(
-                "--plot {}: folder {} does not exist",
-                p.display(),
-                parent(p).display()
-            );
-        }
-        if p.is_dir() {
-            bail!("--plot {}: is a folder", p.display());
-        }
+        outputs.plot(p).context("--plot")?;
     }
     let Some(o) = &a.out else { return Ok(None) };
     let json = o
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("json"));
     if json && !o.is_dir() {
-        if !parent(o).is_dir() {
-            bail!(
-                "--out {}: folder {} does not exist",
-                o.display(),
-                parent(o).display()
-            );
-        }
+        outputs.file(o).context("--out")?;
         return Ok(Some(Out::File(o.clone())));
     }
     if o.exists() && !o.is_dir() {
@@ -165,13 +137,7 @@ fn check_outputs(a: &IdentifyArgs) -> Result<Option<Out>> {
             o.display()
         );
     }
-    if !o.exists() && !parent(o).is_dir() {
-        bail!(
-            "--out {}: folder {} does not exist",
-            o.display(),
-            parent(o).display()
-        );
-    }
+    outputs.folder(o).context("--out")?;
     Ok(Some(Out::Dir(o.clone())))
 }
 
@@ -185,7 +151,6 @@ fn file_name(model: &str) -> String {
 }
 
 pub fn run(a: IdentifyArgs) -> Result<()> {
-    let out = check_outputs(&a)?;
     if let Some(f) = a.split
         && !(f > 0.0 && f < 1.0)
     {
@@ -217,6 +182,8 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
         lags: a.lags as usize,
     };
     opts.search.validate()?;
+    let mut outputs = Outputs::new();
+    let out = plan_outputs(&a, &mut outputs)?;
     let rec = load(&a.file, &load_opts)?;
     let pp = Preprocess {
         from: a.from,
@@ -272,15 +239,13 @@ pub fn run(a: IdentifyArgs) -> Result<()> {
             })
             .collect::<Result<_>>()?,
     };
-    if let Some(Out::Dir(d)) = &out {
-        std::fs::create_dir_all(d).with_context(|| format!("--out {}", d.display()))?;
-    }
     if let Some(path) = &a.plot {
-        report::plot(path, &id, &data)?;
+        outputs.put(path, report::render_plot(path, &id, &data)?)?;
     }
     for (path, text, _) in &files {
-        write_string(path, text)?;
+        outputs.put(path, text.clone().into_bytes())?;
     }
+    outputs.publish()?;
 
     if a.json {
         let mut v = report::to_json(&id, &data);

@@ -4,17 +4,17 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 
 use ibl_gpu::experiments::landscape;
 use ibl_gpu::ga::GENES;
-use ibl_gpu::io::output::write_csv;
-use ibl_gpu::io::plot::{Heatmap, heatmap};
+use ibl_gpu::io::output::Outputs;
+use ibl_gpu::io::plot::{Heatmap, render_heatmap_bytes};
 use ibl_gpu::setup;
 
 use super::args::{
-    BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings, out_dir,
+    BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings,
 };
 
 #[derive(Debug, Args)]
@@ -49,6 +49,17 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
     let settings = a.sim.settings()?;
     let bounds = a.search_box.bounds(&settings)?;
     let problem = setup::build_problem(&settings)?;
+    ibl_gpu::limits::grid(a.grid)?;
+    if a.grid_csv {
+        // Three f64 gain columns, the cost and about 60 bytes of text a row.
+        let n = a.grid as u64;
+        let rows = n.saturating_mul(n).saturating_mul(n);
+        ibl_gpu::limits::check("n", &format!("grid.csv of {}^3 rows", a.grid), rows, 96)?;
+    }
+    let mut outputs = Outputs::new();
+    if let Some(dir) = &a.out {
+        outputs.folder(dir).context("--out")?;
+    }
     let mut progress = Progress::new(a.quiet, "points");
     let result = landscape::run(
         &problem,
@@ -63,7 +74,6 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
     let (sc, slices, m) = (&land.scan, &land.slices, land.minimum_gains());
 
     if let Some(dir) = &a.out {
-        out_dir(dir)?;
         for s in slices {
             let (na, nb) = (GENES[s.a], GENES[s.b]);
             let (mut xc, mut yc) = (Vec::new(), Vec::new());
@@ -73,15 +83,16 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
                     yc.push(y);
                 }
             }
-            write_csv(
+            outputs.put_csv(
                 &dir.join(format!("slice_{na}_{nb}.csv")),
                 &[na, nb, "j_f32"],
                 &[&xc, &yc, &s.values],
             )?;
             let fixed = 3 - s.a - s.b;
             let at = m.as_array();
-            heatmap(
-                &dir.join(format!("slice_{na}_{nb}.{}", a.image.ext())),
+            let path = dir.join(format!("slice_{na}_{nb}.{}", a.image.ext()));
+            let bytes = render_heatmap_bytes(
+                &path,
                 &Heatmap {
                     title: format!(
                         "log10 J over {na}, {nb} at {} = {:.4} (minimum J = {:.4})",
@@ -97,6 +108,7 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
                     clip_quantile: 0.9,
                 },
             )?;
+            outputs.put(&path, bytes)?;
         }
         if a.grid_csv {
             let n = sc.costs.len();
@@ -112,16 +124,17 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
                 ki.push(g.ki);
             }
             let j: Vec<f64> = sc.costs.iter().map(|&v| v as f64).collect();
-            write_csv(
+            outputs.put_csv(
                 &dir.join("grid.csv"),
                 &["kp", "kd", "ki", "j_f32"],
                 &[&kp, &kd, &ki, &j],
             )?;
         }
-        ibl_gpu::io::output::write_string(
+        outputs.put(
             &dir.join("minimum.json"),
-            &serde_json::to_string_pretty(&report)?,
+            serde_json::to_string_pretty(&report)?.into_bytes(),
         )?;
+        outputs.publish()?;
     }
 
     if a.json {

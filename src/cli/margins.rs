@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::{Value, json};
 
@@ -14,6 +14,7 @@ use ibl_gpu::freq::constraints::Constraints;
 use ibl_gpu::freq::margins::Margins;
 use ibl_gpu::freq::notes::nonlinear_notes;
 use ibl_gpu::freq::{Analysis, Domain, LoopModel, plot};
+use ibl_gpu::io::output::Outputs;
 
 use super::args::SimArgs;
 
@@ -92,18 +93,12 @@ pub fn run(a: MarginsArgs) -> Result<()> {
         gm_min: a.gm_min,
     };
     constraints.validate()?;
-    if let Some(path) = &a.plot
-        && !path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("svg") || e.eq_ignore_ascii_case("png"))
-    {
-        bail!(
-            "--plot {}: the name must end in .svg or .png",
-            path.display()
-        );
-    }
     let settings = a.sim.settings()?;
     let sc = settings.scenario()?;
+    let mut outputs = Outputs::new();
+    if let Some(path) = &a.plot {
+        outputs.plot(path).context("--plot")?;
+    }
     let model = match domain {
         Domain::Sampled => LoopModel::sampled(&sc),
         Domain::Continuous => LoopModel::continuous(&settings.plant.transfer_function()?, &sc),
@@ -124,8 +119,9 @@ pub fn run(a: MarginsArgs) -> Result<()> {
             opt(m.phase_margin_deg, 2),
             m.ms
         );
-        plot::draw(path, &analysis, g, &m, &title)?;
+        outputs.put(path, plot::render_margins(path, &analysis, g, &m, &title)?)?;
     }
+    outputs.publish()?;
 
     let p = &sc.plant;
     if a.json {

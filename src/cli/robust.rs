@@ -8,15 +8,15 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 
 use ibl_gpu::experiments::robust::{self, EnsembleReport, EnsembleSpec};
 use ibl_gpu::experiments::statistics::{Robust, Statistic};
 use ibl_gpu::ga::{GaConfig, GaKind};
 use ibl_gpu::io::config::Settings;
-use ibl_gpu::io::output::write_string;
-use ibl_gpu::io::plot::{Panel, Series, draw};
+use ibl_gpu::io::output::Outputs;
+use ibl_gpu::io::plot::{Panel, Series};
 use ibl_gpu::plant::ensemble::Sampling;
 use ibl_gpu::plant::uncertainty::Uncertainty;
 use ibl_gpu::setup::{self, GaDefaults};
@@ -127,6 +127,16 @@ pub fn run(a: RobustArgs) -> Result<()> {
         eval_seed: a.eval_seed,
         models: a.models.clone(),
     };
+    let horizon = settings.simulation.horizon;
+    ibl_gpu::limits::ensemble("plants", a.plants, horizon)?;
+    ibl_gpu::limits::ensemble("eval-plants", a.eval_plants.unwrap_or(a.plants), horizon)?;
+    let mut outputs = Outputs::new();
+    if let Some(path) = &a.out {
+        outputs.file(path).context("--out")?;
+    }
+    if let Some(path) = &a.plot {
+        outputs.plot(path).context("--plot")?;
+    }
     let study = setup::robust_study(&settings, spec, robust)?;
     let report = robust::run(
         &study,
@@ -139,18 +149,13 @@ pub fn run(a: RobustArgs) -> Result<()> {
     let (rep_rob, rep_nom_held) = (&report.robust.held_out, &report.nominal.held_out);
 
     if let Some(path) = &a.plot {
-        if path.extension().is_none() {
-            bail!(
-                "--plot {}: the name must end in .svg or .png",
-                path.display()
-            );
-        }
-        draw(path, &comparison_panels(names, [rep_rob, rep_nom_held]))?;
+        outputs.put_plot(path, &comparison_panels(names, [rep_rob, rep_nom_held]))?;
     }
     let json = json_with_settings(&report, &["configuration", "settings"], &settings)?;
     if let Some(path) = &a.out {
-        write_string(path, &serde_json::to_string_pretty(&json)?)?;
+        outputs.put(path, serde_json::to_string_pretty(&json)?.into_bytes())?;
     }
+    outputs.publish()?;
     if a.json {
         println!("{}", serde_json::to_string(&json)?);
         return Ok(());

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::json;
 
@@ -10,8 +10,8 @@ use ibl_gpu::control::controller::Gains;
 use ibl_gpu::control::stepinfo::StepInfo;
 use ibl_gpu::error::non_negative;
 use ibl_gpu::experiments::simulate::details;
-use ibl_gpu::io::output::write_csv;
-use ibl_gpu::io::plot::{draw, step_panels};
+use ibl_gpu::io::output::Outputs;
+use ibl_gpu::io::plot::step_panels;
 
 use super::args::SimArgs;
 
@@ -65,25 +65,27 @@ pub fn run(a: SimulateArgs) -> Result<()> {
     let g = a.gains()?;
     let settings = a.sim.settings()?;
     let sc = settings.scenario()?;
+    // --out and --plot are checked before the run and written together, or neither.
+    let mut outputs = Outputs::new();
+    if let Some(path) = &a.out {
+        outputs.file(path).context("--out")?;
+    }
+    if let Some(path) = &a.plot {
+        outputs.plot(path).context("--plot")?;
+    }
     let d = details(&sc, &settings.plant, g)?;
     let (ev, info) = (&d.ev, &d.info);
     let tr = &ev.trace;
 
     if let Some(path) = &a.out {
-        write_csv(
+        outputs.put_csv(
             path,
             &["t", "r", "y", "u", "e"],
             &[&tr.t, &tr.r, &tr.y, &tr.u, &tr.e],
         )?;
     }
     if let Some(path) = &a.plot {
-        if path.extension().is_none() {
-            bail!(
-                "--plot {}: the name must end in .svg or .png",
-                path.display()
-            );
-        }
-        draw(
+        outputs.put_plot(
             path,
             &step_panels(
                 format!(
@@ -94,6 +96,7 @@ pub fn run(a: SimulateArgs) -> Result<()> {
             ),
         )?;
     }
+    outputs.publish()?;
 
     let p = &sc.plant;
     if a.json {

@@ -3,15 +3,15 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use ibl_gpu::control::controller::Gains;
 use ibl_gpu::control::objective::ObjectiveKind;
 use ibl_gpu::error::non_negative;
 use ibl_gpu::experiments::track::{self, GaitComparison};
-use ibl_gpu::io::output::write_csv;
-use ibl_gpu::io::plot::{Panel, Series, draw};
+use ibl_gpu::io::output::Outputs;
+use ibl_gpu::io::plot::{Panel, Series};
 use ibl_gpu::setup::{GaitExperiment, TrackSection};
 use ibl_gpu::sim::gait::{self, Axis, Seam};
 use ibl_gpu::sim::sim64::Trace;
@@ -134,15 +134,18 @@ pub fn run(a: TrackArgs) -> Result<()> {
     {
         bail!("--objective {k:?} does not apply to track: its cost is the tracking cost");
     }
-    if let Some(p) = &a.plot
-        && p.extension().is_none()
-    {
-        bail!("--plot {}: the name must end in .svg or .png", p.display());
-    }
     let g = a.gains()?;
     let settings = a.sim.settings()?;
     let section = a.section(TrackSection::from_settings(&settings)?);
     let exp = GaitExperiment::new(&settings, section, a.sim.ts)?;
+    // --out and --plot are checked before the run and written together, or neither.
+    let mut outputs = Outputs::new();
+    if let Some(path) = &a.out {
+        outputs.file(path).context("--out")?;
+    }
+    if let Some(path) = &a.plot {
+        outputs.plot(path).context("--plot")?;
+    }
     let tr = &exp.tracking;
     let report = track::run(&exp.reference, tr, exp.feedforward_plant.as_ref(), g);
     let (m, c) = (&report.metrics, &tr.scenario.controller);
@@ -152,15 +155,16 @@ pub fn run(a: TrackArgs) -> Result<()> {
         .collect();
     let t = &report.trace;
     if let Some(path) = &a.out {
-        write_csv(
+        outputs.put_csv(
             path,
             &["t", "reference", "angle", "error", "torque", "feedforward"],
             &[&t.t, &t.r, &t.y, &t.e, &t.u, &ff_col],
         )?;
     }
     if let Some(path) = &a.plot {
-        draw(path, &panels(tr, g, t, m, report.trace_pid_only.as_ref()))?;
+        outputs.put_plot(path, &panels(tr, g, t, m, report.trace_pid_only.as_ref()))?;
     }
+    outputs.publish()?;
 
     let r = &exp.reference;
     let embedded = r.source == "embedded";

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::Value;
 
@@ -16,12 +16,12 @@ use ibl_gpu::ga::modern::{CrossoverKind, MutationKind};
 use ibl_gpu::ga::paper::{CrossoverSource, PmSchedule};
 use ibl_gpu::ga::{BoundHandling, Bounds, GaConfig, GaKind, parse_duration};
 use ibl_gpu::io::config::Settings;
-use ibl_gpu::io::output::{write_csv, write_string};
-use ibl_gpu::io::plot::{Panel, Series, draw, step_panels};
+use ibl_gpu::io::output::Outputs;
+use ibl_gpu::io::plot::{Panel, Series, step_panels};
 use ibl_gpu::setup::{self, GaitExperiment, Pinned, Preset};
 
 use super::args::{
-    BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings, out_dir, set,
+    BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings, set,
 };
 use super::simulate::print_step_info;
 
@@ -205,27 +205,33 @@ pub struct TuneArgs {
     pub quiet: bool,
 }
 
-fn write_outputs(dir: &Path, image: ImageFormat, run: &TuneRun, json_report: &Value) -> Result<()> {
+/// Renders every file of `--out` into `out` (planned with `dir` as its folder).
+fn put_outputs(
+    out: &mut Outputs,
+    dir: &Path,
+    image: ImageFormat,
+    run: &TuneRun,
+    json_report: &Value,
+) -> Result<()> {
     let (report, outcome, ev) = (&run.report, &run.outcome, &run.details.ev);
-    out_dir(dir)?;
     let h = &report.history;
     let gens: Vec<f64> = (1..=h.best.len()).map(|g| g as f64).collect();
     let nf: Vec<f64> = h.non_finite.iter().map(|&v| v as f64).collect();
-    write_csv(
+    out.put_csv(
         &dir.join("history.csv"),
         &["generation", "best", "mean", "best_so_far", "non_finite"],
         &[&gens, &h.best, &h.mean, &h.best_so_far, &nf],
     )?;
     let p = &outcome.population;
     let col = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
-    write_csv(
+    out.put_csv(
         &dir.join("population.csv"),
         &["kp", "kd", "ki", "j_f32"],
         &[&col(&p.kp), &col(&p.kd), &col(&p.ki), &col(&outcome.costs)],
     )?;
     let r = &report.rescored;
     let pick = |f: fn(&tune::Scored) -> f64| r.iter().map(f).collect::<Vec<f64>>();
-    write_csv(
+    out.put_csv(
         &dir.join("rescored.csv"),
         &["kp", "kd", "ki", "j_f32", "j"],
         &[
@@ -237,18 +243,18 @@ fn write_outputs(dir: &Path, image: ImageFormat, run: &TuneRun, json_report: &Va
         ],
     )?;
     let tr = &ev.trace;
-    write_csv(
+    out.put_csv(
         &dir.join("step.csv"),
         &["t", "r", "y", "u", "e"],
         &[&tr.t, &tr.r, &tr.y, &tr.u, &tr.e],
     )?;
-    write_string(
+    out.put(
         &dir.join("report.json"),
-        &serde_json::to_string_pretty(json_report)?,
+        serde_json::to_string_pretty(json_report)?.into_bytes(),
     )?;
     // Fig. 11: the best J per generation. The mean spans decades, so it goes below as log10.
     let log_mean: Vec<f64> = h.mean.iter().map(|m| m.log10()).collect();
-    draw(
+    out.put_plot(
         &dir.join(format!("convergence.{}", image.ext())),
         &[
             Panel {
@@ -271,7 +277,7 @@ fn write_outputs(dir: &Path, image: ImageFormat, run: &TuneRun, json_report: &Va
         ],
     )?;
     let b = &report.best;
-    draw(
+    out.put_plot(
         &dir.join(format!("step.{}", image.ext())),
         &step_panels(
             format!(
@@ -295,6 +301,11 @@ pub fn run(a: TuneArgs) -> Result<()> {
         Some(g) => g.tracking.problem(),
         None => setup::build_problem(&r.settings)?,
     };
+    // Every output path is checked (and the folder locked) before the run.
+    let mut outputs = Outputs::new();
+    if let Some(dir) = &a.out {
+        outputs.folder(dir).context("--out")?;
+    }
     let run = tune::run(
         &problem,
         &r.settings.plant,
@@ -306,7 +317,8 @@ pub fn run(a: TuneArgs) -> Result<()> {
     )?;
     let json_report = json_with_settings(&run, &["configuration", "settings"], &r.settings)?;
     if let Some(dir) = &a.out {
-        write_outputs(dir, a.image, &run, &json_report)?;
+        put_outputs(&mut outputs, dir, a.image, &run, &json_report)?;
+        outputs.publish()?;
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&json_report)?);

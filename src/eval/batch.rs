@@ -133,6 +133,32 @@ impl Problem {
         (params, refs)
     }
 
+    /// Fails when a sampled plant has an entry beyond the f32 range: the f32 kernels would see
+    /// it as infinite and every cost of every individual would be non-finite.
+    pub fn check_f32_range(&self) -> Result<()> {
+        for sc in &self.scenarios {
+            let p = &sc.plant;
+            let largest = p
+                .phi
+                .iter()
+                .chain(p.gamma_a.iter())
+                .chain(p.gamma_b.iter())
+                .chain(p.c.iter())
+                .fold(0.0f64, |m, v| m.max(v.abs()));
+            if !(largest <= f32::MAX as f64) {
+                return Err(Error::invalid(
+                    "plant",
+                    format!(
+                        "its sampled model holds {largest:e}, beyond the f32 range ({:e}) of the \
+                         evaluators, so every cost would be non-finite; rescale the plant (its units)",
+                        f32::MAX
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Combines one individual's per-scenario costs.
     pub fn reduce(&self, costs: impl Iterator<Item = f64>) -> f64 {
         reduce(self.reduction, &self.weights, self.cvar_alpha, costs)

@@ -104,6 +104,7 @@ pub fn open(
     adapter: Option<&str>,
     on_fallback: Option<OnFallback>,
 ) -> Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
+    problem.check_f32_range()?;
     let query = |hardware_only| AdapterQuery {
         name: adapter.map(str::to_string),
         hardware_only,

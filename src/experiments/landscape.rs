@@ -98,6 +98,7 @@ pub fn run(
     evaluators: &mut dyn EvaluatorFactory,
     observer: &mut dyn StudyObserver,
 ) -> Result<LandscapeReport> {
+    crate::limits::grid(n)?;
     let grid = Grid::new([n; 3], *bounds)?;
     let (mut ev, device) = evaluators.open(problem)?;
     let t0 = Instant::now();

@@ -79,6 +79,8 @@ pub fn tune_on(
     evaluators: &mut dyn EvaluatorFactory,
     observer: &mut dyn StudyObserver,
 ) -> Result<(tune::TuneReport, Outcome, DeviceInfo)> {
+    // Refused before the evaluator opens (and announces itself).
+    crate::limits::population(ga.pop, problem.scenarios.len())?;
     let (mut evaluator, device) = evaluators.open(problem)?;
     let result = tune::tune(
         problem,

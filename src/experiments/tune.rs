@@ -104,6 +104,16 @@ pub fn tune(
     let best = *rescored
         .first()
         .ok_or_else(|| Error::invalid("population", "nothing to re-score"))?;
+    if !best.j.is_finite() {
+        return Err(Error::invalid(
+            "plant",
+            format!(
+                "every cost of the run is non-finite (best f64 J = {}): no gains in the box \
+                 give this plant a finite cost; check its gain and units, or the box",
+                best.j
+            ),
+        ));
+    }
     let report = TuneReport {
         best,
         rescored,

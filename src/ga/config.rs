@@ -172,6 +172,7 @@ impl GaConfig {
                 format!("{} individuals: needs at least 2", self.pop),
             ));
         }
+        crate::limits::population(self.pop, 1)?;
         self.stopping().validate()?;
         probability("pc", self.pc)?;
         probability("pm", self.pm())?;

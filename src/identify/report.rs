@@ -10,7 +10,7 @@ use serde_json::{Value, json};
 use crate::error::Result;
 use crate::identify::data::Prepared;
 use crate::identify::{Arx, Fitted, Identification, Model, resid};
-use crate::io::plot::{Panel, Series, draw};
+use crate::io::plot::{Panel, Series, render_panels};
 use crate::plant::model::Plant;
 
 /// How the winner is chosen.
@@ -495,8 +495,13 @@ fn series(name: impl Into<String>, x: &[f64], y: &[f64], color: usize) -> Series
 
 /// Data against every model's output, the residuals y - yhat, and the residual analysis: the
 /// autocorrelation and the cross-correlation with past inputs, each with its 99 % band. On
-/// validation data when there are some.
+/// validation data when there are some. Written atomically.
 pub fn plot(path: &Path, id: &Identification, data: &Prepared) -> Result<()> {
+    crate::io::output::write_bytes(path, &render_plot(path, id, data)?)
+}
+
+/// [`plot`] as the bytes of the file `path` names (.svg or .png).
+pub fn render_plot(path: &Path, id: &Identification, data: &Prepared) -> Result<Vec<u8>> {
     let on_validation = id.validation.is_some();
     let (t, y): (&[f64], &[f64]) = match &id.validation {
         Some(v) => (&v.t, &v.y),
@@ -590,7 +595,7 @@ pub fn plot(path: &Path, id: &Identification, data: &Prepared) -> Result<()> {
             log_y: false,
         });
     }
-    draw(path, &panels)
+    render_panels(path, &panels)
 }
 
 #[cfg(test)]

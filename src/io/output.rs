@@ -384,6 +384,22 @@ pub struct Outputs {
     folders: Vec<PathBuf>,
     contents: BTreeMap<PathBuf, Vec<u8>>,
     locks: Vec<Lock>,
+    /// Folders planning created for an output folder's parent, deepest first; removed again
+    /// (when still empty) unless the set is published.
+    created: Vec<PathBuf>,
+    published: bool,
+}
+
+impl Drop for Outputs {
+    fn drop(&mut self) {
+        // The locks live in those folders: release them first.
+        self.locks.clear();
+        if !self.published {
+            for d in &self.created {
+                let _ = std::fs::remove_dir(d);
+            }
+        }
+    }
 }
 
 impl Outputs {
@@ -424,8 +440,14 @@ impl Outputs {
             ));
         }
         let parent = parent_of(dir);
+        let missing: Vec<PathBuf> = parent
+            .ancestors()
+            .take_while(|a| !a.as_os_str().is_empty() && std::fs::symlink_metadata(a).is_err())
+            .map(Path::to_path_buf)
+            .collect();
         std::fs::create_dir_all(parent)
             .map_err(|e| Error::input(shown(dir), format!("cannot create: {e}")))?;
+        self.created.extend(missing);
         let lock = Lock::take(dir)?;
         remove_stale(dir);
         if dir.is_dir() {
@@ -556,6 +578,7 @@ impl Outputs {
             }
         }
         step();
+        self.published = true;
         Ok(())
     }
 }

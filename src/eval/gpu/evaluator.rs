@@ -205,6 +205,28 @@ impl GpuEvaluator {
         if n_scenarios == 0 {
             return Err(Error::invalid("problem", "needs at least one scenario"));
         }
+        // Whole-problem bindings must fit one binding; the per-individual ones are chunked below.
+        let (bind_limit, bind_name) =
+            if limits.max_storage_buffer_binding_size <= limits.max_buffer_size {
+                (
+                    limits.max_storage_buffer_binding_size,
+                    "max_storage_buffer_binding_size",
+                )
+            } else {
+                (limits.max_buffer_size, "max_buffer_size")
+            };
+        crate::limits::device_buffer(
+            "the scenarios' parameters",
+            std::mem::size_of_val(params.as_slice()) as u64,
+            bind_limit,
+            bind_name,
+        )?;
+        crate::limits::device_buffer(
+            "the reference, feedforward and drive samples",
+            std::mem::size_of_val(refs.as_slice()) as u64,
+            bind_limit,
+            bind_name,
+        )?;
 
         // Group scenario indices by shape, in index order within a group.
         let mut by_shape: BTreeMap<Shape, Vec<u32>> = BTreeMap::new();
