@@ -61,13 +61,21 @@ fn usage_error(e: clap::Error) -> anyhow::Error {
         | ErrorKind::DisplayVersion
         | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => e.exit(),
         _ => {
+            // The message is the text before clap's usage block; some kinds (missing required
+            // arguments) list the arguments on the lines after the first.
             let text = e.render().to_string();
-            let first = text
+            let lines: Vec<&str> = text
                 .lines()
                 .map(str::trim)
-                .find(|l| !l.is_empty())
-                .unwrap_or("invalid arguments");
-            let first = first.strip_prefix("error: ").unwrap_or(first);
+                .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("tip:"))
+                .filter(|l| !l.is_empty())
+                .collect();
+            let joined = if lines.is_empty() {
+                "invalid arguments".to_string()
+            } else {
+                lines.join(" ")
+            };
+            let first = joined.strip_prefix("error: ").unwrap_or(&joined);
             anyhow::anyhow!("{first} (see --help)")
         }
     }

@@ -334,7 +334,11 @@ impl Lock {
             .open(&path)
             .map_err(|e| Error::input(shown(target), format!("cannot lock: {e}")))?;
         match file.try_lock() {
-            Ok(()) => Ok(Lock { path, file }),
+            Ok(()) => {
+                // A terminating signal removes it with the temporaries.
+                register(&path);
+                Ok(Lock { path, file })
+            }
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::input(
                 shown(target),
                 "another ibl-gpu run is writing here; wait for it or choose another --out",
@@ -351,6 +355,7 @@ impl Drop for Lock {
         // Unlinked while still held: a second run that opened the old file fails its try_lock,
         // one that opens after the unlink creates a fresh lock; neither can mix outputs.
         let _ = std::fs::remove_file(&self.path);
+        unregister(&self.path);
         let _ = self.file.unlock();
     }
 }
@@ -411,6 +416,7 @@ impl Outputs {
     /// folder.
     pub fn file(&mut self, path: &Path) -> Result<()> {
         check_file_target(path)?;
+        remove_stale(path);
         self.files.insert(path.to_path_buf(), Kind::File);
         Ok(())
     }
@@ -419,6 +425,7 @@ impl Outputs {
     pub fn plot(&mut self, path: &Path) -> Result<()> {
         crate::io::plot::format_of(path)?;
         check_file_target(path)?;
+        remove_stale(path);
         self.files.insert(path.to_path_buf(), Kind::Plot);
         Ok(())
     }

@@ -1,5 +1,6 @@
 pub mod util;
 
+mod bad_input;
 mod cascade;
 mod cli_simulate;
 mod cli_tune;
