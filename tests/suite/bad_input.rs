@@ -298,7 +298,7 @@ fn bad_records_and_tracking_inputs_are_one_line() {
         ("identify IN/empty.csv", "empty"),
         ("identify IN/constant.csv", "constant"),
         ("identify IN/nan.csv", "not a finite number"),
-        ("identify IN/binary.csv", "delimiter"),
+        ("identify IN/binary.csv", "not a text table"),
         ("identify IN/good.csv --models P9D", "P9D"),
         ("identify IN/good.csv --candidates 0", "candidates"),
         ("identify IN/good.csv --split 2", "split"),

@@ -212,10 +212,17 @@ fn out_writes_csv_json_and_plots() {
     let v: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert!(v["best"]["j"].is_number());
+    // The seven outputs and the marker that lets a later run replace the folder.
+    assert!(out.join(ibl_gpu::io::output::MARKER).is_file());
     assert_eq!(
         std::fs::read_dir(&out).unwrap().count(),
-        7,
+        8,
         "no temporary files left"
+    );
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "no staging folder or lock left beside it"
     );
 }
 

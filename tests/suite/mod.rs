@@ -14,6 +14,7 @@ mod identify_lab;
 mod kernel_parity;
 mod margins;
 mod outputs;
+mod parity_rule;
 mod robust;
 mod shader_layout;
 mod stepinfo;
