@@ -724,3 +724,36 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn size_refusals_name_the_size_and_the_limit() {
+    use ibl_gpu::limits;
+    // 2^32 - 1 individuals of 96 bytes: 384 GiB (and 4 more bytes each per plant).
+    let e = limits::check_within(
+        "pop",
+        "4294967295 individuals",
+        u32::MAX as u64,
+        limits::BYTES_PER_INDIVIDUAL,
+        1 << 30,
+    )
+    .unwrap_err()
+    .to_string();
+    assert_eq!(
+        e,
+        "invalid pop: 4294967295 individuals need 384.0 GiB, more than the 1.0 GiB available"
+    );
+    // A product beyond u64 is refused, not wrapped.
+    let e = limits::check_within("n", "grid", u64::MAX, 16, u64::MAX)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("more than 16 EiB"), "{e}");
+    let e = limits::device_buffer("the reference samples", 3 << 30, 2 << 30, "max_buffer_size")
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        e,
+        "gpu: the reference samples need a 3.0 GiB buffer, more than the adapter's max_buffer_size of 2.0 GiB"
+    );
+    assert!(limits::device_buffer("x", 2 << 30, 2 << 30, "max_buffer_size").is_ok());
+    assert!(limits::check_within("pop", "x", 1 << 20, 96, 96 << 20).is_ok());
+}

@@ -143,3 +143,51 @@ fn itae_long_horizon() {
         30,
     );
 }
+
+#[test]
+fn probe_which_cpu_form_the_shader_follows() {
+    use ibl_gpu::sim::kernel::{self, Isa, Scratch};
+    use ibl_gpu::sim::layout::StepMetrics;
+    let Some(ctx) = gpu() else { return };
+    for (case, toml) in [
+        ("paper", ""),
+        ("1/s", "[plant]\ntype = \"tf\"\nnum = [1.0]\nden = [1.0, 0.0]\ndelay = 0.15\n"),
+        ("1/(s-1)", "[plant]\ntype = \"tf\"\nnum = [1.0]\nden = [1.0, -1.0]\ndelay = 0.15\n"),
+        ("itae", "[simulation]\nhorizon = 2000\n[objective]\nkind = \"itae\"\n"),
+        ("iae", "[objective]\nkind = \"iae\"\n"),
+    ] {
+        let p = problem(toml);
+        let (params, refs) = p.kernel_inputs();
+        let sp = &params[0];
+        let n = 1024;
+        let mut pop = Population::default();
+        let mut x = 12345u64;
+        let mut r = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for _ in 0..n {
+            pop.kp.push(r() * 20.0);
+            pop.kd.push(r());
+            pop.ki.push(r());
+        }
+        let mut g = vec![0.0f32; n];
+        GpuEvaluator::new(ctx, &p).unwrap().evaluate(&pop, &mut g).unwrap();
+        let mut forms: Vec<(String, Vec<f32>)> = Vec::new();
+        for isa in Isa::available() {
+            let mut c = vec![0.0f32; n];
+            kernel::evaluate_on(isa, sp, &refs, &pop.kp, &pop.kd, &pop.ki, &mut c, &mut Scratch::default());
+            forms.push((format!("evaluate {isa:?}"), c));
+            let mut m = vec![<StepMetrics as bytemuck::Zeroable>::zeroed(); n];
+            kernel::metrics_on(isa, sp, &refs, &pop.kp, &pop.kd, &pop.ki, &mut m, &mut Scratch::default());
+            forms.push((format!("twin {isa:?}"), m.iter().map(|m| m.cost).collect()));
+        }
+        let gm = GpuEvaluator::new(ctx, &p).unwrap().metrics(&pop).unwrap();
+        forms.push(("gpu metrics".into(), gm.iter().map(|m| m.cost).collect()));
+        let same = |a: &[f32], b: &[f32]| a.iter().zip(b).filter(|(x, y)| x.to_bits() == y.to_bits()).count();
+        let s: Vec<String> = forms.iter().map(|(name, c)| format!("{name} {}", same(c, &g))).collect();
+        eprintln!("{case}: bit-equal to the gpu of {n}: {}", s.join(", "));
+    }
+}
