@@ -25,8 +25,7 @@ use ibl_gpu::sim::scenario::Scenario;
 use ibl_gpu::sim::track::TrackMetrics;
 
 use super::args::{
-    ActuatorKind, BoxArgs, DeviceArgs, GaChoice, ImageFormat, Progress, SimArgs,
-    json_with_settings,
+    ActuatorKind, BoxArgs, DeviceArgs, GaChoice, ImageFormat, Progress, SimArgs, json_with_settings,
 };
 
 #[derive(Debug, Args)]

@@ -13,9 +13,7 @@ use ibl_gpu::io::output::Outputs;
 use ibl_gpu::io::plot::{Heatmap, render_heatmap_bytes};
 use ibl_gpu::setup;
 
-use super::args::{
-    BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings,
-};
+use super::args::{BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings};
 
 #[derive(Debug, Args)]
 pub struct LandscapeArgs {

@@ -20,9 +20,7 @@ use ibl_gpu::io::output::Outputs;
 use ibl_gpu::io::plot::{Panel, Series, step_panels};
 use ibl_gpu::setup::{self, GaitExperiment, Pinned, Preset};
 
-use super::args::{
-    BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings, set,
-};
+use super::args::{BoxArgs, DeviceArgs, ImageFormat, Progress, SimArgs, json_with_settings, set};
 use super::simulate::print_step_info;
 
 /// The GA flags. Each overrides the `[ga]` table of `--config` and the preset.

@@ -96,9 +96,16 @@ fn inputs(dir: &Path) {
         } else {
             2.0 * (1.0 - (-(t - 0.2) / 0.3f64).exp())
         };
-        good.push_str(&format!("{t:.2},{u},{:.6}\n", y + 1e-3 * (1.7 * k as f64).sin()));
+        good.push_str(&format!(
+            "{t:.2},{u},{:.6}\n",
+            y + 1e-3 * (1.7 * k as f64).sin()
+        ));
         constant.push_str(&format!("{t:.2},{u},3.0\n"));
-        let yn = if k == 50 { "nan".into() } else { format!("{y}") };
+        let yn = if k == 50 {
+            "nan".into()
+        } else {
+            format!("{y}")
+        };
         nan.push_str(&format!("{t:.2},{u},{yn}\n"));
     }
     w("good.csv", good.as_bytes());
@@ -132,10 +139,7 @@ fn check_cases(cases: &[(&str, &str)]) {
             (p, b)
         })
         .collect();
-    let (i, o) = (
-        format!("{}/", inp.display()),
-        format!("{}", out.display()),
-    );
+    let (i, o) = (format!("{}/", inp.display()), format!("{}", out.display()));
     for (line, needle) in cases {
         let args: Vec<String> = line
             .split_whitespace()
@@ -185,7 +189,10 @@ fn bad_numbers_enums_and_files_of_simulate_are_one_line() {
         ("simulate --anti-windup maybe", "maybe"),
         ("simulate --derivative sideways", "sideways"),
         ("simulate --back-calc-gain -2", "back-calculation"),
-        ("simulate --damper-max -1 --actuator mr-damper", "damper-max"),
+        (
+            "simulate --damper-max -1 --actuator mr-damper",
+            "damper-max",
+        ),
         ("simulate --drive IN/missing.csv", "missing.csv"),
         ("simulate --drive IN/letters.csv", "not a number"),
         ("simulate --plant IN/missing.json", "missing.json"),
@@ -251,7 +258,10 @@ fn bad_sizes_and_ga_settings_of_the_tuning_commands_are_one_line() {
         ("tune --config IN/k1e308.toml --device cpu", "f32 range"),
         ("tune --config IN/k1e308.toml --device gpu", "f32 range"),
         // Planned (its parents created, the folder locked), then refused: nothing stays.
-        ("tune --config IN/k1e308.toml --out OUT/deep/er/run", "f32 range"),
+        (
+            "tune --config IN/k1e308.toml --out OUT/deep/er/run",
+            "f32 range",
+        ),
         ("tune --plant IN/garbage.json --out OUT/run", "garbage.json"),
         ("tune --horizon 0 --out OUT/a/b/run", "horizon"),
         ("tune --pop 500000000 --out OUT/new/run", "available"),
@@ -303,10 +313,16 @@ fn bad_records_and_tracking_inputs_are_one_line() {
         ("identify IN/good.csv --candidates 0", "candidates"),
         ("identify IN/good.csv --split 2", "split"),
         ("identify IN/good.csv --plot OUT/f.pdf", ".svg or .png"),
-        ("identify IN/good.csv --out OUT/missing/m.json", "does not exist"),
+        (
+            "identify IN/good.csv --out OUT/missing/m.json",
+            "does not exist",
+        ),
         ("identify IN/good.csv --out IN/afile", "is a file"),
         ("identify IN/good.csv --time-col nope", "nope"),
-        ("identify IN/good.csv --out OUT/m --plot OUT/m.gif", ".svg or .png"),
+        (
+            "identify IN/good.csv --out OUT/m --plot OUT/m.gif",
+            ".svg or .png",
+        ),
         ("identify IN/good.csv --out IN/foreign", "did not write"),
     ]);
 }
@@ -327,7 +343,9 @@ fn tune_args(seed: u64, out: &Path) -> Vec<String> {
 }
 
 fn tune_args_for(seed: u64, generations: u64, out: &Path) -> Vec<String> {
-    let mut a = strings(&["tune", "--device", "cpu", "--pop", "16", "--quiet", "--seed"]);
+    let mut a = strings(&[
+        "tune", "--device", "cpu", "--pop", "16", "--quiet", "--seed",
+    ]);
     a.push(seed.to_string());
     a.push("--generations".into());
     a.push(generations.to_string());
@@ -487,7 +505,11 @@ fn planted_symlinks_are_never_written_through() {
     let (code, _, err) = run_env(&strings(&["simulate", "--out", &s(&o)]), &[]);
     assert_eq!(code, Some(0), "{err}");
     assert!(std::fs::symlink_metadata(&o).unwrap().is_file());
-    assert!(std::fs::read_to_string(&o).unwrap().starts_with("t,r,y,u,e"));
+    assert!(
+        std::fs::read_to_string(&o)
+            .unwrap()
+            .starts_with("t,r,y,u,e")
+    );
     let (code, _, err) = run_env(&tune_args(1, &d.join("run")), &[]);
     assert_eq!(code, Some(0), "{err}");
     assert_eq!(std::fs::read_to_string(&victim).unwrap(), "secret");

@@ -1,193 +1,191 @@
-//! Where a seeded tune on the GPU parts from the same tune on the CPU kernel: the GA is the same
-//! host code on both, so its runs can only part where an evaluation differs. Each case runs the
-//! GA on the shader's costs and evaluates every generation on the CPU twin as well, and holds the
-//! rule: both give the same non-finite set, finite costs agree to a stated number of f32 ulps,
-//! and the runs stay identical up to the first generation whose costs differ in a bit.
+//! Why a seeded tune on the GPU can part from the same tune on the CPU kernel, and the rule that
+//! holds instead (docs/model.md section 4, "fused or unfused fma").
+//!
+//! WGSL lets `fma(a, b, c)` be computed as `a * b + c` with two roundings (its accuracy is
+//! inherited from that expression), and lavapipe does so; the CPU kernel's AVX2 and AVX-512
+//! forms fuse (one rounding), its portable form does not. The first operation where the shader
+//! on lavapipe and the FMA kernel part is therefore the first `fma` whose product is inexact in
+//! f32: the costs then differ in their last bits (and, on chaotic unstable loops held by the
+//! clamp, by more), and a GA whose selection meets such a near-tie takes another path. That is
+//! what separated the seeded tunes on 1/s, 1/(s-1) and ITAE at P = 2000 (J 35.038 vs 35.057,
+//! 3.6487 vs 3.6506, 0.2659 vs 0.2586).
+//!
+//! The rule tested here: on lavapipe the shader equals the portable (unfused) kernel bit for bit,
+//! cost for cost, and a seeded GA on the GPU equals the same GA on the portable kernel bit for
+//! bit; the FMA kernel differs from both. The costs of the two forms agree to the 1e-4 relative
+//! tolerance of tests/suite/gpu_parity.rs wherever f32 can follow f64 (tested there).
 
-use ibl_gpu::eval::batch::{BatchEvaluator, CpuEvaluator, Population, Problem};
+use ibl_gpu::eval::batch::{BatchEvaluator, Population, Problem};
 use ibl_gpu::eval::gpu::GpuEvaluator;
 use ibl_gpu::ga::{Bounds, GaConfig};
 use ibl_gpu::io::config::Settings;
+use ibl_gpu::sim::kernel::{self, Isa, Scratch};
+use ibl_gpu::sim::layout::ScenarioParams;
 
 use super::util::gpu;
 
-/// f32 ulps between two finite values of the same sign.
-fn ulps(a: f32, b: f32) -> u64 {
-    if a == b {
-        return 0;
+/// The f32 kernel on one instruction set, on one thread.
+struct Kernel {
+    isa: Isa,
+    sp: ScenarioParams,
+    refs: Vec<f32>,
+    scratch: Scratch,
+}
+
+impl Kernel {
+    fn new(p: &Problem, isa: Isa) -> Kernel {
+        let (params, refs) = p.kernel_inputs();
+        assert_eq!(params.len(), 1);
+        Kernel {
+            isa,
+            sp: params[0],
+            refs,
+            scratch: Scratch::default(),
+        }
     }
-    let key = |v: f32| {
-        let b = v.to_bits() as i64;
-        if b < 0x8000_0000 { b } else { 0x8000_0000 - b }
-    };
-    (key(a) - key(b)).unsigned_abs()
 }
 
-#[derive(Debug, Default, Clone)]
-struct Gen {
-    differing: usize,
-    max_ulps: u64,
-    worst: Option<(f32, f32, f32, f32, f32)>,
-}
-
-/// The GPU evaluator, with every population also evaluated on the CPU twin.
-struct Tee {
-    gpu: GpuEvaluator,
-    cpu: CpuEvaluator,
-    gens: Vec<Gen>,
-    inf_mismatch: usize,
-}
-
-impl BatchEvaluator for Tee {
+impl BatchEvaluator for Kernel {
     fn name(&self) -> String {
-        "tee".into()
+        format!("cpu f32 kernel ({:?})", self.isa)
     }
 
     fn evaluate(&mut self, pop: &Population, out: &mut [f32]) -> ibl_gpu::Result<()> {
-        self.gpu.evaluate(pop, out)?;
-        let mut c = vec![0.0f32; out.len()];
-        self.cpu.evaluate(pop, &mut c)?;
-        let mut g = Gen::default();
-        for i in 0..out.len() {
-            let (a, b) = (c[i], out[i]);
-            if a.to_bits() == b.to_bits() {
-                continue;
-            }
-            g.differing += 1;
-            if a.is_finite() != b.is_finite() {
-                self.inf_mismatch += 1;
-                continue;
-            }
-            let u = ulps(a, b);
-            if u > g.max_ulps {
-                g.max_ulps = u;
-                g.worst = Some((pop.kp[i], pop.kd[i], pop.ki[i], a, b));
-            }
-        }
-        self.gens.push(g);
+        kernel::evaluate_on(
+            self.isa,
+            &self.sp,
+            &self.refs,
+            &pop.kp,
+            &pop.kd,
+            &pop.ki,
+            out,
+            &mut self.scratch,
+        );
         Ok(())
     }
 }
+
+/// The three problems whose seeded tunes parted.
+const CASES: [(&str, &str); 3] = [
+    (
+        "1/s",
+        "[plant]\ntype = \"tf\"\nnum = [1.0]\nden = [1.0, 0.0]\ndelay = 0.15\n",
+    ),
+    (
+        "1/(s-1)",
+        "[plant]\ntype = \"tf\"\nnum = [1.0]\nden = [1.0, -1.0]\ndelay = 0.15\n",
+    ),
+    (
+        "ITAE, P = 2000",
+        "[simulation]\nhorizon = 2000\n[objective]\nkind = \"itae\"\n",
+    ),
+];
 
 fn problem(toml: &str) -> Problem {
     let s: Settings = toml::from_str(toml).unwrap();
     ibl_gpu::setup::build_problem(&s).unwrap()
 }
 
-fn run(case: &str, toml: &str, pop: usize, generations: usize) {
-    let Some(ctx) = gpu() else { return };
-    let p = problem(toml);
-    let cfg = GaConfig {
-        pop,
-        generations,
-        seed: 1,
-        ..GaConfig::default()
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// A seeded population of the paper's box.
+fn population(n: usize) -> Population {
+    let mut pop = Population::default();
+    let mut x = 0x2545_f491_4f6c_dd1du64;
+    let mut r = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x >> 40) as f32 / (1u64 << 24) as f32
     };
-    let mut tee = Tee {
-        gpu: GpuEvaluator::new(ctx, &p).unwrap(),
-        cpu: CpuEvaluator::new(&p),
-        gens: Vec::new(),
-        inf_mismatch: 0,
-    };
-    let on_gpu = cfg.run(&Bounds::PAPER, &mut tee, &mut ()).unwrap();
-    let mut cpu = CpuEvaluator::new(&p);
-    let on_cpu = cfg.run(&Bounds::PAPER, &mut cpu, &mut ()).unwrap();
-    let first = tee.gens.iter().position(|g| g.differing > 0);
-    let max = tee.gens.iter().map(|g| g.max_ulps).max().unwrap_or(0);
-    eprintln!(
-        "{case}: first generation with a differing cost {first:?}; max {max} ulps; inf mismatches {}; J gpu {} cpu {}",
-        tee.inf_mismatch, on_gpu.best_cost, on_cpu.best_cost
-    );
-    for (k, g) in tee.gens.iter().enumerate().filter(|(_, g)| g.differing > 0).take(3) {
-        eprintln!("  generation {}: {} differ, worst {:?}", k + 1, g.differing, g.worst);
+    for _ in 0..n {
+        pop.kp.push(20.0 * r());
+        pop.kd.push(r());
+        pop.ki.push(r());
     }
-    assert_eq!(tee.inf_mismatch, 0, "{case}");
-    // Identical up to the first differing generation.
-    let upto = first.unwrap_or(usize::MAX).min(on_gpu.history.best.len());
-    assert_eq!(
-        on_gpu.history.best[..upto],
-        on_cpu.history.best[..upto],
-        "{case}"
-    );
-    if first.is_none() {
-        assert_eq!(on_gpu.best_cost.to_bits(), on_cpu.best_cost.to_bits(), "{case}");
-    }
+    pop
 }
 
 #[test]
-fn integrator_plant() {
-    run(
-        "1/s",
-        "[plant]\ntype = \"tf\"\nnum = [1.0]\nden = [1.0, 0.0]\ndelay = 0.15\n",
-        4096,
-        100,
-    );
-}
-
-#[test]
-fn unstable_plant() {
-    run(
-        "1/(s-1)",
-        "[plant]\ntype = \"tf\"\nnum = [1.0]\nden = [1.0, -1.0]\ndelay = 0.15\n",
-        4096,
-        100,
-    );
-}
-
-#[test]
-fn itae_long_horizon() {
-    run(
-        "itae P=2000",
-        "[simulation]\nhorizon = 2000\n[objective]\nkind = \"itae\"\n",
-        1024,
-        30,
-    );
-}
-
-#[test]
-fn probe_which_cpu_form_the_shader_follows() {
-    use ibl_gpu::sim::kernel::{self, Isa, Scratch};
-    use ibl_gpu::sim::layout::StepMetrics;
+fn lavapipe_computes_fma_unfused_as_the_portable_kernel_does() {
     let Some(ctx) = gpu() else { return };
-    for (case, toml) in [
-        ("paper", ""),
-        ("1/s", "[plant]\ntype = \"tf\"\nnum = [1.0]\nden = [1.0, 0.0]\ndelay = 0.15\n"),
-        ("1/(s-1)", "[plant]\ntype = \"tf\"\nnum = [1.0]\nden = [1.0, -1.0]\ndelay = 0.15\n"),
-        ("itae", "[simulation]\nhorizon = 2000\n[objective]\nkind = \"itae\"\n"),
-        ("iae", "[objective]\nkind = \"iae\"\n"),
-    ] {
+    let pop = population(512);
+    let fused = Isa::available().into_iter().find(|&i| i != Isa::Portable);
+    for (case, toml) in CASES {
         let p = problem(toml);
-        let (params, refs) = p.kernel_inputs();
-        let sp = &params[0];
-        let n = 1024;
-        let mut pop = Population::default();
-        let mut x = 12345u64;
-        let mut r = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 40) as f32 / (1u64 << 24) as f32
+        let mut g = vec![0.0f32; pop.len()];
+        let mut ev = GpuEvaluator::new(ctx, &p).unwrap();
+        ev.evaluate(&pop, &mut g).unwrap();
+        let mut c = vec![0.0f32; pop.len()];
+        Kernel::new(&p, Isa::Portable)
+            .evaluate(&pop, &mut c)
+            .unwrap();
+        let same = bits(&g) == bits(&c);
+        if ev.name().to_lowercase().contains("llvmpipe") {
+            assert!(same, "{case}: lavapipe is not the unfused kernel");
+        } else {
+            eprintln!(
+                "{case}: {} equals the unfused kernel bit for bit: {same}",
+                ev.name()
+            );
+        }
+        // The fused form parts from the unfused one at the first inexact product.
+        if let Some(isa) = fused {
+            let mut f = vec![0.0f32; pop.len()];
+            Kernel::new(&p, isa).evaluate(&pop, &mut f).unwrap();
+            let differ = f
+                .iter()
+                .zip(&c)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+            assert!(differ > 0, "{case}: {isa:?} equals the unfused kernel");
+            assert!(
+                f.iter()
+                    .zip(&c)
+                    .all(|(a, b)| a.is_finite() == b.is_finite()),
+                "{case}: the forms disagree on which costs are finite"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_seeded_tune_on_lavapipe_is_the_same_tune_on_the_unfused_kernel() {
+    let Some(ctx) = gpu() else { return };
+    for (case, toml) in CASES {
+        let p = problem(toml);
+        let mut ev = GpuEvaluator::new(ctx, &p).unwrap();
+        if !ev.name().to_lowercase().contains("llvmpipe") {
+            eprintln!("{case}: not lavapipe ({}), rule not checked", ev.name());
+            return;
+        }
+        let cfg = GaConfig {
+            pop: 512,
+            generations: 40,
+            seed: 1,
+            ..GaConfig::default()
         };
-        for _ in 0..n {
-            pop.kp.push(r() * 20.0);
-            pop.kd.push(r());
-            pop.ki.push(r());
-        }
-        let mut g = vec![0.0f32; n];
-        GpuEvaluator::new(ctx, &p).unwrap().evaluate(&pop, &mut g).unwrap();
-        let mut forms: Vec<(String, Vec<f32>)> = Vec::new();
-        for isa in Isa::available() {
-            let mut c = vec![0.0f32; n];
-            kernel::evaluate_on(isa, sp, &refs, &pop.kp, &pop.kd, &pop.ki, &mut c, &mut Scratch::default());
-            forms.push((format!("evaluate {isa:?}"), c));
-            let mut m = vec![<StepMetrics as bytemuck::Zeroable>::zeroed(); n];
-            kernel::metrics_on(isa, sp, &refs, &pop.kp, &pop.kd, &pop.ki, &mut m, &mut Scratch::default());
-            forms.push((format!("twin {isa:?}"), m.iter().map(|m| m.cost).collect()));
-        }
-        let gm = GpuEvaluator::new(ctx, &p).unwrap().metrics(&pop).unwrap();
-        forms.push(("gpu metrics".into(), gm.iter().map(|m| m.cost).collect()));
-        let same = |a: &[f32], b: &[f32]| a.iter().zip(b).filter(|(x, y)| x.to_bits() == y.to_bits()).count();
-        let s: Vec<String> = forms.iter().map(|(name, c)| format!("{name} {}", same(c, &g))).collect();
-        eprintln!("{case}: bit-equal to the gpu of {n}: {}", s.join(", "));
+        let on_gpu = cfg.run(&Bounds::PAPER, &mut ev, &mut ()).unwrap();
+        let mut unfused = Kernel::new(&p, Isa::Portable);
+        let on_cpu = cfg.run(&Bounds::PAPER, &mut unfused, &mut ()).unwrap();
+        let b64 = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<u64>>();
+        assert_eq!(
+            b64(&on_gpu.history.best),
+            b64(&on_cpu.history.best),
+            "{case}"
+        );
+        assert_eq!(
+            b64(&on_gpu.history.mean),
+            b64(&on_cpu.history.mean),
+            "{case}"
+        );
+        assert_eq!(
+            on_gpu.best_cost.to_bits(),
+            on_cpu.best_cost.to_bits(),
+            "{case}"
+        );
+        assert_eq!(bits(&on_gpu.costs), bits(&on_cpu.costs), "{case}");
     }
 }
