@@ -144,8 +144,15 @@ impl Problem {
                 .chain(p.gamma_a.iter())
                 .chain(p.gamma_b.iter())
                 .chain(p.c.iter())
-                .fold(0.0f64, |m, v| m.max(v.abs()));
-            if !(largest <= f32::MAX as f64) {
+                // A NaN entry stays the answer (f64::max would drop it).
+                .fold(0.0f64, |m, v| {
+                    if v.is_nan() || v.abs() > m {
+                        v.abs()
+                    } else {
+                        m
+                    }
+                });
+            if largest.is_nan() || largest > f32::MAX as f64 {
                 return Err(Error::invalid(
                     "plant",
                     format!(

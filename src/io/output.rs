@@ -323,6 +323,9 @@ impl Lock {
         s.push(name_of(target)?);
         s.push(".ibl-gpu.lock");
         let path = parent_of(target).join(s);
+        // The signal handler is in place before the lock file exists, so that a terminating
+        // signal after its registration below removes it.
+        drop(live());
         let mut o = OpenOptions::new();
         o.read(true).write(true).create(true).truncate(false);
         #[cfg(unix)]
