@@ -779,3 +779,28 @@ fn size_refusals_name_the_size_and_the_limit() {
     assert!(limits::device_buffer("x", 2 << 30, 2 << 30, "max_buffer_size").is_ok());
     assert!(limits::check_within("pop", "x", 1 << 20, 96, 96 << 20).is_ok());
 }
+
+#[test]
+fn an_overwritten_output_keeps_its_mode_and_a_failed_set_keeps_the_old_file() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let o = tmp.path().join("o.csv");
+    std::fs::write(&o, "old").unwrap();
+    std::fs::set_permissions(&o, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let s = o.display().to_string();
+    // A bad plot path beside it: refused before the run, the old file untouched.
+    let bad = tmp.path().join("p.bmp").display().to_string();
+    let (code, _, err) = run_env(&strings(&["simulate", "--out", &s, "--plot", &bad]), &[]);
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(std::fs::read_to_string(&o).unwrap(), "old");
+    let (code, _, err) = run_env(&strings(&["simulate", "--out", &s]), &[]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        std::fs::read_to_string(&o)
+            .unwrap()
+            .starts_with("t,r,y,u,e")
+    );
+    let mode = std::fs::metadata(&o).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600);
+    assert_eq!(names(tmp.path()), vec!["o.csv".to_string()]);
+}
