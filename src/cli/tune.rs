@@ -88,6 +88,10 @@ pub struct GaArgs {
     /// Individuals kept unchanged each generation [default: 1 % of the population]
     #[arg(long, help_heading = "Modern GA")]
     pub elite: Option<usize>,
+    /// Breed on the host even on a GPU (by default the modern GA then runs wholly on the
+    /// device and reads back once)
+    #[arg(long, help_heading = "Modern GA")]
+    pub ga_on_host: bool,
     /// Stop once the best cost is at or below J
     #[arg(
         long,
@@ -128,6 +132,9 @@ impl GaArgs {
         set(&mut c.eta_m, self.eta_m);
         if self.elite.is_some() {
             c.elite = self.elite;
+        }
+        if self.ga_on_host {
+            c.on_host = true;
         }
         if self.target.is_some() {
             c.target = self.target;
@@ -289,6 +296,8 @@ fn put_outputs(
 }
 
 pub fn run(a: TuneArgs) -> Result<()> {
+    // The adapter probe runs while the settings and the problem are built.
+    let mut evaluators = a.device.evaluators();
     let r = resolve(&a.sim, &a.ga, &a.search_box)?;
     // Gait tracking: the `[track]` experiment is the problem, and the winner is shown on it
     // against the paper's gains.
@@ -310,7 +319,7 @@ pub fn run(a: TuneArgs) -> Result<()> {
         gait.as_ref().map(|g| &g.tracking),
         &r.ga,
         &r.bounds,
-        &mut a.device.evaluators(),
+        &mut evaluators,
         &mut Progress::new(a.quiet, "generations"),
     )?;
     let json_report = json_with_settings(&run, &["configuration", "settings"], &r.settings)?;
@@ -389,7 +398,15 @@ fn print_summary(run: &TuneRun, r: &Resolved) -> Result<()> {
         report.evaluations_per_s,
         eval_share
     );
-    println!("evaluator: {}", report.evaluator);
+    let breeding = if run.device.ga_on_device {
+        "GA on the device"
+    } else {
+        "GA on the host"
+    };
+    println!(
+        "evaluator: {} ({breeding}; {} read-back(s) from the device)",
+        report.evaluator, run.device.read_backs
+    );
     let h = &report.history.best_so_far;
     let marks: Vec<String> = checkpoints(h.len())
         .into_iter()

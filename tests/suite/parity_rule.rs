@@ -11,8 +11,8 @@
 //! 3.6487 vs 3.6506, 0.2659 vs 0.2586).
 //!
 //! The rule tested here: on lavapipe the shader equals the portable (unfused) kernel bit for bit,
-//! cost for cost, and a seeded GA on the GPU equals the same GA on the portable kernel bit for
-//! bit; the FMA kernel differs from both. The costs of the two forms agree to the 1e-4 relative
+//! cost for cost, and a seeded host GA evaluating on the GPU equals the same GA on the portable
+//! kernel bit for bit; the FMA kernel differs from both. The costs of the two forms agree to the 1e-4 relative
 //! tolerance of tests/suite/gpu_parity.rs wherever f32 can follow f64 (tested there).
 
 use ibl_gpu::eval::batch::{BatchEvaluator, Population, Problem};
@@ -165,6 +165,9 @@ fn a_seeded_tune_on_lavapipe_is_the_same_tune_on_the_unfused_kernel() {
             pop: 512,
             generations: 40,
             seed: 1,
+            // The host GA on both, so that only the evaluations differ (the device GA has its
+            // own twin: tests/suite/device_ga.rs).
+            on_host: true,
             ..GaConfig::default()
         };
         let on_gpu = cfg.run(&Bounds::PAPER, &mut ev, &mut ()).unwrap();
