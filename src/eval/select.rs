@@ -138,6 +138,7 @@ impl Probe {
         problem: &Problem,
         on_fallback: Option<OnFallback>,
     ) -> Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
+        problem.check_f32_range()?;
         let choice = self.device.choice;
         if choice == DeviceChoice::Cpu {
             return open(problem, choice, None, on_fallback);
