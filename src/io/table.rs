@@ -35,7 +35,8 @@ pub const MAX_ROWS: usize = 20_000_000;
 const SNIFF_LINES: usize = 64;
 
 /// The field separator.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Delimiter {
     /// Sniffed from the first lines.

@@ -18,6 +18,8 @@ mod outputs;
 mod parity_rule;
 mod robust;
 mod shader_layout;
+mod slurm;
 mod stepinfo;
 mod studies;
+mod sweep;
 mod track;
