@@ -4,13 +4,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use ibl_gpu::export::Target;
 use ibl_gpu::export::c::{CType, generate};
 use ibl_gpu::export::tf::{script, transfer};
-use ibl_gpu::io::output::write_string;
+use ibl_gpu::io::output::Outputs;
 
 use super::args::SimArgs;
 use super::gains::GainArgs;
@@ -101,10 +101,14 @@ pub fn run(a: ExportArgs) -> Result<()> {
             }
         }
         Some(dir) => {
-            super::args::out_dir(dir)?;
+            // The header and the source appear together or not at all (docs: --out DIR is one
+            // output folder, replaced as a whole).
+            let mut outputs = Outputs::new();
+            outputs.folder(dir).context("--out")?;
             for (name, text) in &files {
-                write_string(&dir.join(name), text)?;
+                outputs.put(&dir.join(name), text.clone().into_bytes())?;
             }
+            outputs.publish()?;
             if target.resampled() {
                 eprintln!(
                     "note: exported at Ts = {} s, tuned at {} s: the continuous gains are kept and the law re-evaluated at the new Ts (docs/export.md)",

@@ -3,14 +3,14 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::json;
 
 use ibl_gpu::control::stepinfo::StepInfo;
 use ibl_gpu::experiments::simulate::{Details, MarginSummary, details, margin_summary};
-use ibl_gpu::io::output::write_csv;
-use ibl_gpu::io::plot::{draw, overlay_step_panels};
+use ibl_gpu::io::output::Outputs;
+use ibl_gpu::io::plot::overlay_step_panels;
 
 use super::args::SimArgs;
 use super::gains::{GainArgs, GainSet};
@@ -44,13 +44,13 @@ pub fn run(a: SimulateArgs) -> Result<()> {
     let sets = a.gains.sets()?;
     let settings = a.sim.settings()?;
     let sc = settings.scenario()?;
-    if let Some(path) = &a.plot
-        && path.extension().is_none()
-    {
-        bail!(
-            "--plot {}: the name must end in .svg or .png",
-            path.display()
-        );
+    // --out and --plot are checked before the run and written together, or neither.
+    let mut outputs = Outputs::new();
+    if let Some(path) = &a.out {
+        outputs.file(path).context("--out")?;
+    }
+    if let Some(path) = &a.plot {
+        outputs.plot(path).context("--plot")?;
     }
     let mut runs = Vec::with_capacity(sets.len());
     for set in sets {
@@ -73,9 +73,9 @@ pub fn run(a: SimulateArgs) -> Result<()> {
                 cols.extend([tr.y.as_slice(), tr.u.as_slice(), tr.e.as_slice()]);
             }
             let header: Vec<&str> = header.iter().map(String::as_str).collect();
-            write_csv(path, &header, &cols)?;
+            outputs.put_csv(path, &header, &cols)?;
         } else {
-            write_csv(
+            outputs.put_csv(
                 path,
                 &["t", "r", "y", "u", "e"],
                 &[&tr0.t, &tr0.r, &tr0.y, &tr0.u, &tr0.e],
@@ -102,8 +102,9 @@ pub fn run(a: SimulateArgs) -> Result<()> {
                 (l, &r.d.ev.trace)
             })
             .collect();
-        draw(path, &overlay_step_panels(title, &traces))?;
+        outputs.put_plot(path, &overlay_step_panels(title, &traces))?;
     }
+    outputs.publish()?;
 
     let p = &sc.plant;
     if a.json {

@@ -3,14 +3,14 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use ibl_gpu::control::controller::Gains;
 use ibl_gpu::control::objective::ObjectiveKind;
 use ibl_gpu::experiments::track::{self, GaitComparison};
-use ibl_gpu::io::output::write_csv;
-use ibl_gpu::io::plot::{Panel, Series, draw};
+use ibl_gpu::io::output::Outputs;
+use ibl_gpu::io::plot::{Panel, Series};
 use ibl_gpu::setup::{GaitExperiment, TrackSection};
 use ibl_gpu::sim::gait::{self, Axis, Seam};
 use ibl_gpu::sim::sim64::Trace;
@@ -115,15 +115,18 @@ pub fn run(a: TrackArgs) -> Result<()> {
     {
         bail!("--objective {k:?} does not apply to track: its cost is the tracking cost");
     }
-    if let Some(p) = &a.plot
-        && p.extension().is_none()
-    {
-        bail!("--plot {}: the name must end in .svg or .png", p.display());
-    }
     let sets = a.gains.sets()?;
     let settings = a.sim.settings()?;
     let section = a.section(TrackSection::from_settings(&settings)?);
     let exp = GaitExperiment::new(&settings, section, a.sim.ts)?;
+    // --out and --plot are checked before the run and written together, or neither.
+    let mut outputs = Outputs::new();
+    if let Some(path) = &a.out {
+        outputs.file(path).context("--out")?;
+    }
+    if let Some(path) = &a.plot {
+        outputs.plot(path).context("--plot")?;
+    }
     let tr = &exp.tracking;
     let reports: Vec<(GainSet, track::TrackReport)> = sets
         .into_iter()
@@ -138,7 +141,7 @@ pub fn run(a: TrackArgs) -> Result<()> {
         })
         .collect();
     if reports.len() > 1 {
-        return overlay(&a, &exp, &reports, settings);
+        return overlay(&a, &exp, &reports, settings, outputs);
     }
     let (set, report) = &reports[0];
     let g = set.gains;
@@ -149,15 +152,16 @@ pub fn run(a: TrackArgs) -> Result<()> {
         .collect();
     let t = &report.trace;
     if let Some(path) = &a.out {
-        write_csv(
+        outputs.put_csv(
             path,
             &["t", "reference", "angle", "error", "torque", "feedforward"],
             &[&t.t, &t.r, &t.y, &t.e, &t.u, &ff_col],
         )?;
     }
     if let Some(path) = &a.plot {
-        draw(path, &panels(tr, g, t, m, report.trace_pid_only.as_ref()))?;
+        outputs.put_plot(path, &panels(tr, g, t, m, report.trace_pid_only.as_ref()))?;
     }
+    outputs.publish()?;
 
     let r = &exp.reference;
     let embedded = r.source == "embedded";
@@ -308,6 +312,7 @@ fn overlay(
     exp: &GaitExperiment,
     reports: &[(GainSet, track::TrackReport)],
     mut settings: ibl_gpu::io::config::Settings,
+    mut outputs: Outputs,
 ) -> Result<()> {
     let tr = &exp.tracking;
     let t0 = &reports[0].1.trace;
@@ -333,7 +338,7 @@ fn overlay(
         header.push("feedforward".into());
         cols.push(&ff_col);
         let header: Vec<&str> = header.iter().map(String::as_str).collect();
-        write_csv(path, &header, &cols)?;
+        outputs.put_csv(path, &header, &cols)?;
     }
     if let Some(path) = &a.plot {
         let mut angle = vec![Series::new("reference (gait)", &t0.t, &t0.r, 7).dashed()];
@@ -352,7 +357,7 @@ fn overlay(
             series,
             log_y: false,
         };
-        draw(
+        outputs.put_plot(
             path,
             &[
                 panel(
@@ -365,6 +370,7 @@ fn overlay(
             ],
         )?;
     }
+    outputs.publish()?;
     settings.simulation.ts = tr.ts();
     settings.simulation.horizon = tr.horizon();
     if a.json {

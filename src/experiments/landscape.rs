@@ -159,6 +159,7 @@ pub fn run_with_level(
         ));
     }
     let margins = MarginBatch::new(&problem.scenarios)?;
+    crate::limits::grid(n)?;
     let grid = Grid::new([n; 3], *bounds)?;
     let (mut ev, device) = evaluators.open(problem)?;
     let t0 = Instant::now();

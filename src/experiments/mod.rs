@@ -111,6 +111,8 @@ pub fn tune_on_constrained(
     evaluators: &mut dyn EvaluatorFactory,
     observer: &mut dyn StudyObserver,
 ) -> Result<(tune::TuneReport, Outcome, DeviceInfo)> {
+    // Refused before the evaluator opens (and announces itself).
+    crate::limits::population(ga.pop, problem.scenarios.len())?;
     let (mut evaluator, mut device) = evaluators.open(problem)?;
     // A constrained run ranks through the margins evaluator, which breeds on the host.
     device.ga_on_device = constraints.is_empty() && ga.on_device(evaluator.as_mut());

@@ -323,6 +323,9 @@ impl Lock {
         s.push(name_of(target)?);
         s.push(".ibl-gpu.lock");
         let path = parent_of(target).join(s);
+        // The signal handler is in place before the lock file exists, so that a terminating
+        // signal after its registration below removes it.
+        drop(live());
         let mut o = OpenOptions::new();
         o.read(true).write(true).create(true).truncate(false);
         #[cfg(unix)]
@@ -334,7 +337,11 @@ impl Lock {
             .open(&path)
             .map_err(|e| Error::input(shown(target), format!("cannot lock: {e}")))?;
         match file.try_lock() {
-            Ok(()) => Ok(Lock { path, file }),
+            Ok(()) => {
+                // A terminating signal removes it with the temporaries.
+                register(&path);
+                Ok(Lock { path, file })
+            }
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::input(
                 shown(target),
                 "another ibl-gpu run is writing here; wait for it or choose another --out",
@@ -351,6 +358,7 @@ impl Drop for Lock {
         // Unlinked while still held: a second run that opened the old file fails its try_lock,
         // one that opens after the unlink creates a fresh lock; neither can mix outputs.
         let _ = std::fs::remove_file(&self.path);
+        unregister(&self.path);
         let _ = self.file.unlock();
     }
 }
@@ -384,6 +392,22 @@ pub struct Outputs {
     folders: Vec<PathBuf>,
     contents: BTreeMap<PathBuf, Vec<u8>>,
     locks: Vec<Lock>,
+    /// Folders planning created for an output folder's parent, deepest first; removed again
+    /// (when still empty) unless the set is published.
+    created: Vec<PathBuf>,
+    published: bool,
+}
+
+impl Drop for Outputs {
+    fn drop(&mut self) {
+        // The locks live in those folders: release them first.
+        self.locks.clear();
+        if !self.published {
+            for d in &self.created {
+                let _ = std::fs::remove_dir(d);
+            }
+        }
+    }
 }
 
 impl Outputs {
@@ -395,6 +419,7 @@ impl Outputs {
     /// folder.
     pub fn file(&mut self, path: &Path) -> Result<()> {
         check_file_target(path)?;
+        remove_stale(path);
         self.files.insert(path.to_path_buf(), Kind::File);
         Ok(())
     }
@@ -403,6 +428,7 @@ impl Outputs {
     pub fn plot(&mut self, path: &Path) -> Result<()> {
         crate::io::plot::format_of(path)?;
         check_file_target(path)?;
+        remove_stale(path);
         self.files.insert(path.to_path_buf(), Kind::Plot);
         Ok(())
     }
@@ -424,8 +450,14 @@ impl Outputs {
             ));
         }
         let parent = parent_of(dir);
+        let missing: Vec<PathBuf> = parent
+            .ancestors()
+            .take_while(|a| !a.as_os_str().is_empty() && std::fs::symlink_metadata(a).is_err())
+            .map(Path::to_path_buf)
+            .collect();
         std::fs::create_dir_all(parent)
             .map_err(|e| Error::input(shown(dir), format!("cannot create: {e}")))?;
+        self.created.extend(missing);
         let lock = Lock::take(dir)?;
         remove_stale(dir);
         if dir.is_dir() {
@@ -556,6 +588,7 @@ impl Outputs {
             }
         }
         step();
+        self.published = true;
         Ok(())
     }
 }

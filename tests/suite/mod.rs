@@ -1,5 +1,6 @@
 pub mod util;
 
+mod bad_input;
 mod cascade;
 mod cli_simulate;
 mod cli_tune;
@@ -16,6 +17,7 @@ mod identify_lab;
 mod kernel_parity;
 mod margins;
 mod outputs;
+mod parity_rule;
 mod reports;
 mod robust;
 mod shader_layout;
