@@ -156,6 +156,8 @@ pub struct RobustWinner {
     /// The robust statistic on the tuning ensemble, f64.
     pub tuning_statistic: f64,
     pub tuning_statistic_f32: f64,
+    /// Its f64 cost on the nominal plant alone: what `simulate --gains REPORT` reproduces.
+    pub nominal_cost: f64,
     pub held_out: EnsembleReport,
     /// f64 margins, the worst over the tuning ensemble's plants.
     pub margins: LoopMargins,
@@ -272,6 +274,7 @@ pub fn run(
             gains: g_rob,
             tuning_statistic: rep.best.j,
             tuning_statistic_f32: rep.best.j_f32,
+            nominal_cost: crate::eval::batch::cost_f64(&study.nominal, g_rob),
             held_out: held_rob,
             margins: on_tuning.summary(g_rob),
             margins_nominal_plant: on_nominal.summary(g_rob),

@@ -117,9 +117,12 @@ fn robust_and_damper_reports_give_each_arm_its_nominal_cost() {
     let j = simulate_cost(&["--config", r, "--gains", &arm]);
     let want = v["nominal"]["nominal_cost"].as_f64().unwrap();
     assert!(rel(j, want) < 1e-12, "{j} vs {want}");
-    // The default arm is the robust winner.
+    // The default arm is the robust winner, with its recorded f64 cost on the nominal plant.
     let g = json_of(&["simulate", "--json", "--config", r, "--gains", r])["gains"].clone();
     assert_eq!(g, v["robust"]["gains"]);
+    let j = simulate_cost(&["--config", r, "--gains", r]);
+    let want = v["robust"]["nominal_cost"].as_f64().unwrap();
+    assert!(rel(j, want) < 1e-12, "{j} vs {want}");
 
     let damper = dir.path().join("damper.json");
     let (code, out, err) = run_cli(&[
