@@ -262,15 +262,21 @@ fn comparison_panels(names: [&str; 2], reps: [&EnsembleReport; 2]) -> Vec<Panel>
             .collect();
         Panel {
             title: title.into(),
-            x_label: "share of plants".into(),
+            x_label: "share of plants (empirical quantile)".into(),
             y_label: y.into(),
             series,
             log_y: false,
         }
     };
     vec![
-        panel("per-plant cost", "cost", &|r| &r.costs),
-        panel("overshoot", "%", &|r| &r.overshoot),
-        panel("settling time (2 %)", "s", &|r| &r.settling_time),
+        panel(
+            "Per-plant cost, sorted (held-out ensemble)",
+            "cost J (dimensionless)",
+            &|r| &r.costs,
+        ),
+        panel("Overshoot, sorted", "overshoot / %", &|r| &r.overshoot),
+        panel("Settling time (2 %), sorted", "settling time / s", &|r| {
+            &r.settling_time
+        }),
     ]
 }

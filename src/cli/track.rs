@@ -424,6 +424,22 @@ fn overlay(
         .map(|(s, r)| (s.label.as_str(), &r.metrics))
         .collect();
     print_table(&cols);
+    // The margins of each set's linear loop (ideal actuator; docs/model.md section 8).
+    let margin_row = |label: &str, f: &dyn Fn(&ibl_gpu::freq::summary::LoopMargins) -> String| {
+        let mut line = format!("  {label:<30}");
+        for (_, r) in reports {
+            let cell = r.margins.as_ref().map_or("-".to_string(), f);
+            line.push_str(&format!("{cell:>20}"));
+        }
+        println!("{line}");
+    };
+    let opt = |v: Option<f64>, d: usize| v.map_or("inf".to_string(), |x| format!("{x:.d$}"));
+    margin_row("gain margin / dB", &|m| opt(m.gain_margin_db, 2));
+    margin_row("phase margin / deg", &|m| opt(m.phase_margin_deg, 1));
+    margin_row("Ms", &|m| format!("{:.3}", m.ms));
+    margin_row("closed loop", &|m| {
+        if m.stable { "stable" } else { "unstable" }.to_string()
+    });
     Ok(())
 }
 

@@ -263,7 +263,7 @@ fn two_gain_sets_overlay_in_one_csv_table_and_figure() {
         assert!(svg_text.contains(label), "no '{label}' in the figure");
     }
 
-    let (code, _, err) = run_cli(&[
+    let (code, table, err) = run_cli(&[
         "track",
         "--gains",
         p(&a),
@@ -289,6 +289,19 @@ fn two_gain_sets_overlay_in_one_csv_table_and_figure() {
     );
     let svg_text = std::fs::read_to_string(&svg).unwrap();
     assert!(svg_text.contains("knee flexion / deg") && svg_text.contains("faster"));
+    // The table's margins row holds each set's phase margin, as its own run reports it.
+    let row = table
+        .lines()
+        .find(|l| l.trim_start().starts_with("phase margin / deg"))
+        .unwrap_or_else(|| panic!("no margins row in {table}"));
+    let cells: Vec<&str> = row.split_whitespace().skip(4).collect();
+    for (file, cell) in [&a, &b].iter().zip(&cells) {
+        let (code, out, err) = run_cli(&["track", "--gains", p(file), "--strides", "2", "--json"]);
+        assert_eq!(code, 0, "{err}");
+        let v: Value = serde_json::from_str(&out).unwrap();
+        let pm = v["margins"]["phase_margin_deg"].as_f64().unwrap();
+        assert_eq!(*cell, format!("{pm:.1}"), "{row}");
+    }
 }
 
 #[test]
