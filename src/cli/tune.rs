@@ -41,10 +41,10 @@ pub struct GaArgs {
     #[arg(long, help_heading = "GA")]
     pub generations: Option<usize>,
     /// Crossover probability [default: 0.9]
-    #[arg(long, help_heading = "GA")]
+    #[arg(long, help_heading = "GA", allow_hyphen_values = true)]
     pub pc: Option<f64>,
     /// Mutation probability per gene [default: paper 0.033, modern 0.1]
-    #[arg(long, help_heading = "GA")]
+    #[arg(long, help_heading = "GA", allow_hyphen_values = true)]
     pub pm: Option<f64>,
     /// Random seed (the run is reproducible from it) [default: 1]
     #[arg(long, help_heading = "GA")]
@@ -69,22 +69,22 @@ pub struct GaArgs {
     #[arg(long, value_enum, help_heading = "Modern GA")]
     pub crossover: Option<CrossoverKind>,
     /// BLX-alpha's alpha [default: 0.5]
-    #[arg(long, help_heading = "Modern GA")]
+    #[arg(long, help_heading = "Modern GA", allow_hyphen_values = true)]
     pub alpha: Option<f64>,
     /// SBX distribution index [default: 15]
-    #[arg(long, help_heading = "Modern GA")]
+    #[arg(long, help_heading = "Modern GA", allow_hyphen_values = true)]
     pub eta_c: Option<f64>,
     /// Modern GA: mutation operator [default: gaussian]
     #[arg(long, value_enum, help_heading = "Modern GA")]
     pub mutation: Option<MutationKind>,
     /// Gaussian mutation: first standard deviation, fraction of the box width [default: 0.1]
-    #[arg(long, help_heading = "Modern GA")]
+    #[arg(long, help_heading = "Modern GA", allow_hyphen_values = true)]
     pub sigma: Option<f64>,
     /// Gaussian mutation: last standard deviation (geometric decay) [default: 0.001]
-    #[arg(long, help_heading = "Modern GA")]
+    #[arg(long, help_heading = "Modern GA", allow_hyphen_values = true)]
     pub sigma_end: Option<f64>,
     /// Polynomial mutation distribution index [default: 20]
-    #[arg(long, help_heading = "Modern GA")]
+    #[arg(long, help_heading = "Modern GA", allow_hyphen_values = true)]
     pub eta_m: Option<f64>,
     /// Individuals kept unchanged each generation [default: 1 % of the population]
     #[arg(long, help_heading = "Modern GA")]

@@ -240,6 +240,10 @@ fn bad_sizes_and_ga_settings_of_the_tuning_commands_are_one_line() {
         ("tune --pop -5", "unexpected argument"),
         ("tune --generations 0", "generations"),
         ("tune --pc 2", "pc"),
+        // Negative numbers reach the domain check (not "unexpected argument '-0'").
+        ("tune --pm -0.1", "invalid pm"),
+        ("tune --alpha -1", "invalid alpha"),
+        ("tune --sigma -0.5", "invalid sigma"),
         ("tune --pm 1.5", "pm"),
         ("tune --ga nope", "nope"),
         ("tune --tournament 0", "tournament"),

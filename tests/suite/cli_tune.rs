@@ -268,7 +268,7 @@ fn bad_input_is_one_clear_line_and_exit_2() {
     for args in [
         ["--ga", "annealing"],
         ["--objective", "speed"],
-        ["--pc", "-0.5"],
+        ["--mutation", "swap"],
     ] {
         let mut full = vec!["tune", "--device", "cpu"];
         full.extend(&args);
