@@ -13,6 +13,7 @@ use bytemuck::{Pod, Zeroable};
 use crate::error::{Error, Result};
 use crate::eval::gpu::GpuContext;
 use crate::eval::gpu::adapter::one_line;
+use crate::eval::gpu::resources::{binding_entry, buffer};
 use crate::freq::batch::{MarginBatch, MarginOut};
 
 /// The shader source, compiled in.
@@ -73,33 +74,6 @@ fn scoped<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() -> T) -> Result
     }
 }
 
-fn entry(binding: u32, ty: wgpu::BufferBindingType) -> wgpu::BindGroupLayoutEntry {
-    wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    }
-}
-
-fn buffer(
-    device: &wgpu::Device,
-    label: &str,
-    size: u64,
-    usage: wgpu::BufferUsages,
-) -> wgpu::Buffer {
-    device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size: size.max(4).next_multiple_of(4),
-        usage,
-        mapped_at_creation: false,
-    })
-}
-
 impl GpuMargins {
     /// Compiles the pipeline and uploads `batch`'s tables. Validation failures are errors.
     pub fn new(ctx: &GpuContext, batch: &MarginBatch) -> Result<Self> {
@@ -126,11 +100,11 @@ impl GpuMargins {
         })?;
         let read = wgpu::BufferBindingType::Storage { read_only: true };
         let entries = [
-            entry(0, read),
-            entry(1, read),
-            entry(2, read),
-            entry(3, wgpu::BufferBindingType::Storage { read_only: false }),
-            entry(4, wgpu::BufferBindingType::Uniform),
+            binding_entry(0, read),
+            binding_entry(1, read),
+            binding_entry(2, read),
+            binding_entry(3, wgpu::BufferBindingType::Storage { read_only: false }),
+            binding_entry(4, wgpu::BufferBindingType::Uniform),
         ];
         let layout = scoped(device, "bind group layout", || {
             device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {

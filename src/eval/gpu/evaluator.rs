@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 use bytemuck::Zeroable;
 
 use super::adapter::{GpuContext, one_line};
+use super::resources::{buffer, storage_entry};
 use crate::error::{Error, Result};
 use crate::eval::batch::{BatchEvaluator, Population, Problem, Reduction};
 use crate::sim::layout::{self, DispatchParams, StepMetrics};
@@ -147,33 +148,6 @@ pub(crate) fn scoped<T>(device: &wgpu::Device, what: &str, f: impl FnOnce() -> T
         Some(e) => Err(Error::Gpu(format!("{what}: {}", one_line(e)))),
         None => Ok(value),
     }
-}
-
-fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
-    wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Storage { read_only },
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    }
-}
-
-fn buffer(
-    device: &wgpu::Device,
-    label: &str,
-    size: u64,
-    usage: wgpu::BufferUsages,
-) -> wgpu::Buffer {
-    device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size: size.max(4).next_multiple_of(4),
-        usage,
-        mapped_at_creation: false,
-    })
 }
 
 fn storage_with(

@@ -20,6 +20,7 @@ use crate::eval::batch::Population;
 use crate::eval::gpu::GpuEvaluator;
 use crate::eval::gpu::adapter::one_line;
 use crate::eval::gpu::evaluator::scoped;
+use crate::eval::gpu::resources::{self, storage_entry};
 use crate::ga::config::GaConfig;
 use crate::ga::observer::{GenerationStats, Observer};
 use crate::ga::outcome::Outcome;
@@ -81,31 +82,15 @@ pub struct DeviceRun {
     pub read_backs: u64,
 }
 
-fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
-    wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Storage { read_only },
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    }
-}
-
+/// [`buffer`](crate::eval::gpu::resources::buffer) in whole 16-byte units: the GA's buffers hold
+/// vec4-aligned records.
 fn buffer(
     device: &wgpu::Device,
     label: &str,
     size: u64,
     usage: wgpu::BufferUsages,
 ) -> wgpu::Buffer {
-    device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size: size.max(16).next_multiple_of(16),
-        usage,
-        mapped_at_creation: false,
-    })
+    resources::buffer(device, label, size.max(16).next_multiple_of(16), usage)
 }
 
 /// The passes, their buffers and bind groups for one run.
