@@ -468,12 +468,20 @@ fn l2m1(w: (f32, f32)) -> f32 {
     lr.mul_add(lr, w.1 * w.1) - 1.0
 }
 
-/// |L| at the phase crossover between fine points `i` and `i + 1` (where Im W changes sign), or
-/// +inf where Re L > 0 there: Newton's method on Im W(x) = 0 on the complex quadratic through
-/// three fine points, as [`gain_crossing_fine`] (the linear estimate is off by up to 5e-4 in GM
-/// on lower gain margins, where L turns fast).
+/// The complex quadratic W(x) = w0 + b x + c2 x^2 through the fine points c - 1, c, c + 1
+/// around the chord from fine point `i` (value `p`) to `i + 1` (value `q`), with the centre c
+/// kept inside the grid; x = 0 at c. Both crossing refinements start from it.
+struct Quadratic {
+    c: usize,
+    w0: (f32, f32),
+    b: (f32, f32),
+    c2: (f32, f32),
+    p: (f32, f32),
+    q: (f32, f32),
+}
+
 #[inline(always)]
-fn phase_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
+fn quadratic(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> Quadratic {
     let [kp, kd, ki] = g;
     let c = (i + 1).clamp(1, nf - 2);
     let wb = w_at(t, c - 1, kp, kd, ki);
@@ -485,6 +493,16 @@ fn phase_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
         0.5 * (-2.0f32).mul_add(w0.1, wa.1 + wb.1),
     );
     let (p, q) = (w_at(t, i, kp, kd, ki), w_at(t, i + 1, kp, kd, ki));
+    Quadratic { c, w0, b, c2, p, q }
+}
+
+/// |L| at the phase crossover between fine points `i` and `i + 1` (where Im W changes sign), or
+/// +inf where Re L > 0 there: Newton's method on Im W(x) = 0 on the complex quadratic through
+/// three fine points, as [`gain_crossing_fine`] (the linear estimate is off by up to 5e-4 in GM
+/// on lower gain margins, where L turns fast).
+#[inline(always)]
+fn phase_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
+    let Quadratic { c, w0, b, c2, p, q } = quadratic(t, i, nf, g);
     let lo = i as f32 - c as f32;
     let mut x = lo + p.1 / (p.1 - q.1);
     for _ in 0..3 {
@@ -506,19 +524,8 @@ fn phase_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
 /// the fine step; the quadratic makes it O(h^3).
 #[inline(always)]
 fn gain_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
-    let [kp, kd, ki] = g;
-    // Centre point c with neighbours c - 1, c + 1 inside the grid; x = 0 at c.
-    let c = (i + 1).clamp(1, nf - 2);
-    let wb = w_at(t, c - 1, kp, kd, ki);
-    let w0 = w_at(t, c, kp, kd, ki);
-    let wa = w_at(t, c + 1, kp, kd, ki);
-    let b = (0.5 * (wa.0 - wb.0), 0.5 * (wa.1 - wb.1));
-    let c2 = (
-        0.5 * (-2.0f32).mul_add(w0.0, wa.0 + wb.0),
-        0.5 * (-2.0f32).mul_add(w0.1, wa.1 + wb.1),
-    );
-    // The chord's linear estimate, in x.
-    let (p, q) = (w_at(t, i, kp, kd, ki), w_at(t, i + 1, kp, kd, ki));
+    // The chord's linear estimate is from p, q; x = 0 at the centre point c.
+    let Quadratic { c, w0, b, c2, p, q } = quadratic(t, i, nf, g);
     let (lp, lq) = (l2m1(p), l2m1(q));
     let mut x = (i as f32 - c as f32) + lp / (lp - lq);
     let lo = i as f32 - c as f32;
