@@ -11,7 +11,7 @@ use rand_pcg::Pcg64;
 use ibl_gpu::control::controller::Gains;
 use ibl_gpu::eval::batch::{BatchEvaluator, CpuEvaluator, Population, Problem};
 use ibl_gpu::eval::gpu::{AdapterQuery, GpuContext};
-use ibl_gpu::freq::batch::{MarginBatch, MarginOut};
+use ibl_gpu::freq::batch::{MarginBatch, MarginOut, Needs};
 use ibl_gpu::freq::gpu::GpuMargins;
 use ibl_gpu::io::config::Settings;
 
@@ -52,6 +52,28 @@ fn bench(c: &mut Criterion) {
                     .unwrap()
             })
         });
+        // What a constrained ranking asks (`ConstrainedEvaluator`): `--ms-max`, `--pm-min`.
+        for (name, needs) in [
+            (
+                "cpu_ranking_ms",
+                Needs {
+                    ms: true,
+                    ..Needs::default()
+                },
+            ),
+            (
+                "cpu_ranking_pm",
+                Needs {
+                    pm: true,
+                    ..Needs::default()
+                },
+            ),
+        ] {
+            let rank = classical.clone().for_ranking(needs);
+            g.bench_function(BenchmarkId::new(name, n), |b| {
+                b.iter(|| rank.evaluate(&pop.kp, &pop.kd, &pop.ki, &mut out).unwrap())
+            });
+        }
         if let Some(ctx) = &ctx {
             let mut gm = GpuMargins::new(ctx, &batch).unwrap();
             g.bench_function(BenchmarkId::new("gpu_ms", n), |b| {

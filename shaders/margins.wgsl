@@ -24,7 +24,7 @@ struct MarginOut {
     half_turns: i32,
     expected: i32,
     // The worst phase margin (degrees) and gain margin; infinity where there is none or where
-    // `params.classical` is 0.
+    // the flags do not ask for it.
     pm_deg: f32,
     gm: f32,
 }
@@ -34,8 +34,9 @@ struct Params {
     // Gains are laid out kp[0..stride], kd[stride..2 stride], ki[2 stride..3 stride].
     stride: u32,
     n_scenarios: u32,
-    // 1: also the phase and gain margins.
-    classical: u32,
+    // Which figures (FLAG_MS, FLAG_PM, FLAG_GM) and the ranking's shortcuts (FLAG_LEAN): the
+    // CPU twin's `MarginBatch::flags`.
+    flags: u32,
 }
 
 @group(0) @binding(0) var<storage, read> headers: array<Header>;
@@ -260,7 +261,7 @@ fn gm_key(r: f32) -> f32 {
 
 // The worst phase margin and the worst crossing's |L| of the scan chords pc, gc (0: none),
 // refined on their fine points, with the band's ends: the CPU twin's `classical`.
-fn classical(h: Header, pc: u32, gc: u32, last: vec2<f32>, g: vec3<f32>) -> vec2<f32> {
+fn classical(h: Header, pc: u32, gc: u32, gm_on: bool, last: vec2<f32>, g: vec3<f32>) -> vec2<f32> {
     let off = h.offset;
     let s = h.stride;
     var pk = BIG;
@@ -290,13 +291,13 @@ fn classical(h: Header, pc: u32, gc: u32, last: vec2<f32>, g: vec3<f32>) -> vec2
             a = b;
         }
     }
-    if (last.x < 1.0) {
+    if (gm_on && last.x < 1.0) {
         let r = 1.0 - last.x;
         if (gm_key(r) < gm_key(r_best)) {
             r_best = r;
         }
     }
-    if (g.z == 0.0 && h.integrators == 0u && g.x * h.g1 < 0.0) {
+    if (gm_on && g.z == 0.0 && h.integrators == 0u && g.x * h.g1 < 0.0) {
         let r = -(g.x * h.g1);
         if (gm_key(r) < gm_key(r_best)) {
             r_best = r;
@@ -313,65 +314,60 @@ fn classical(h: Header, pc: u32, gc: u32, last: vec2<f32>, g: vec3<f32>) -> vec2
     return vec2<f32>(pm, gm);
 }
 
+// atan(a) = a P(a^2) on [0, 1] (the CPU twin's ATAN).
+const ATAN0: f32 = 0.9999772;
+const ATAN1: f32 = -0.33262283;
+const ATAN2: f32 = 0.19354033;
+const ATAN3: f32 = -0.11642636;
+const ATAN4: f32 = 0.052647196;
+const ATAN5: f32 = -0.011719069;
+
+fn sign_bit(x: f32) -> bool {
+    return (bitcast<u32>(x) & 0x80000000u) != 0u;
+}
+
+// arg w to 2e-6 rad, signed zeros as atan2: the CPU twin's `arg`.
+fn arg(w: vec2<f32>) -> f32 {
+    let ax = abs(w.x);
+    let ay = abs(w.y);
+    let hi = max(ax, ay);
+    var a = 0.0;
+    if (hi > 0.0) {
+        a = min(ax, ay) / hi;
+    }
+    let s = a * a;
+    let p = fma(fma(fma(fma(fma(ATAN5, s, ATAN4), s, ATAN3), s, ATAN2), s, ATAN1), s, ATAN0);
+    var r = p * a;
+    if (ay > ax) {
+        r = 0.5 * PI - r;
+    }
+    if (sign_bit(w.x)) {
+        r = PI - r;
+    }
+    return select(r, -r, sign_bit(w.y));
+}
+
+const FLAG_MS: u32 = 1u;
+const FLAG_PM: u32 = 2u;
+const FLAG_GM: u32 = 4u;
+const FLAG_LEAN: u32 = 8u;
+// The band cut (the CPU twin's `scan`): tested every CUT_EVERY scan points, with CUT_MARGIN.
+const CUT_EVERY: u32 = 4u;
+const CUT_MARGIN: f32 = 1.0625;
+
 fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let off = h.offset;
     let s = h.stride;
+    let nf = h.points;
     let w1 = w_at(off, 0u, g);
+    let w_end = w_at(off, nf - 1u, g);
+    let f_ms = (params.flags & FLAG_MS) != 0u;
+    let f_pm = (params.flags & FLAG_PM) != 0u;
+    let f_gm = (params.flags & FLAG_GM) != 0u;
+    let lean = (params.flags & FLAG_LEAN) != 0u;
 
-    // The scan: the two deepest local minima of |W|^2 and the signed crossings; wide chords
-    // split into the fine ones.
-    var mins = Minima(BIG, 0u, BIG, 0u);
-    var q2 = BIG;
-    var q1 = norm2(w1);
-    var prev = w1;
-    var turns = 0;
-    let cl = params.classical == 1u;
-    var pl = l2m1(w1);
-    var pk = BIG;
-    var gk = BIG;
-    var pc = 0u;
-    var gc = 0u;
-    for (var c = 1u; c < h.coarse; c++) {
-        let w = w_at(off, s * c, g);
-        let q = norm2(w);
-        if (cl) {
-            let lb = l2m1(w);
-            let key = gain_crossing(prev, w, pl, lb);
-            if (key < pk) {
-                pk = key;
-                pc = c;
-            }
-            let r = phase_crossing(prev, w);
-            if (r < BIG && gm_key(r) < gk) {
-                gk = gm_key(r);
-                gc = c;
-            }
-            pl = lb;
-        }
-        mins = insert_minimum(mins, q2, q1, q, c - 1u);
-        q2 = q1;
-        q1 = q;
-        if (wide(prev, w)) {
-            var a = prev;
-            for (var j = 1u; j <= s; j++) {
-                let b = w_at(off, s * (c - 1u) + j, g);
-                turns += crossing(a, b, cross2(a, b));
-                a = b;
-            }
-        } else {
-            turns += crossing(prev, w, cross2(prev, w));
-        }
-        prev = w;
-    }
-    mins = insert_minimum(mins, q2, q1, BIG, h.coarse - 1u);
-    var second = mins.i2;
-    if (mins.v2 >= BIG) {
-        second = mins.i1;
-    }
-    let q_peak = min(refine(h, mins.i1, g), refine(h, second, g));
-    let ms = 1.0 / sqrt(q_peak);
-
-    // Stability: the Nyquist count (src/freq/nyquist.rs).
+    // The Nyquist count's start (src/freq/nyquist.rs): H = (z - 1)^m W at the first grid point,
+    // relative to H(1)'s sign, and arg W at both ends.
     var m = h.integrators;
     if (g.z != 0.0) {
         m += 1u;
@@ -385,26 +381,118 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     } else {
         h1 = g.x * h.g1;
     }
-    var pm = BIG;
-    var gm = BIG;
-    if (cl) {
-        let r = classical(h, pc, gc, prev, g);
-        pm = r.x;
-        gm = r.y;
-    }
-    if (h1 == 0.0 || not_finite(h1)) {
-        return MarginOut(ms, 0u, 0, expected, pm, gm);
-    }
+    let valid = !(h1 == 0.0 || not_finite(h1));
     var hv = w1;
     for (var k = 0u; k < m; k++) {
         hv = vec2<f32>(hv.x * h.e1_re - hv.y * h.e1_im, fma(hv.x, h.e1_im, hv.y * h.e1_re));
     }
     let sign = select(-1.0, 1.0, h1 > 0.0);
-    let first = atan2(sign * hv.y, sign * hv.x);
-    let total = first + (atan2(prev.y, prev.x) - atan2(w1.y, w1.x)) + 2.0 * PI * f32(turns)
-        + f32(m) * h.tail;
-    let half_turns = i32(round(total / PI));
-    return MarginOut(ms, select(0u, 1u, half_turns == expected), half_turns, expected, pm, gm);
+    let base = arg(sign * hv) + (arg(w_end) - arg(w1));
+    let tail = f32(m) * h.tail;
+
+    // The scan: the two deepest local minima of |W|^2 and the signed crossings; wide chords
+    // split into the fine ones; stopped by the band cut.
+    var mins = Minima(BIG, 0u, BIG, 0u);
+    var q2 = BIG;
+    var q1 = norm2(w1);
+    var prev = w1;
+    var turns = 0;
+    var had_wide = false;
+    var pl = l2m1(w1);
+    var pk = BIG;
+    var gk = BIG;
+    var pc = 0u;
+    var gc = 0u;
+    let ag = abs(g);
+    var end = h.coarse;
+    for (var c = 1u; c < h.coarse; c++) {
+        let w = w_at(off, s * c, g);
+        if (f_pm) {
+            let lb = l2m1(w);
+            let key = gain_crossing(prev, w, pl, lb);
+            if (key < pk) {
+                pk = key;
+                pc = c;
+            }
+            pl = lb;
+        }
+        if (f_gm) {
+            let r = phase_crossing(prev, w);
+            if (r < BIG && gm_key(r) < gk) {
+                gk = gm_key(r);
+                gc = c;
+            }
+        }
+        if (f_ms) {
+            let q = norm2(w);
+            mins = insert_minimum(mins, q2, q1, q, c - 1u);
+            q2 = q1;
+            q1 = q;
+        }
+        if (wide(prev, w)) {
+            had_wide = true;
+            var a = prev;
+            for (var j = 1u; j <= s; j++) {
+                let b = w_at(off, s * (c - 1u) + j, g);
+                turns += crossing(a, b, cross2(a, b));
+                a = b;
+            }
+        } else {
+            turns += crossing(prev, w, cross2(prev, w));
+        }
+        prev = w;
+        if (c % CUT_EVERY == 0u) {
+            let mb = off + 6u * nf + 3u * c;
+            let bl = CUT_MARGIN * fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
+            let d = 1.0 - bl;
+            var done = (!f_ms || d * d > CUT_MARGIN * min(mins.v1, q1)) && (!f_gm || bl * gk < 1.0);
+            if (lean) {
+                let x = (base + 2.0 * PI * f32(turns) + tail) / PI;
+                done = done || !valid || (abs(x - f32(expected)) > 0.5 && !had_wide);
+            }
+            if (done && bl < 1.0) {
+                end = c + 1u;
+                break;
+            }
+        }
+    }
+    if (end < h.coarse) {
+        prev = w_end;
+    }
+    mins = insert_minimum(mins, q2, q1, BIG, end - 1u);
+    var second = mins.i2;
+    if (mins.v2 >= BIG) {
+        second = mins.i1;
+    }
+    var half_turns = 0;
+    if (valid) {
+        half_turns = i32(round((base + 2.0 * PI * f32(turns) + tail) / PI));
+    }
+    let stable = valid && half_turns == expected;
+    let refined = stable || !lean;
+    var ms = 0.0;
+    if (f_ms) {
+        var q_peak = mins.v1;
+        if (refined) {
+            q_peak = min(refine(h, mins.i1, g), refine(h, second, g));
+        }
+        ms = 1.0 / sqrt(q_peak);
+    }
+    var pm = BIG;
+    var gm = BIG;
+    if (f_pm || f_gm) {
+        if (refined) {
+            let r = classical(h, select(0u, pc, f_pm), select(0u, gc, f_gm), f_gm, prev, g);
+            pm = r.x;
+            gm = r.y;
+        } else {
+            if (pk < BIG) {
+                pm = pm_of_key(pk);
+            }
+            gm = gk;
+        }
+    }
+    return MarginOut(ms, select(0u, 1u, stable), half_turns, expected, pm, gm);
 }
 
 @compute @workgroup_size(64)
@@ -442,6 +530,10 @@ fn margins(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     if (out.gm >= BIG) {
         out.gm = infinity();
+    }
+    // An Ms not asked for is NaN, as from the CPU twin.
+    if ((params.flags & FLAG_MS) == 0u) {
+        out.ms = bitcast<f32>(0x7fc00000u);
     }
     results[i] = out;
 }

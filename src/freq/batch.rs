@@ -26,6 +26,15 @@
 //! Over several scenarios (an ensemble) an individual's Ms is the worst one and it is stable when
 //! it is stable on every plant.
 //!
+//! What makes it cheap: the scan stops per individual where the rest of the band cannot change
+//! the result (the band cut, see `scan`: past it |L| < 1, so no crossing, no gain crossover, and
+//! no |W| below what the scan has); the args of the count are a polynomial atan2 that runs across
+//! the lanes; and a batch made [`MarginBatch::for_ranking`] computes only the figures the
+//! constraints read, refining them only for stable individuals (an unstable one is infeasible
+//! whatever they are), and stops an individual's scan as soon as the cut finds it unstable.
+//! On the paper's problem the ranking batch of a `--ms-max` run costs about a third of the full
+//! one, of a `--pm-min` run a half (PERFORMANCE.md).
+//!
 //! Why this grid ([`BATCH_DU`], [`BATCH_STRIDE`], [`BATCH_DECADES`]): on 10 000 random stable
 //! gains of the paper's box the f32 Ms is within 1e-4 + 3e-5 Ms of the f64 peak refined on the
 //! exact response (`Analysis`), and below 4e-5 where Ms <= 2 (the loops a robustness constraint
@@ -65,7 +74,8 @@ pub const BATCH_DECADES: f64 = 4.0;
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
 pub struct Header {
-    /// First float of this scenario's table; 6 floats (t0, t1, t2 as re, im) per fine point.
+    /// First float of this scenario's table: 6 floats (t0, t1, t2 as re, im) per fine point,
+    /// then 3 per scan point (the band cut's bounds of |t0|, |t1|, |t2| from there on).
     pub offset: u32,
     /// Fine points: stride (coarse - 1) + 1.
     pub points: u32,
@@ -132,7 +142,28 @@ pub struct MarginBatch {
     /// Also the worst phase and gain margins per individual ([`MarginOut::pm_deg`],
     /// [`MarginOut::gm`]): a few more operations per scan step, so off unless asked for.
     pub classical: bool,
+    /// Set by [`MarginBatch::for_ranking`]: [`MarginBatch::evaluate`] then computes only what
+    /// a constrained ranking reads.
+    pub ranking: Option<Needs>,
 }
+
+/// The figures a constrained ranking reads ([`MarginBatch::for_ranking`]): an unstable
+/// individual is infeasible whatever its figures, which then only order it among the
+/// infeasible, so it keeps the scan's (its Ms over the scan points, a lower bound of the
+/// refined one; its chords' linear phase margin and gain-margin key); a stable one gets the
+/// refined figures asked for. A figure not asked for is NaN (Ms) or +inf (PM, GM).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Needs {
+    pub ms: bool,
+    pub pm: bool,
+    pub gm: bool,
+}
+
+/// [`crate::freq::gpu::Params::flags`] bits: which figures, and the ranking's shortcuts.
+pub const FLAG_MS: u32 = 1;
+pub const FLAG_PM: u32 = 2;
+pub const FLAG_GM: u32 = 4;
+pub const FLAG_LEAN: u32 = 8;
 
 /// The batch grid of the sampled loop `model` with open-loop facts `ol`.
 /// The fine grid of the sampled loop `model` (open-loop facts `ol`): `stride` points per scan
@@ -202,6 +233,21 @@ impl MarginBatch {
                     table.push(im as f32);
                 }
             }
+            // The band cut's bounds (`scan`): per scan point c, the largest |t_j| of the f32
+            // table over the fine points from stride c on, rounded up.
+            let fine = &table[offset as usize..];
+            let mut suffix = [0.0f64; 3];
+            let mut bounds = vec![[0.0f32; 3]; coarse];
+            for i in (0..w.len()).rev() {
+                for (j, m) in suffix.iter_mut().enumerate() {
+                    let v = (fine[6 * i + 2 * j] as f64).hypot(fine[6 * i + 2 * j + 1] as f64);
+                    *m = m.max(v);
+                }
+                if i % stride == 0 {
+                    bounds[i / stride] = suffix.map(|m| (m * (1.0 + 1e-6)) as f32);
+                }
+            }
+            table.extend(bounds.iter().flatten());
             if table[offset as usize..].iter().any(|v| !v.is_finite()) {
                 return Err(Error::invalid(
                     "plant",
@@ -231,6 +277,7 @@ impl MarginBatch {
             table,
             omega,
             classical: false,
+            ranking: None,
         })
     }
 
@@ -238,6 +285,28 @@ impl MarginBatch {
     pub fn with_classical(mut self, on: bool) -> Self {
         self.classical = on;
         self
+    }
+
+    /// The same tables, for ranking under constraints: [`MarginBatch::evaluate`] (and the
+    /// shader built from this batch) computes only what `needs` says, refined only for stable
+    /// individuals ([`Needs`]). [`MarginBatch::individual`] still computes every figure.
+    pub fn for_ranking(mut self, needs: Needs) -> Self {
+        self.ranking = Some(needs);
+        self
+    }
+
+    /// What [`MarginBatch::evaluate`] computes, as the shader's flags.
+    pub fn flags(&self) -> u32 {
+        match self.ranking {
+            Some(n) => {
+                FLAG_LEAN
+                    | if n.ms { FLAG_MS } else { 0 }
+                    | if n.pm { FLAG_PM } else { 0 }
+                    | if n.gm { FLAG_GM } else { 0 }
+            }
+            None if self.classical => FLAG_MS | FLAG_PM | FLAG_GM,
+            None => FLAG_MS,
+        }
     }
 
     /// Grid points per individual, summed over the scenarios.
@@ -309,29 +378,87 @@ impl MarginBatch {
         Ok(())
     }
 
-    /// One individual over every scenario.
+    /// One individual over every scenario, every figure (classical ones where the batch is
+    /// [`MarginBatch::with_classical`]), whatever [`MarginBatch::for_ranking`] says.
     pub fn individual(&self, kp: f32, kd: f32, ki: f32) -> MarginOut {
-        self.lanes(&[kp; LANES], &[kd; LANES], &[ki; LANES])[0]
+        let flags = if self.classical {
+            FLAG_MS | FLAG_PM | FLAG_GM
+        } else {
+            FLAG_MS
+        };
+        self.block(flags, &[kp; LANES], &[kd; LANES], &[ki; LANES])[0]
     }
 
     fn lanes(&self, kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; LANES]) -> [MarginOut; LANES] {
-        if self.classical {
-            block::<true>(&self.headers, &self.table, kp, kd, ki)
-        } else {
-            block::<false>(&self.headers, &self.table, kp, kd, ki)
+        self.block(self.flags(), kp, kd, ki)
+    }
+
+    fn block(
+        &self,
+        flags: u32,
+        kp: &[f32; LANES],
+        kd: &[f32; LANES],
+        ki: &[f32; LANES],
+    ) -> [MarginOut; LANES] {
+        let (h, t, g) = (&self.headers[..], &self.table[..], [kp, kd, ki]);
+        let lean = flags & FLAG_LEAN != 0;
+        match flags & (FLAG_MS | FLAG_PM | FLAG_GM) {
+            0 => block::<false, false, false>(h, t, g, lean),
+            FLAG_MS => block::<true, false, false>(h, t, g, lean),
+            FLAG_PM => block::<false, true, false>(h, t, g, lean),
+            FLAG_GM => block::<false, false, true>(h, t, g, lean),
+            f if f == FLAG_MS | FLAG_PM => block::<true, true, false>(h, t, g, lean),
+            f if f == FLAG_MS | FLAG_GM => block::<true, false, true>(h, t, g, lean),
+            f if f == FLAG_PM | FLAG_GM => block::<false, true, true>(h, t, g, lean),
+            _ => block::<true, true, true>(h, t, g, lean),
         }
     }
 }
 
 /// Individuals evaluated side by side on the CPU: the scan over the grid runs on all of them at
-/// once, in vector registers; the shader runs one individual per invocation with the same
+/// once, in vector registers (8 f32 fill an AVX2 register; 16 spilled the scan's state to the
+/// stack and ran 20 % slower); the shader runs one individual per invocation with the same
 /// operations.
-pub const LANES: usize = 16;
+pub const LANES: usize = 8;
 
-/// Principal arg, as WGSL's atan2(y, x).
+/// atan(a) = a P(a^2) on [0, 1], a least-squares fit equioscillating to 1.7e-6 rad (in f32).
+const ATAN: [f32; 6] = [
+    0.999_977_2,
+    -0.332_622_83,
+    0.193_540_33,
+    -0.116_426_36,
+    0.052_647_196,
+    -0.011_719_069,
+];
+
+/// arg w = atan2(w.1, w.0) to 2e-6 rad, signed zeros as atan2 (arg(-0, x < 0) = -pi): without
+/// branches, so that it runs across the lanes in vector registers (a call to libm's atan2 per
+/// lane cost a third of the margins' time). The Nyquist count only rounds a sum of three of
+/// them to a multiple of pi. The shader's `arg`, operation for operation.
 #[inline(always)]
 fn arg(w: (f32, f32)) -> f32 {
-    w.1.atan2(w.0)
+    let (ax, ay) = (w.0.abs(), w.1.abs());
+    let hi = ax.max(ay);
+    let a = if hi > 0.0 { ax.min(ay) / hi } else { 0.0 };
+    let s = a * a;
+    let p = ATAN[5]
+        .mul_add(s, ATAN[4])
+        .mul_add(s, ATAN[3])
+        .mul_add(s, ATAN[2])
+        .mul_add(s, ATAN[1])
+        .mul_add(s, ATAN[0]);
+    let r = p * a;
+    let r = if ay > ax {
+        std::f32::consts::FRAC_PI_2 - r
+    } else {
+        r
+    };
+    let r = if w.0.is_sign_negative() {
+        std::f32::consts::PI - r
+    } else {
+        r
+    };
+    r.copysign(w.1)
 }
 
 /// W = 1 + L at fine point `i` (the shader's `w_at`).
@@ -398,17 +525,25 @@ fn insert_minimum(
 }
 
 /// What the scan leaves per individual: the two deepest local minima of |W|^2 on the scan
-/// points (a sharp peak of |S| can be sampled below a broad one; both are refined).
+/// points before the individual's cut (a sharp peak of |S| can be sampled below a broad one;
+/// both are refined), the stability verdict, and the worst crossing chords.
 struct Scan {
     first: [u32; LANES],
     second: [u32; LANES],
-    turns: [i32; LANES],
+    /// The deepest |W|^2 on the scan points (the scan's Ms of an individual not refined).
+    v_first: [f32; LANES],
+    stable: [u32; LANES],
+    half_turns: [i32; LANES],
+    expected: [i32; LANES],
+    /// W at pi/Ts.
     last_re: [f32; LANES],
     last_im: [f32; LANES],
     /// With the classical margins: the scan chord (ending at scan point `pm_chord`, 0: none)
-    /// with the worst gain crossover, and the same for the phase crossovers.
+    /// with the worst gain crossover and its key, and the same for the phase crossovers.
     pm_chord: [u32; LANES],
     gm_chord: [u32; LANES],
+    pm_key: [f32; LANES],
+    gm_key: [f32; LANES],
 }
 
 /// The worst-phase-margin key of a gain crossover at W = 1 + L with |L| = 1: there
@@ -549,18 +684,125 @@ fn gain_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
     pm_key(w)
 }
 
-/// The scan over the grid's scan points for `LANES` individuals: the smallest |W|^2 and the
-/// signed crossings of the negative real axis by the chords; a chord that turns by pi/4 or more
-/// is replaced by the fine chords under it (`freq::nyquist` halves such intervals instead).
+/// Scan points between two tests of the band cut.
+pub const CUT_EVERY: usize = 4;
+
+/// The band cut's margin on its bound of |L| and on |W|^2: covers the f32 rounding of W and of
+/// the bound (relative 1e-6) and the refinement's quadratic, which dips between fine points by
+/// far less than 6 % of |W|^2 on a grid that resolves |W|.
+pub const CUT_MARGIN: f32 = 1.0625;
+
+/// The Nyquist count's start, before the scan: H = (z - 1)^m (1 + L) at the first grid point
+/// relative to H(1)'s sign, and the arg of W at both ends of the band. What the count needs
+/// besides the scan's crossings.
+struct Winding {
+    /// arg H_1 + arg W_end - arg W_1.
+    base: f32,
+    /// m (pi - theta_1) / 2.
+    tail: f32,
+    expected: i32,
+    /// H(1) is finite and nonzero.
+    valid: bool,
+}
+
+impl Winding {
+    const NONE: Winding = Winding {
+        base: 0.0,
+        tail: 0.0,
+        expected: 0,
+        valid: false,
+    };
+}
+
 #[inline(always)]
-fn scan<const CLASSICAL: bool>(
+fn winding(h: &Header, t: &[f32], g: [f32; 3]) -> Winding {
+    let [kp, kd, ki] = g;
+    let w1 = w_at(t, 0, kp, kd, ki);
+    let last = w_at(t, h.points as usize - 1, kp, kd, ki);
+    let m = h.integrators + u32::from(ki != 0.0);
+    let h1 = if ki != 0.0 {
+        ki * h.ts * h.g1
+    } else if h.integrators == 0 {
+        kp.mul_add(h.g1, 1.0)
+    } else {
+        kp * h.g1
+    };
+    let mut hv = w1;
+    for k in 0..=h.integrators {
+        let z = (
+            hv.0 * h.e1_re - hv.1 * h.e1_im,
+            hv.0.mul_add(h.e1_im, hv.1 * h.e1_re),
+        );
+        hv = if k < m { z } else { hv };
+    }
+    let sign = if h1 > 0.0 { 1.0 } else { -1.0 };
+    let first = arg((sign * hv.0, sign * hv.1));
+    Winding {
+        base: first + (arg(last) - arg(w1)),
+        tail: m as f32 * h.tail,
+        expected: (m + h.unstable) as i32,
+        valid: !(h1 == 0.0 || h1.is_nan()),
+    }
+}
+
+/// The half turns of H over the band, from the winding's start and the scan's crossings.
+#[inline(always)]
+fn half_turns(w: &Winding, turns: i32) -> i32 {
+    let pi = std::f32::consts::PI;
+    ((w.base + 2.0 * pi * turns as f32 + w.tail) / pi).round() as i32
+}
+
+/// The scan over the grid's scan points for `LANES` individuals: the deepest local minima of
+/// |W|^2 and the signed crossings of the negative real axis by the chords; a chord that turns
+/// by pi/4 or more is replaced by the fine chords under it (`freq::nyquist` halves such
+/// intervals instead).
+///
+/// The band cut: with M_j the largest |t_j| over the fine points from scan point c to pi/Ts
+/// (the host's table), B = |kp| M0 + |ki| M1 + |kd| M2 bounds |L| on every fine point the rest
+/// of the scan would read. Once B < 1 there, 1 + L keeps Re > 0: no chord crosses the negative
+/// real axis (the count is final but for arg W_end, known before the scan) and no gain crossover
+/// is left; |W|^2 >= (1 - B)^2, and a phase crossing there has |L| <= B. So an individual's scan
+/// stops (every CUT_EVERY points, with CUT_MARGIN on B and |W|^2) once (1 - B)^2 is above its
+/// deepest |W|^2 so far (no later point can be the deepest, so the refined Ms is unchanged),
+/// and, with the gain margin, 1/B above its worst gain-margin key; for ranking (`lean`), also
+/// once B < 1 where the count already says unstable (an unstable individual is not refined).
+/// Only the second minimum can differ from a full scan: it is the second deepest before the
+/// cut. The bound holds on the fine points, which is all the batch reads (the refinement's
+/// quadratic between them is within the margin).
+/// On the CPU a block of lanes stops when all have; a lane that has stopped feeds +inf to its
+/// minima and gain-margin keys, so that it ends as the shader's invocation does.
+#[inline(always)]
+fn scan<const MS: bool, const PM: bool, const GM: bool>(
     h: &Header,
     t: &[f32],
-    kp: &[f32; LANES],
-    kd: &[f32; LANES],
-    ki: &[f32; LANES],
+    g: [&[f32; LANES]; 3],
+    lean: bool,
 ) -> Scan {
+    let [kp, kd, ki] = g;
     let s = h.stride as usize;
+    let nf = h.points as usize;
+    let bound = &t[6 * nf..];
+    // Plain loops, not closures: a closure is not compiled for the vector target of `block`
+    // (its mul_add became a libm call).
+    let mut wind = [Winding::NONE; LANES];
+    let mut abs = [[0.0f32; LANES]; 3];
+    // The same as arrays of numbers, for the cut's test across the lanes.
+    let (mut base, mut tail, mut expect, mut invalid) = (
+        [0.0f32; LANES],
+        [0.0f32; LANES],
+        [0.0f32; LANES],
+        [0u32; LANES],
+    );
+    for l in 0..LANES {
+        wind[l] = winding(h, t, [kp[l], kd[l], ki[l]]);
+        abs[0][l] = kp[l].abs();
+        abs[1][l] = ki[l].abs();
+        abs[2][l] = kd[l].abs();
+        base[l] = wind[l].base;
+        tail[l] = wind[l].tail;
+        expect[l] = wind[l].expected as f32;
+        invalid[l] = u32::from(!wind[l].valid);
+    }
     let mut pr = [0.0f32; LANES];
     let mut pi = [0.0f32; LANES];
     // |W|^2 at the previous two scan points, and the two deepest local minima (value, index).
@@ -586,55 +828,95 @@ fn scan<const CLASSICAL: bool>(
     let mut gk = [f32::INFINITY; LANES];
     let mut pc = [0u32; LANES];
     let mut gc = [0u32; LANES];
-    if CLASSICAL {
+    if PM {
         for l in 0..LANES {
             pl[l] = l2m1((pr[l], pi[l]));
         }
     }
+    // 0 for a lane still scanning, +inf once cut: added to what enters its minima and keys.
+    let mut dead = [0.0f32; LANES];
     let nc = h.coarse as usize;
+    let mut end = nc;
     for c in 1..nc {
         let b = 6 * s * c;
-        let tc: [f32; 6] = std::array::from_fn(|k| t[b + k]);
+        let tc = &t[b..b + 6];
         for l in 0..LANES {
             let re = kp[l].mul_add(tc[0], ki[l].mul_add(tc[2], kd[l].mul_add(tc[4], 1.0)));
             let im = kp[l].mul_add(tc[1], ki[l].mul_add(tc[3], kd[l] * tc[5]));
-            let q = re.mul_add(re, im * im);
-            let m = insert_minimum((v1[l], i1[l], v2[l], i2[l]), q2[l], q1[l], q, c as u32 - 1);
-            (v1[l], i1[l], v2[l], i2[l]) = m;
-            q2[l] = q1[l];
-            q1[l] = q;
+            if MS {
+                let q = re.mul_add(re, im * im) + dead[l];
+                let m = insert_minimum((v1[l], i1[l], v2[l], i2[l]), q2[l], q1[l], q, c as u32 - 1);
+                (v1[l], i1[l], v2[l], i2[l]) = m;
+                q2[l] = q1[l];
+                q1[l] = q;
+            }
             let a = (pr[l], pi[l]);
             let x = cross(a, (re, im));
             let is_wide = a.0.mul_add(re, a.1 * im) <= x.abs();
             let k = crossing(a, (re, im), x);
             turns[l] += if is_wide { 0 } else { k };
             wide[l] |= u32::from(is_wide);
-            if CLASSICAL {
+            if PM {
                 let lb = l2m1((re, im));
                 let key = gain_crossing(a, (re, im), pl[l], lb);
                 let worse = key < pk[l];
                 pk[l] = if worse { key } else { pk[l] };
                 pc[l] = if worse { c as u32 } else { pc[l] };
-                let r = gm_key(phase_crossing(a, (re, im)));
+                pl[l] = lb;
+            }
+            if GM {
+                let r = gm_key(phase_crossing(a, (re, im))) + dead[l];
                 let worse = r < gk[l];
                 gk[l] = if worse { r } else { gk[l] };
                 gc[l] = if worse { c as u32 } else { gc[l] };
-                pl[l] = lb;
             }
             pr[l] = re;
             pi[l] = im;
         }
+        if c % CUT_EVERY == 0 {
+            let m = &bound[3 * c..3 * c + 3];
+            let mut live = 0u32;
+            for l in 0..LANES {
+                let bl =
+                    CUT_MARGIN * abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
+                let d = 1.0 - bl;
+                let mut done =
+                    (!MS || d * d > CUT_MARGIN * v1[l].min(q1[l])) & (!GM || bl * gk[l] < 1.0);
+                if lean {
+                    // Unstable already: the half turns (rounded, as `half_turns`) are not the
+                    // expected ones, in floats so that the test runs across the lanes.
+                    let pi = std::f32::consts::PI;
+                    let x = (base[l] + 2.0 * pi * turns[l] as f32 + tail[l]) / pi;
+                    let off = (x - expect[l]).abs() > 0.5;
+                    done |= (invalid[l] != 0) | (off & (wide[l] == 0));
+                }
+                let cut = done & (bl < 1.0);
+                dead[l] = if cut { f32::INFINITY } else { dead[l] };
+                live |= u32::from(dead[l] == 0.0);
+            }
+            if live == 0 {
+                end = c + 1;
+                break;
+            }
+        }
+    }
+    if end < nc {
+        for l in 0..LANES {
+            (pr[l], pi[l]) = w_at(t, nf - 1, kp[l], kd[l], ki[l]);
+        }
     }
     // The last scan point is a minimum if below its neighbour (beyond it, |W|^2 = inf).
-    for l in 0..LANES {
-        let m = insert_minimum(
-            (v1[l], i1[l], v2[l], i2[l]),
-            q2[l],
-            q1[l],
-            f32::INFINITY,
-            nc as u32 - 1,
-        );
-        (v1[l], i1[l], v2[l], i2[l]) = m;
+    if MS {
+        for l in 0..LANES {
+            let m = insert_minimum(
+                (v1[l], i1[l], v2[l], i2[l]),
+                q2[l],
+                q1[l],
+                f32::INFINITY,
+                end as u32 - 1,
+            );
+            (v1[l], i1[l], v2[l], i2[l]) = m;
+        }
     }
     for l in 0..LANES {
         if wide[l] == 0 {
@@ -642,7 +924,7 @@ fn scan<const CLASSICAL: bool>(
         }
         // The fine chords under each wide scan chord (the shader splits them as it goes).
         let mut a = w_at(t, 0, kp[l], kd[l], ki[l]);
-        for c in 1..h.coarse as usize {
+        for c in 1..end {
             let w = w_at(t, s * c, kp[l], kd[l], ki[l]);
             if a.0.mul_add(w.0, a.1 * w.1) <= cross(a, w).abs() {
                 let mut f = a;
@@ -655,25 +937,38 @@ fn scan<const CLASSICAL: bool>(
             a = w;
         }
     }
-    // Without a second local minimum, refine the first twice (same result).
+    let mut stable = [0u32; LANES];
+    let mut half = [0i32; LANES];
+    let mut expected = [0i32; LANES];
     for l in 0..LANES {
+        let w = &wind[l];
+        // Without a second local minimum, refine the first twice (same result).
         i2[l] = if v2[l] < f32::INFINITY { i2[l] } else { i1[l] };
+        half[l] = if w.valid { half_turns(w, turns[l]) } else { 0 };
+        expected[l] = w.expected;
+        stable[l] = u32::from(w.valid & (half[l] == w.expected));
     }
     Scan {
         first: i1,
         second: i2,
-        turns,
+        v_first: v1,
+        stable,
+        half_turns: half,
+        expected,
         last_re: pr,
         last_im: pi,
         pm_chord: pc,
         gm_chord: gc,
+        pm_key: pk,
+        gm_key: gk,
     }
 }
 
-/// The worst phase margin (degrees; +inf: no gain crossover) and gain margin (+inf: no phase
-/// crossover) of one individual after the scan: the scan's worst chords refined on the fine
-/// points under them ([`gain_crossing_fine`], [`phase_crossing_fine`]), plus the phase crossovers at the ends of
-/// the band (L real at w = 0 without integral action and at pi/Ts). The shader's `classical`.
+/// The worst phase margin (degrees; +inf: no gain crossover, or `pm` off) and gain margin
+/// (+inf: no phase crossover, or `gm` off) of one individual after the scan: the scan's worst
+/// chords refined on the fine points under them ([`gain_crossing_fine`],
+/// [`phase_crossing_fine`]), plus the phase crossovers at the ends of the band (L real at w = 0
+/// without integral action and at pi/Ts). The shader's `classical`.
 #[inline(always)]
 fn classical(
     h: &Header,
@@ -681,12 +976,13 @@ fn classical(
     chords: (u32, u32),
     last: (f32, f32),
     g: [f32; 3],
+    (pm_on, gm_on): (bool, bool),
 ) -> (f32, f32) {
     let [kp, kd, ki] = g;
     let s = h.stride as usize;
     let nf = h.points as usize;
     let mut pk = f32::INFINITY;
-    if chords.0 > 0 {
+    if pm_on && chords.0 > 0 {
         let base = s * (chords.0 as usize - 1);
         let mut la = l2m1(w_at(t, base, kp, kd, ki));
         for j in 1..=s {
@@ -703,24 +999,26 @@ fn classical(
             r_best = r;
         }
     };
-    if chords.1 > 0 {
-        let base = s * (chords.1 as usize - 1);
-        let mut a = w_at(t, base, kp, kd, ki);
-        for j in 1..=s {
-            let b = w_at(t, base + j, kp, kd, ki);
-            if phase_crossing(a, b) < f32::INFINITY {
-                consider(phase_crossing_fine(t, base + j - 1, nf, g));
+    if gm_on {
+        if chords.1 > 0 {
+            let base = s * (chords.1 as usize - 1);
+            let mut a = w_at(t, base, kp, kd, ki);
+            for j in 1..=s {
+                let b = w_at(t, base + j, kp, kd, ki);
+                if phase_crossing(a, b) < f32::INFINITY {
+                    consider(phase_crossing_fine(t, base + j - 1, nf, g));
+                }
+                a = b;
             }
-            a = b;
         }
-    }
-    // L(pi/Ts) is real (the table's last point has Im = 0).
-    if last.0 < 1.0 {
-        consider(1.0 - last.0);
-    }
-    // Without integral action or plant integrators, L(0) = kp G(1) is real.
-    if ki == 0.0 && h.integrators == 0 && kp * h.g1 < 0.0 {
-        consider(-(kp * h.g1));
+        // L(pi/Ts) is real (the table's last point has Im = 0).
+        if last.0 < 1.0 {
+            consider(1.0 - last.0);
+        }
+        // Without integral action or plant integrators, L(0) = kp G(1) is real.
+        if ki == 0.0 && h.integrators == 0 && kp * h.g1 < 0.0 {
+            consider(-(kp * h.g1));
+        }
     }
     let pm = if pk < f32::INFINITY {
         pm_of_key(pk)
@@ -740,7 +1038,8 @@ fn classical(
 /// Newton's method from the vertex of the parabola through the three |W|^2. The shader's
 /// `refine`.
 #[inline(always)]
-fn refine(h: &Header, t: &[f32], c_min: usize, kp: f32, kd: f32, ki: f32) -> f32 {
+fn refine(h: &Header, t: &[f32], c_min: usize, g: [f32; 3]) -> f32 {
+    let [kp, kd, ki] = g;
     let s = h.stride as usize;
     let nf = h.points as usize;
     // Placeholders: the neighbours are only read once the loop has set them.
@@ -802,76 +1101,19 @@ fn refine(h: &Header, t: &[f32], c_min: usize, kp: f32, kd: f32, ki: f32) -> f32
     q_peak
 }
 
-/// One individual's Ms and stability verdict after the scan: the shader's `finish`.
-#[inline(always)]
-fn finish(
-    h: &Header,
-    t: &[f32],
-    minima: (usize, usize),
-    turns: i32,
-    last: (f32, f32),
-    g: [f32; 3],
-) -> MarginOut {
-    let [kp, kd, ki] = g;
-    let w1 = w_at(t, 0, kp, kd, ki);
-    let q_peak = refine(h, t, minima.0, kp, kd, ki).min(refine(h, t, minima.1, kp, kd, ki));
-    let ms = 1.0 / q_peak.sqrt();
-
-    // Stability: the count of `freq::nyquist`.
-    let m = h.integrators + u32::from(ki != 0.0);
-    let expected = (m + h.unstable) as i32;
-    let h1 = if ki != 0.0 {
-        ki * h.ts * h.g1
-    } else if h.integrators == 0 {
-        kp.mul_add(h.g1, 1.0)
-    } else {
-        kp * h.g1
-    };
-    if h1 == 0.0 || h1.is_nan() {
-        return MarginOut {
-            ms,
-            stable: 0,
-            half_turns: 0,
-            expected,
-            pm_deg: f32::INFINITY,
-            gm: f32::INFINITY,
-        };
-    }
-    // H at the first grid point, W_1 (z_1 - 1)^m, and its arg relative to H(1)'s sign.
-    let mut hv = w1;
-    for _ in 0..m {
-        hv = (
-            hv.0 * h.e1_re - hv.1 * h.e1_im,
-            hv.0.mul_add(h.e1_im, hv.1 * h.e1_re),
-        );
-    }
-    let sign = if h1 > 0.0 { 1.0 } else { -1.0 };
-    let first = arg((sign * hv.0, sign * hv.1));
-    let pi = std::f32::consts::PI;
-    let total = first + (arg(last) - arg(w1)) + 2.0 * pi * turns as f32 + m as f32 * h.tail;
-    let half_turns = (total / pi).round() as i32;
-    MarginOut {
-        ms,
-        stable: u32::from(half_turns == expected),
-        half_turns,
-        expected,
-        pm_deg: f32::INFINITY,
-        gm: f32::INFINITY,
-    }
-}
-
-/// `LANES` individuals over every scenario: the worst Ms, stable when stable on all.
+/// `LANES` individuals over every scenario: the worst figures, stable when stable on all.
+/// `MS`, `PM`, `GM`: which figures; `lean`: an unstable individual keeps the scan's figures
+/// (its Ms over the scan points, its chords' linear PM and gain-margin key) unrefined.
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
     "x86_64+avx2+fma",
     "aarch64+neon"
 ))]
-fn block<const CLASSICAL: bool>(
+fn block<const MS: bool, const PM: bool, const GM: bool>(
     headers: &[Header],
     table: &[f32],
-    kp: &[f32; LANES],
-    kd: &[f32; LANES],
-    ki: &[f32; LANES],
+    g: [&[f32; LANES]; 3],
+    lean: bool,
 ) -> [MarginOut; LANES] {
     let mut out = [MarginOut {
         ms: 0.0,
@@ -882,44 +1124,54 @@ fn block<const CLASSICAL: bool>(
         gm: f32::INFINITY,
     }; LANES];
     for h in headers {
-        let t = &table[h.offset as usize..h.offset as usize + 6 * h.points as usize];
-        let sc = scan::<CLASSICAL>(h, t, kp, kd, ki);
-        for l in 0..LANES {
-            let g = [kp[l], kd[l], ki[l]];
+        let t = &table
+            [h.offset as usize..h.offset as usize + 6 * h.points as usize + 3 * h.coarse as usize];
+        let sc = scan::<MS, PM, GM>(h, t, g, lean);
+        for (l, o) in out.iter_mut().enumerate() {
+            let gl = [g[0][l], g[1][l], g[2][l]];
+            let refined = sc.stable[l] == 1 || !lean;
             let last = (sc.last_re[l], sc.last_im[l]);
-            let r = finish(
-                h,
-                t,
-                (sc.first[l] as usize, sc.second[l] as usize),
-                sc.turns[l],
-                last,
-                g,
-            );
-            let o = &mut out[l];
-            if CLASSICAL {
-                let (pm, gm) = classical(h, t, (sc.pm_chord[l], sc.gm_chord[l]), last, g);
+            if MS {
+                let q_peak = if refined {
+                    let (first, second) = (sc.first[l] as usize, sc.second[l] as usize);
+                    refine(h, t, first, gl).min(refine(h, t, second, gl))
+                } else {
+                    sc.v_first[l]
+                };
+                let ms = 1.0 / q_peak.sqrt();
+                // A NaN Ms (none is expected from finite gains) counts as infinite.
+                o.ms = o.ms.max(if ms.is_finite() { ms } else { f32::INFINITY });
+            }
+            if PM || GM {
+                let (pm, gm) = if refined {
+                    let chords = (sc.pm_chord[l], sc.gm_chord[l]);
+                    classical(h, t, chords, last, gl, (PM, GM))
+                } else {
+                    let pm = if sc.pm_key[l] < f32::INFINITY {
+                        pm_of_key(sc.pm_key[l])
+                    } else {
+                        f32::INFINITY
+                    };
+                    (pm, sc.gm_key[l])
+                };
                 o.pm_deg = o.pm_deg.min(pm);
                 if gm_key(gm) < gm_key(o.gm) {
                     o.gm = gm;
                 }
             }
-            // A NaN Ms (none is expected from finite gains) counts as infinite.
-            let ms = if r.ms.is_finite() {
-                r.ms
-            } else {
-                f32::INFINITY
-            };
-            o.ms = o.ms.max(ms);
             if o.stable == 1 {
-                o.half_turns = r.half_turns;
-                o.expected = r.expected;
-                o.stable = r.stable;
+                o.half_turns = sc.half_turns[l];
+                o.expected = sc.expected[l];
+                o.stable = sc.stable[l];
             }
         }
     }
-    for l in 0..LANES {
-        if !(kp[l].is_finite() && kd[l].is_finite() && ki[l].is_finite()) {
-            out[l] = MarginOut::NON_FINITE;
+    for (l, o) in out.iter_mut().enumerate() {
+        if !MS {
+            o.ms = f32::NAN;
+        }
+        if !(g[0][l].is_finite() && g[1][l].is_finite() && g[2][l].is_finite()) {
+            *o = MarginOut::NON_FINITE;
         }
     }
     out

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::eval::batch::{BatchEvaluator, Population, Problem};
-use crate::freq::batch::{MarginBatch, MarginOut};
+use crate::freq::batch::{MarginBatch, MarginOut, Needs};
 use crate::freq::constraints::Constraints;
 use crate::freq::gpu::GpuMargins;
 
@@ -135,7 +135,16 @@ impl<'a> ConstrainedEvaluator<'a> {
             ));
         }
         let classical = constraints.pm_min.is_some() || constraints.gm_min.is_some();
-        let batch = MarginBatch::new(&problem.scenarios)?.with_classical(classical);
+        // The ranking reads only the figures a limit names, refined only for stable loops
+        // (every unstable one is infeasible); the winner's report asks the batch for every
+        // figure (`MarginBatch::individual`).
+        let batch = MarginBatch::new(&problem.scenarios)?
+            .with_classical(classical)
+            .for_ranking(Needs {
+                ms: constraints.ms_max.is_some(),
+                pm: constraints.pm_min.is_some(),
+                gm: constraints.gm_min.is_some(),
+            });
         let engine = match inner.gpu_context() {
             Some(ctx) => Engine::Gpu(Box::new(GpuMargins::new(&ctx, &batch)?)),
             None => Engine::Cpu,

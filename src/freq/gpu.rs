@@ -29,8 +29,8 @@ pub struct Params {
     pub count: u32,
     pub stride: u32,
     pub n_scenarios: u32,
-    /// 1: also the phase and gain margins ([`MarginBatch::classical`]).
-    pub classical: u32,
+    /// Which figures, and the ranking's shortcuts ([`MarginBatch::flags`]).
+    pub flags: u32,
 }
 
 struct Buffers {
@@ -45,7 +45,7 @@ struct Buffers {
 pub struct GpuMargins {
     ctx: GpuContext,
     n_scenarios: u32,
-    classical: bool,
+    flags: u32,
     layout: wgpu::BindGroupLayout,
     pipeline: wgpu::ComputePipeline,
     headers: wgpu::Buffer,
@@ -157,7 +157,7 @@ impl GpuMargins {
         Ok(GpuMargins {
             ctx,
             n_scenarios: batch.headers.len() as u32,
-            classical: batch.classical,
+            flags: batch.flags(),
             layout,
             pipeline,
             headers,
@@ -310,7 +310,7 @@ impl GpuMargins {
             count: len as u32,
             stride: b.cap,
             n_scenarios: self.n_scenarios,
-            classical: u32::from(self.classical),
+            flags: self.flags,
         };
         q.write_buffer(&self.params, 0, bytemuck::bytes_of(&p));
         let device = &self.ctx.device;

@@ -16,7 +16,7 @@ use ibl_gpu::eval::gpu::GpuEvaluator;
 use ibl_gpu::eval::select::Device;
 use ibl_gpu::experiments::landscape;
 use ibl_gpu::freq::Analysis;
-use ibl_gpu::freq::batch::{MarginBatch, MarginOut};
+use ibl_gpu::freq::batch::{MarginBatch, MarginOut, Needs};
 use ibl_gpu::freq::constrained::{self, ConstrainedEvaluator, Ranking};
 use ibl_gpu::freq::constraints::Constraints;
 use ibl_gpu::freq::gpu::GpuMargins;
@@ -206,6 +206,93 @@ fn shader_phase_and_gain_margins_match_f64_and_the_cpu_twin() {
             "{g:?} {c:?}"
         );
     }
+}
+
+/// The batch a constrained ranking uses computes only the figures its limits read, refined only
+/// for stable individuals: the same verdicts, the same figures of every stable individual as the
+/// full batch (so the same feasible set), the scan's lower bound of Ms for unstable ones; and
+/// its shader twin agrees with it.
+#[test]
+fn ranking_batch_refines_only_what_the_limits_read() {
+    let sc = paper_scenario();
+    // The whole box (mostly unstable) and stable gains.
+    let mut gains = box_gains(3_000, 77);
+    gains.extend(stable().gains.iter().take(1_000));
+    let [kp, kd, ki] = soa(&gains);
+    let full = MarginBatch::new(std::slice::from_ref(&sc))
+        .unwrap()
+        .with_classical(true);
+    let mut f_out = vec![MarginOut::zeroed(); kp.len()];
+    full.evaluate(&kp, &kd, &ki, &mut f_out).unwrap();
+    let limits = Constraints {
+        ms_max: Some(1.4),
+        pm_min: Some(60.0),
+        gm_min: Some(2.0),
+    };
+    let mut feasible = 0;
+    for (ms, pm, gm) in [
+        (true, false, false),
+        (false, true, false),
+        (false, false, true),
+        (true, true, true),
+    ] {
+        let needs = Needs { ms, pm, gm };
+        let rank = full.clone().for_ranking(needs);
+        let mut r_out = vec![MarginOut::zeroed(); kp.len()];
+        rank.evaluate(&kp, &kd, &ki, &mut r_out).unwrap();
+        let c = Constraints {
+            ms_max: limits.ms_max.filter(|_| ms),
+            pm_min: limits.pm_min.filter(|_| pm),
+            gm_min: limits.gm_min.filter(|_| gm),
+        };
+        for (i, (r, f)) in r_out.iter().zip(&f_out).enumerate() {
+            let what = format!("{needs:?} {i} {:?}: {r:?} vs {f:?}", gains[i]);
+            assert_eq!((r.stable, r.half_turns), (f.stable, f.half_turns), "{what}");
+            assert!(ms || r.ms.is_nan(), "{what}");
+            assert!(pm || r.pm_deg.is_infinite(), "{what}");
+            assert!(gm || r.gm.is_infinite(), "{what}");
+            if f.stable == 1 {
+                assert!(!ms || r.ms == f.ms, "{what}");
+                assert!(!pm || r.pm_deg == f.pm_deg, "{what}");
+                assert!(!gm || r.gm == f.gm, "{what}");
+            } else if ms {
+                assert!(r.ms <= f.ms, "{what}");
+            }
+            let v = (constrained::violation(&c, r), constrained::violation(&c, f));
+            assert_eq!(v.0 == 0.0, v.1 == 0.0, "{what}");
+            feasible += usize::from(v.0 == 0.0);
+        }
+        // The shader built from the ranking batch computes the same.
+        if let Some(ctx) = gpu() {
+            let mut g_out = vec![MarginOut::zeroed(); kp.len()];
+            GpuMargins::new(ctx, &rank)
+                .unwrap()
+                .evaluate(&kp, &kd, &ki, &mut g_out)
+                .unwrap();
+            for (g, r) in g_out.iter().zip(&r_out) {
+                assert_eq!((g.stable, g.half_turns), (r.stable, r.half_turns));
+                assert!(
+                    (g.ms.is_nan() && r.ms.is_nan())
+                        || r.ms >= 1e3
+                        || rel(g.ms as f64, r.ms as f64) < 1e-4,
+                    "{needs:?} {g:?} vs {r:?}"
+                );
+                assert!(
+                    g.pm_deg == r.pm_deg || (g.pm_deg - r.pm_deg).abs() < 1e-3,
+                    "{needs:?} {g:?} vs {r:?}"
+                );
+                assert!(
+                    g.gm == r.gm || rel(g.gm as f64, r.gm as f64) < 1e-5,
+                    "{needs:?} {g:?} vs {r:?}"
+                );
+            }
+        }
+    }
+    // Both kinds occur under every limit.
+    assert!(
+        feasible > 100 && feasible < 4 * kp.len() - 100,
+        "{feasible}"
+    );
 }
 
 #[test]
