@@ -19,11 +19,12 @@ use crate::eval::batch::Problem;
 use crate::experiments::damper::{DamperStudy, Experiment};
 use crate::experiments::reproduce::{READINGS, Reading};
 use crate::experiments::robust::{EnsembleSpec, RobustStudy};
-use crate::experiments::statistics::Robust;
+use crate::experiments::statistics::{Robust, Statistic};
 use crate::ga::{Bounds, GaConfig};
 use crate::io::config::{Settings, load_models, load_plant};
-use crate::plant::ensemble::{check_count, draw};
+use crate::plant::ensemble::{Sampling, check_count, draw};
 use crate::plant::model::Plant;
+use crate::plant::uncertainty::Uncertainty;
 use crate::sim::gait::{self, Axis, GaitReference, Seam};
 use crate::sim::reference::{LeadIn, Reference, effective_delay};
 use crate::sim::track::{self, TrackOptions, Tracking};
@@ -315,6 +316,81 @@ pub fn robust_problem(settings: &Settings, plants: &[Plant], robust: Robust) -> 
     }
     let n = scenarios.len();
     Problem::new(scenarios, vec![1.0; n], robust.reduction())?.with_cvar_alpha(robust.alpha)
+}
+
+/// `robust`'s default parameter ranges around the model.
+pub const DEFAULT_UNCERTAINTY: &str = "K=10%,T1=20%,T2=20%,L=0.05";
+
+/// The `[robust]` section of a settings file: how `robust` draws its ensembles and which
+/// statistic it minimises; the command's flags override it. A robust report records the
+/// resolved section in its settings (`configuration.settings.robust`), so `robust --config
+/// REPORT` draws the same ensembles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobustSection {
+    /// Parameter ranges around the model (`K=10%,T1=20%,L=0.05`, see
+    /// [`Uncertainty::parse`]).
+    pub uncertainty: String,
+    /// A JSON list of plant models to tune over instead of drawing (also the held-out set).
+    pub models: Option<PathBuf>,
+    /// Plants M of the tuning ensemble.
+    pub plants: usize,
+    /// Plants of the held-out ensemble; none: M.
+    pub eval_plants: Option<usize>,
+    pub sampling: Sampling,
+    /// Seed of the tuning ensemble.
+    pub seed: u64,
+    /// Seed of the held-out ensemble.
+    pub eval_seed: u64,
+    pub stat: Statistic,
+    /// CVaR level alpha in (0, 1).
+    pub cvar_alpha: f64,
+}
+
+impl Default for RobustSection {
+    fn default() -> Self {
+        RobustSection {
+            uncertainty: DEFAULT_UNCERTAINTY.to_string(),
+            models: None,
+            plants: 64,
+            eval_plants: None,
+            sampling: Sampling::Lhs,
+            seed: 1,
+            eval_seed: 2,
+            stat: Statistic::Cvar,
+            cvar_alpha: 0.9,
+        }
+    }
+}
+
+impl RobustSection {
+    /// The `[robust]` section of `settings` (defaults where absent).
+    pub fn from_settings(settings: &Settings) -> Result<Self> {
+        Settings::section(&settings.robust, "robust")
+    }
+
+    /// The section as a settings table, as a report records it.
+    pub fn to_table(&self) -> Result<toml::Table> {
+        toml::Table::try_from(self).map_err(|e| Error::invalid("[robust]", e.to_string()))
+    }
+
+    /// The statistic, its CVaR level checked.
+    pub fn statistic(&self) -> Result<Robust> {
+        Robust::new(self.stat, self.cvar_alpha)
+    }
+
+    /// The ensembles it describes, the ranges parsed.
+    pub fn ensembles(&self) -> Result<EnsembleSpec> {
+        Ok(EnsembleSpec {
+            uncertainty: Uncertainty::parse(&self.uncertainty)?,
+            sampling: self.sampling,
+            plants: self.plants,
+            eval_plants: self.eval_plants,
+            seed: self.seed,
+            eval_seed: self.eval_seed,
+            models: self.models.clone(),
+        })
+    }
 }
 
 /// The robust comparison's inputs: the ensembles `spec` describes around the settings' plant (or

@@ -262,19 +262,34 @@ impl DeviceArgs {
     /// The evaluators the flags choose, each announced on stderr. The adapter probe starts
     /// here, on its own thread: call it before the setup it may overlap.
     pub fn evaluators(&self) -> Evaluators {
-        Evaluators(
-            Probe::start(Device {
+        Evaluators {
+            probe: Probe::start(Device {
                 choice: self.device,
                 adapter: self.adapter.clone(),
             }),
-            None,
-        )
+            said: None,
+            quiet: false,
+        }
     }
 }
 
 /// The library's evaluator choice, saying on stderr which evaluator the problems get (once, and
-/// again only when it changes) and when a GPU fails mid-run.
-pub struct Evaluators(Probe, Option<String>);
+/// again only when it changes, unless quiet) and, always, when a GPU fails mid-run.
+pub struct Evaluators {
+    probe: Probe,
+    /// The device line said last.
+    said: Option<String>,
+    quiet: bool,
+}
+
+impl Evaluators {
+    /// Without the device line (`-q`): the report's `device` object says the same; the warning
+    /// of a mid-run fallback still prints.
+    pub fn quiet(mut self, quiet: bool) -> Self {
+        self.quiet = quiet;
+        self
+    }
+}
 
 impl EvaluatorFactory for Evaluators {
     fn open(
@@ -282,11 +297,13 @@ impl EvaluatorFactory for Evaluators {
         problem: &Problem,
     ) -> ibl_gpu::Result<(Box<dyn BatchEvaluator>, DeviceInfo)> {
         let warn = Box::new(|m: &str| eprintln!("warning: {m}"));
-        let (ev, info) = self.0.open(problem, Some(warn))?;
+        let (ev, info) = self.probe.open(problem, Some(warn))?;
         let line = info.line();
-        if self.1.as_deref() != Some(line.as_str()) {
-            eprintln!("{line}");
-            self.1 = Some(line);
+        if self.said.as_deref() != Some(line.as_str()) {
+            if !self.quiet {
+                eprintln!("{line}");
+            }
+            self.said = Some(line);
         }
         Ok((ev, info))
     }

@@ -65,7 +65,7 @@ pub struct DamperArgs {
     /// Image format of the plots in --out
     #[arg(long, value_enum, default_value_t = ImageFormat::Svg)]
     pub image: ImageFormat,
-    /// No progress bar
+    /// No progress bar and no device line on stderr (warnings still print)
     #[arg(long, short)]
     pub quiet: bool,
 }
@@ -314,7 +314,7 @@ pub fn run(a: DamperArgs) -> Result<()> {
         &study,
         &ga,
         &bounds,
-        &mut a.device.evaluators(),
+        &mut a.device.evaluators().quiet(a.quiet),
         &mut Progress::new(a.quiet, "generations"),
     )?;
     let json = json_with_settings(&report, &["configuration", "settings"], &settings)?;

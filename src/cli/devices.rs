@@ -1,5 +1,6 @@
 //! `ibl-gpu devices`: the adapters wgpu sees (WGPU_BACKEND applies), best first, with backend,
-//! type and the limits that bound one chunk, and what `--device auto` would use.
+//! type and the limits that bound one chunk, and what `--device auto` would use. It always
+//! searches, and rewrites what auto runs remember of the search (`eval::gpu::remembered`).
 
 use anyhow::Result;
 use clap::Args;
@@ -29,7 +30,7 @@ pub fn run(a: DevicesArgs) -> Result<()> {
         name: None,
         hardware_only: true,
     };
-    let auto = match auto.find() {
+    let auto = match auto.find_fresh() {
         Ok(adapter) => format!("gpu {}", adapter.get_info().name),
         Err(_) => "cpu f32 kernel (no hardware GPU adapter)".to_string(),
     };

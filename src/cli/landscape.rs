@@ -41,7 +41,7 @@ pub struct LandscapeArgs {
     /// The Ms level of the feasible region drawn over J (stable, Ms <= X) [default: 1.4]
     #[arg(long, value_name = "X", allow_hyphen_values = true)]
     pub ms_max: Option<f64>,
-    /// No progress bar
+    /// No progress bar and no device line on stderr (warnings still print)
     #[arg(long, short)]
     pub quiet: bool,
 }
@@ -68,7 +68,7 @@ pub fn run(a: LandscapeArgs) -> Result<()> {
         a.grid,
         &bounds,
         level,
-        &mut a.device.evaluators(),
+        &mut a.device.evaluators().quiet(a.quiet),
         &mut progress,
     );
     progress.finish();

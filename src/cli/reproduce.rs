@@ -38,7 +38,7 @@ pub struct ReproduceArgs {
     /// Print one JSON object instead of the report
     #[arg(long)]
     pub json: bool,
-    /// No progress bar
+    /// No progress bar and no device line on stderr (warnings still print)
     #[arg(long, short)]
     pub quiet: bool,
 }
@@ -60,7 +60,12 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         seed: a.seed,
     };
     let mut progress = Progress::new(a.quiet, "readings");
-    let result = reproduce::run(&readings, &opts, &mut a.device.evaluators(), &mut progress);
+    let result = reproduce::run(
+        &readings,
+        &opts,
+        &mut a.device.evaluators().quiet(a.quiet),
+        &mut progress,
+    );
     progress.finish();
     let report = result?;
     if a.json {

@@ -11,17 +11,16 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use ibl_gpu::experiments::robust::{self, EnsembleReport, EnsembleSpec};
-use ibl_gpu::experiments::statistics::{Robust, Statistic};
+use ibl_gpu::experiments::robust::{self, EnsembleReport};
+use ibl_gpu::experiments::statistics::Statistic;
 use ibl_gpu::ga::{GaConfig, GaKind};
 use ibl_gpu::io::config::Settings;
 use ibl_gpu::io::output::Outputs;
 use ibl_gpu::io::plot::{Panel, Series};
 use ibl_gpu::plant::ensemble::Sampling;
-use ibl_gpu::plant::uncertainty::Uncertainty;
-use ibl_gpu::setup::{self, GaDefaults};
+use ibl_gpu::setup::{self, GaDefaults, RobustSection};
 
-use super::args::{BoxArgs, DeviceArgs, GaChoice, Progress, SimArgs, json_with_settings};
+use super::args::{BoxArgs, DeviceArgs, GaChoice, Progress, SimArgs, json_with_settings, set};
 use super::constraints::{ConstraintArgs, print_constrained};
 
 #[derive(Debug, Args)]
@@ -35,32 +34,35 @@ pub struct RobustArgs {
     #[command(flatten)]
     pub constraints: ConstraintArgs,
     /// Parameter ranges around the model: `K=10%,T1=20%,L=0.05` (relative %, absolute +-, or
-    /// `lo..hi`) on K, T1, T2, T3, Tz, Tw, Zeta, L
-    #[arg(long, default_value = "K=10%,T1=20%,T2=20%,L=0.05")]
-    pub uncertainty: String,
+    /// `lo..hi`) on K, T1, T2, T3, Tz, Tw, Zeta, L [default: K=10%,T1=20%,T2=20%,L=0.05, or the
+    /// `[robust]` table's]
+    #[arg(long)]
+    pub uncertainty: Option<String>,
     /// A JSON list of plant models to tune over instead of drawing (also the held-out set)
     #[arg(long, value_name = "FILE.json")]
     pub models: Option<PathBuf>,
-    /// Plants M in the tuning ensemble
-    #[arg(long, default_value_t = 64)]
-    pub plants: usize,
+    /// Plants M in the tuning ensemble [default: 64, or the `[robust]` table's]
+    #[arg(long)]
+    pub plants: Option<usize>,
     /// Plants in the held-out ensemble [default: M]
     #[arg(long)]
     pub eval_plants: Option<usize>,
-    #[arg(long, value_enum, default_value_t = Sampling::Lhs)]
-    pub sampling: Sampling,
-    /// Seed of the tuning ensemble
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Seed of the held-out ensemble
-    #[arg(long, default_value_t = 2)]
-    pub eval_seed: u64,
-    /// Robust statistic of the per-plant cost
-    #[arg(long, value_enum, default_value_t = Statistic::Cvar)]
-    pub stat: Statistic,
-    /// CVaR level alpha in (0, 1): the mean of the worst (1 - alpha) share
-    #[arg(long, default_value_t = 0.9, allow_hyphen_values = true)]
-    pub cvar_alpha: f64,
+    /// How the ensembles are drawn [default: lhs, or the `[robust]` table's]
+    #[arg(long, value_enum)]
+    pub sampling: Option<Sampling>,
+    /// Seed of the tuning ensemble [default: 1, or the `[robust]` table's]
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Seed of the held-out ensemble [default: 2, or the `[robust]` table's]
+    #[arg(long)]
+    pub eval_seed: Option<u64>,
+    /// Robust statistic of the per-plant cost [default: cvar, or the `[robust]` table's]
+    #[arg(long, value_enum)]
+    pub stat: Option<Statistic>,
+    /// CVaR level alpha in (0, 1): the mean of the worst (1 - alpha) share [default: 0.9, or
+    /// the `[robust]` table's]
+    #[arg(long, allow_hyphen_values = true)]
+    pub cvar_alpha: Option<f64>,
     /// Which GA; the rest of its settings come from the `[ga]` table of --config [default: modern]
     #[arg(long, value_enum)]
     pub ga: Option<GaKind>,
@@ -85,7 +87,7 @@ pub struct RobustArgs {
     /// Draw the per-plant distributions (.svg or .png)
     #[arg(long, value_name = "FILE")]
     pub plot: Option<PathBuf>,
-    /// No progress bar
+    /// No progress bar and no device line on stderr (warnings still print)
     #[arg(long, short)]
     pub quiet: bool,
 }
@@ -115,25 +117,43 @@ fn ga_config(a: &RobustArgs, settings: &Settings) -> Result<GaConfig> {
     )
 }
 
+/// The `[robust]` table of --config, then the flags.
+fn robust_section(a: &RobustArgs, settings: &Settings) -> Result<RobustSection> {
+    let mut s = RobustSection::from_settings(settings)?;
+    set(&mut s.uncertainty, a.uncertainty.clone());
+    if a.models.is_some() {
+        s.models = a.models.clone();
+    }
+    set(&mut s.plants, a.plants);
+    if a.eval_plants.is_some() {
+        s.eval_plants = a.eval_plants;
+    }
+    set(&mut s.sampling, a.sampling);
+    set(&mut s.seed, a.seed);
+    set(&mut s.eval_seed, a.eval_seed);
+    set(&mut s.stat, a.stat);
+    set(&mut s.cvar_alpha, a.cvar_alpha);
+    Ok(s)
+}
+
 pub fn run(a: RobustArgs) -> Result<()> {
-    let robust = Robust::new(a.stat, a.cvar_alpha)?;
-    let settings = a.sim.settings()?;
+    let mut settings = a.sim.settings()?;
     settings.controller.validate()?;
+    let section = robust_section(&a, &settings)?;
+    let robust = section.statistic()?;
+    let spec = section.ensembles()?;
+    // The report's settings carry the resolved section, so the report reruns as a --config.
+    settings.robust = Some(section.to_table()?);
     let ga = ga_config(&a, &settings)?;
     let bounds = a.search_box.bounds(&settings)?;
-    let spec = EnsembleSpec {
-        uncertainty: Uncertainty::parse(&a.uncertainty)?,
-        sampling: a.sampling,
-        plants: a.plants,
-        eval_plants: a.eval_plants,
-        seed: a.seed,
-        eval_seed: a.eval_seed,
-        models: a.models.clone(),
-    };
     let constraints = a.constraints.resolve(&settings)?;
     let horizon = settings.simulation.horizon;
-    ibl_gpu::limits::ensemble("plants", a.plants, horizon)?;
-    ibl_gpu::limits::ensemble("eval-plants", a.eval_plants.unwrap_or(a.plants), horizon)?;
+    ibl_gpu::limits::ensemble("plants", spec.plants, horizon)?;
+    ibl_gpu::limits::ensemble(
+        "eval-plants",
+        spec.eval_plants.unwrap_or(spec.plants),
+        horizon,
+    )?;
     let mut outputs = Outputs::new();
     if let Some(path) = &a.out {
         outputs.file(path).context("--out")?;
@@ -147,7 +167,7 @@ pub fn run(a: RobustArgs) -> Result<()> {
         &study,
         &ga,
         &bounds,
-        &mut a.device.evaluators(),
+        &mut a.device.evaluators().quiet(a.quiet),
         &mut Progress::new(a.quiet, "generations"),
     )?;
     let names = ["robust", "nominal"];

@@ -208,7 +208,7 @@ pub struct TuneArgs {
     /// Image format of the plots in --out
     #[arg(long, value_enum, default_value_t = ImageFormat::Svg)]
     pub image: ImageFormat,
-    /// No progress bar
+    /// No progress bar and no device line on stderr (warnings still print)
     #[arg(long, short)]
     pub quiet: bool,
 }
@@ -342,7 +342,7 @@ pub fn on_faces(best: [f64; 3], b: &Bounds) -> Vec<String> {
 
 pub fn run(a: TuneArgs) -> Result<()> {
     // The adapter probe runs while the settings and the problem are built.
-    let mut evaluators = a.device.evaluators();
+    let mut evaluators = a.device.evaluators().quiet(a.quiet);
     let r = resolve(&a.sim, &a.ga, &a.search_box)?;
     // Gait tracking: the `[track]` experiment is the problem, and the winner is shown on it
     // against the paper's gains.

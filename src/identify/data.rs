@@ -12,8 +12,9 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::error::{Error, Result, positive};
+use crate::io::mat;
 use crate::io::table::{self, Format, Layout};
-use crate::io::{mat, table::human_bytes};
+use crate::limits::show_bytes;
 
 /// Largest relative deviation of one sample interval from the mean interval that still counts as
 /// uniform sampling. Times printed with a few decimals carry rounding of that order.
@@ -451,18 +452,17 @@ pub fn record_from_mat(vars: &[mat::Variable], source: &str, opts: &LoadOptions)
 pub const BYTES_PER_SAMPLE: u64 = 512;
 
 /// Fails, naming the sizes, when identifying `samples` samples would need more memory than the
-/// system has available.
+/// run may allocate (`crate::limits::budget`: the memory available, or IBL_GPU_MEMORY_LIMIT).
 pub fn check_memory(samples: usize, source: &str) -> Result<()> {
     let need = samples as u64 * BYTES_PER_SAMPLE;
-    if let Some(avail) = table::available_memory()
-        && need > avail
-    {
+    let avail = crate::limits::budget();
+    if need > avail {
         return Err(Error::input(
             source,
             format!(
                 "{samples} samples need about {} of memory to identify, more than the {} available",
-                human_bytes(need),
-                human_bytes(avail)
+                show_bytes(need),
+                show_bytes(avail)
             ),
         ));
     }

@@ -24,6 +24,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
+use crate::limits::show_bytes;
 
 /// Longest line read.
 pub const MAX_LINE_BYTES: usize = 1 << 20;
@@ -116,54 +117,31 @@ impl Table {
     }
 }
 
-/// Memory the system can still give (Linux `MemAvailable`), if known.
-pub fn available_memory() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
-/// "1.5 GB" and the like, for messages.
-pub fn human_bytes(b: u64) -> String {
-    let b = b as f64;
-    if b >= 1e9 {
-        format!("{:.1} GB", b / 1e9)
-    } else if b >= 1e6 {
-        format!("{:.1} MB", b / 1e6)
-    } else if b >= 1e3 {
-        format!("{:.1} kB", b / 1e3)
-    } else {
-        format!("{b} bytes")
-    }
-}
-
 /// Fails, naming the sizes, when a file of `size` bytes is above [`MAX_FILE_BYTES`] or when
-/// `factor` times its size exceeds the memory available.
+/// `factor` times its size exceeds what a run may allocate (`crate::limits::budget`).
 pub fn check_file_size(size: u64, factor: u64, source: &str) -> Result<()> {
     if size > MAX_FILE_BYTES {
         return Err(Error::input(
             source,
             format!(
                 "{} is above the {} limit for a data file",
-                human_bytes(size),
-                human_bytes(MAX_FILE_BYTES)
+                show_bytes(size),
+                show_bytes(MAX_FILE_BYTES)
             ),
         ));
     }
-    if let Some(avail) = available_memory() {
-        let need = size.saturating_mul(factor);
-        if need > avail {
-            return Err(Error::input(
-                source,
-                format!(
-                    "{} could take {} of memory to read, more than the {} available",
-                    human_bytes(size),
-                    human_bytes(need),
-                    human_bytes(avail)
-                ),
-            ));
-        }
+    let avail = crate::limits::budget();
+    let need = size.saturating_mul(factor);
+    if need > avail {
+        return Err(Error::input(
+            source,
+            format!(
+                "{} could take {} of memory to read, more than the {} available",
+                show_bytes(size),
+                show_bytes(need),
+                show_bytes(avail)
+            ),
+        ));
     }
     Ok(())
 }
@@ -550,7 +528,7 @@ impl<R: BufRead> Lines<R> {
                     format!(
                         "line {} is longer than {}: not a text table (a binary file, or one without line breaks?)",
                         self.no,
-                        human_bytes(MAX_LINE_BYTES as u64)
+                        show_bytes(MAX_LINE_BYTES as u64)
                     ),
                 ));
             }

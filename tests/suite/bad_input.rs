@@ -809,3 +809,18 @@ fn an_overwritten_output_keeps_its_mode_and_a_failed_set_keeps_the_old_file() {
     assert_eq!(mode, 0o600);
     assert_eq!(names(tmp.path()), vec!["o.csv".to_string()]);
 }
+
+#[test]
+fn identify_keeps_to_the_memory_budget() {
+    let tmp = tempfile::tempdir().unwrap();
+    inputs(tmp.path());
+    let good = tmp.path().join("good.csv");
+    let args = vec!["identify".to_string(), good.display().to_string()];
+    // The file is a few kB; reading it is refused under a 1 kB budget and allowed under 4 GiB.
+    let (code, _, err) = run_env(&args, &[("IBL_GPU_MEMORY_LIMIT", "1kB")]);
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("1000 B available"), "{err}");
+    let (code, _, err) = run_env(&args, &[]);
+    assert_eq!(code, Some(0), "{err}");
+}

@@ -7,6 +7,7 @@ mod cli_tune;
 mod closed_loop;
 mod constrained;
 mod damper;
+mod device_choice;
 mod device_ga;
 mod discretisation;
 mod export;

@@ -595,3 +595,79 @@ fn cli_robust_on_the_gpu_matches_the_cpu() {
         assert!((c - g).abs() <= 1e-3 * c.abs(), "{stat}: cpu {c}, gpu {g}");
     }
 }
+
+/// The `[robust]` table of --config sets the ensembles and the statistic, the flags override
+/// it, an unknown key is refused, and a report reruns as a --config to the same winner.
+#[test]
+fn cli_robust_table_is_read_and_a_report_reruns() {
+    let dir = tempfile::tempdir().unwrap();
+    let conf = dir.path().join("robust.toml");
+    std::fs::write(
+        &conf,
+        "[robust]\nuncertainty = \"K=5%,L=0.02\"\nplants = 5\neval_plants = 3\nseed = 7\n\
+         eval_seed = 9\nstat = \"cvar\"\ncvar_alpha = 0.6\nsampling = \"uniform\"\n",
+    )
+    .unwrap();
+    let run = |extra: &[&str], out: &std::path::Path| {
+        let mut a = vec![
+            "robust",
+            "--pop",
+            "8",
+            "--generations",
+            "3",
+            "--device",
+            "cpu",
+            "-q",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        a.extend(extra);
+        let (code, _, err) = run_cli(&a);
+        assert_eq!(code, 0, "{extra:?}: {err}");
+        assert!(err.is_empty(), "-q prints nothing: {err}");
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
+        v
+    };
+    let first = dir.path().join("first.json");
+    let v = run(&["--config", conf.to_str().unwrap()], &first);
+    assert_eq!(v["tuning"]["plants"], 5);
+    assert_eq!(v["held_out"]["plants"], 3);
+    assert_eq!(v["configuration"]["ensemble_seed"], 7);
+    assert_eq!(v["configuration"]["eval_seed"], 9);
+    assert_eq!(v["statistic"], "cvar");
+    assert_eq!(v["cvar_alpha"], 0.6);
+    assert_eq!(v["sampling"], "uniform");
+    assert_eq!(v["uncertainty"]["entries"].as_array().unwrap().len(), 2);
+
+    let flagged = dir.path().join("flagged.json");
+    let w = run(
+        &[
+            "--config",
+            conf.to_str().unwrap(),
+            "--plants",
+            "4",
+            "--stat",
+            "worst",
+        ],
+        &flagged,
+    );
+    assert_eq!(w["tuning"]["plants"], 4);
+    assert_eq!(w["statistic"], "worst");
+    assert_eq!(w["held_out"]["plants"], 3);
+
+    let again = dir.path().join("again.json");
+    let r = run(&["--config", first.to_str().unwrap()], &again);
+    for key in ["robust", "nominal"] {
+        assert_eq!(r[key]["gains"], v[key]["gains"], "{key}");
+    }
+    assert_eq!(r["held_out"], v["held_out"]);
+
+    std::fs::write(&conf, "[robust]\nplant = 5\n").unwrap();
+    let (code, _, err) = run_cli(&["robust", "--config", conf.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("[robust]") && err.lines().count() == 1,
+        "{err}"
+    );
+}

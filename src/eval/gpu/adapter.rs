@@ -104,8 +104,32 @@ impl AdapterQuery {
             .filter(|n| !n.is_empty())
     }
 
-    /// The best adapter that matches, or an error that lists what exists.
+    /// The best adapter that matches, or an error that lists what exists. A search for a
+    /// hardware adapter that found none on this machine as it is now is not repeated
+    /// ([`super::remembered`]).
     pub fn find(&self) -> Result<wgpu::Adapter> {
+        if self.hardware_only
+            && let Some(m) = super::remembered::absence(self.name.as_deref())
+        {
+            return Err(Error::Gpu(m));
+        }
+        self.find_fresh()
+    }
+
+    /// [`AdapterQuery::find`] always searching; a hardware search's outcome is remembered.
+    pub fn find_fresh(&self) -> Result<wgpu::Adapter> {
+        let found = self.search();
+        if self.hardware_only {
+            match &found {
+                Ok(_) => super::remembered::forget(),
+                Err(Error::Gpu(m)) => super::remembered::remember_absence(self.name.as_deref(), m),
+                Err(_) => {}
+            }
+        }
+        found
+    }
+
+    fn search(&self) -> Result<wgpu::Adapter> {
         let all = adapters();
         let name = self.wanted_name();
         let found = all.iter().find(|a| {

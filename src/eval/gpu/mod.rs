@@ -7,6 +7,7 @@
 pub mod adapter;
 pub mod check;
 pub mod evaluator;
+pub mod remembered;
 pub(crate) mod resources;
 
 pub use adapter::{AdapterQuery, AdapterSummary, GpuContext};
