@@ -32,8 +32,9 @@
 //! the lanes; and a batch made [`MarginBatch::for_ranking`] computes only the figures the
 //! constraints read, refining them only for stable individuals (an unstable one is infeasible
 //! whatever they are), and stops an individual's scan as soon as the cut finds it unstable.
-//! On the paper's problem the ranking batch of a `--ms-max` run costs about a third of the full
-//! one, of a `--pm-min` run a half (PERFORMANCE.md).
+//! On the populations of the paper's constrained runs this costs 0.6 (`--ms-max 1.4`, whose
+//! population is mostly unstable high-gain loops, cut late) and 0.4 (`--pm-min 60`) of the
+//! batch without them (PERFORMANCE.md).
 //!
 //! Why this grid ([`BATCH_DU`], [`BATCH_STRIDE`], [`BATCH_DECADES`]): on 10 000 random stable
 //! gains of the paper's box the f32 Ms is within 1e-4 + 3e-5 Ms of the f64 peak refined on the
