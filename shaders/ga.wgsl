@@ -537,3 +537,365 @@ fn breed(@builtin(global_invocation_id) gid: vec3<u32>) {
         next[j * s + i] = select(c, mutated, chance(w1[j], params.pm24));
     }
 }
+
+// --- the paper's GA (docs/model.md section 5) ---
+//
+// One generation after `stats_partial` and `stats_final`: the population sorted best first by
+// key (bitonic, `paper_sort`), the f32 fitness 1 / (J + 1e-10) summed in a fixed tree
+// (`paper_sum_partial`, `paper_sum_final`), each rank's floor(share) copies and remainder
+// (`paper_copies`), the leftover slots to the largest remainders, ties to the better rank (radix
+// selection of the threshold: `paper_left`, then `paper_select_count` and `select_pick` per
+// digit), the slots' end positions by a prefix sum in rank order (`paper_scan`,
+// `paper_scan_groups`), and per pair of slots the parents found by binary search over those ends,
+// arithmetic crossover, uniform mutation and the best into the last slot (`paper_breed`).
+
+// Keep in sync with `layout::GA_PAPER_PRE`: cross the population from before reproduction.
+const GA_PAPER_PRE: u32 = 32u;
+// Philox stream of the paper GA's breeding draws (0: the modern GA's, 1: the first population).
+const PAPER_STREAM: u32 = 2u;
+
+// The paper GA's running values, written by its passes.
+struct PaperState {
+    // The fitness sum, and sum / n (one share's worth of fitness).
+    sum: f32,
+    unit: f32,
+    // Slots left after the floors (they go to the largest remainders).
+    left: u32,
+    // Copies assigned by the floors, accumulated by `paper_copies`.
+    total: atomic<u32>,
+}
+
+// One bitonic step: the sequence length k being merged and the compare distance j.
+struct SortStep {
+    k: u32,
+    j: u32,
+    // Pairs compared (the padded length / 2).
+    half: u32,
+    _pad: u32,
+}
+
+// Per workgroup of 256 ranks: its fitness partial sum, then its ranks' slot offset.
+struct PaperGroup {
+    sum: f32,
+    offset: u32,
+}
+
+// Individuals by rank, best first (a permutation of 0..n_pad; slots n.. are padding).
+@group(1) @binding(0) var<storage, read_write> order: array<u32>;
+// Per rank: floor(share) (then the end of its slots within its workgroup) and the remainder.
+@group(1) @binding(1) var<storage, read_write> counts: array<u32>;
+@group(1) @binding(2) var<storage, read_write> rems: array<f32>;
+// Per slot: its mutation probability in units of 2^-24 (the constant or the graded schedule).
+@group(1) @binding(3) var<storage, read> pm_slots: array<u32>;
+@group(1) @binding(4) var<storage, read_write> pgroups: array<PaperGroup>;
+@group(1) @binding(5) var<storage, read_write> pstate: PaperState;
+@group(1) @binding(6) var<uniform> step: SortStep;
+
+// The sort key of the individual at `idx`: (cost order, index); padding sorts last.
+fn sort_key(idx: u32) -> vec2<u32> {
+    if (idx < params.n) {
+        return vec2<u32>(order_key(costs[idx]), idx);
+    }
+    return vec2<u32>(0xffffffffu, idx);
+}
+
+// One compare-exchange of a bitonic step (Batcher 1968): pair t of the padded sequence.
+@compute @workgroup_size(64)
+fn paper_sort(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let t = gid.x;
+    if (t >= step.half || state.stopped != 0u) {
+        return;
+    }
+    let j = step.j;
+    let a = 2u * j * (t / j) + (t % j);
+    let b = a + j;
+    let ia = order[a];
+    let ib = order[b];
+    let ka = sort_key(ia);
+    let kb = sort_key(ib);
+    let up = (a & step.k) == 0u;
+    let b_first = key_less(kb.x, kb.y, ka.x, ka.y);
+    if (b_first == up) {
+        order[a] = ib;
+        order[b] = ia;
+    }
+}
+
+// f = 1 / (J + 1e-10), and 0 where that is not a positive finite number.
+fn fitness(c: f32) -> f32 {
+    let f = 1.0 / (c + 1e-10);
+    return select(0.0, f, is_finite(f) && f > 0.0);
+}
+
+// Slot t takes slot t + s: the sum-only form of `tree`.
+fn sum_tree(t: u32) {
+    for (var s = STATS_WG / 2u; s > 0u; s = s / 2u) {
+        workgroupBarrier();
+        if (t < s) {
+            wsum[t] = wsum[t] + wsum[t + s];
+        }
+    }
+    workgroupBarrier();
+}
+
+// Per workgroup of 256 individuals (index order): the sum of their fitness.
+@compute @workgroup_size(256)
+fn paper_sum_partial(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) t: u32, @builtin(workgroup_id) wg: vec3<u32>) {
+    let i = gid.x;
+    var f = 0.0;
+    if (i < params.n) {
+        f = fitness(costs[i]);
+    }
+    wsum[t] = f;
+    sum_tree(t);
+    if (t == 0u) {
+        pgroups[wg.x].sum = wsum[0];
+    }
+}
+
+// One workgroup: the partials in a fixed order (thread t adds groups t, t + 256, ...), then the
+// tree; the fitness sum and one share's worth of it.
+@compute @workgroup_size(256)
+fn paper_sum_final(@builtin(local_invocation_index) t: u32) {
+    let groups = (params.n + STATS_WG - 1u) / STATS_WG;
+    var sum = 0.0;
+    for (var w = t; w < groups; w += STATS_WG) {
+        sum = sum + pgroups[w].sum;
+    }
+    wsum[t] = sum;
+    sum_tree(t);
+    if (t == 0u && state.stopped == 0u) {
+        pstate.sum = wsum[0];
+        pstate.unit = wsum[0] / f32(params.n);
+        atomicStore(&pstate.total, 0u);
+    }
+}
+
+// True when the fitness sum gives shares (else everyone keeps one slot, best first).
+fn shares_defined() -> bool {
+    return pstate.sum > 0.0 && is_finite(pstate.sum) && pstate.unit > 0.0;
+}
+
+var<workgroup> wtotal: atomic<u32>;
+
+// Per rank k: floor(share) copies and the remainder, share = f / (sum / n) (a quotient, so no
+// product meets the subtraction that takes the remainder).
+@compute @workgroup_size(256)
+fn paper_copies(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) t: u32) {
+    if (t == 0u) {
+        atomicStore(&wtotal, 0u);
+    }
+    workgroupBarrier();
+    let k = gid.x;
+    if (k < params.n && state.stopped == 0u) {
+        var c = 1u;
+        var r = 0.0;
+        if (shares_defined()) {
+            let share = fitness(costs[order[k]]) / pstate.unit;
+            let fl = floor(share);
+            c = u32(fl);
+            r = share - fl;
+        }
+        counts[k] = c;
+        rems[k] = r;
+        atomicAdd(&wtotal, c);
+    }
+    workgroupBarrier();
+    if (t == 0u) {
+        let s = atomicLoad(&wtotal);
+        if (s != 0u) {
+            atomicAdd(&pstate.total, s);
+        }
+    }
+}
+
+// One invocation: the slots left after the floors, the rank the selection seeks.
+@compute @workgroup_size(1)
+fn paper_left() {
+    if (state.stopped != 0u) {
+        return;
+    }
+    let total = atomicLoad(&pstate.total);
+    let left = params.n - min(total, params.n);
+    pstate.left = left;
+    state.need = left;
+    state.prefix_hi = 0u;
+    state.prefix_lo = 0u;
+    state.digit_round = 0u;
+}
+
+// The remainder key of rank k: larger remainders first, then the better rank.
+fn rem_key(k: u32) -> u32 {
+    return ~bitcast<u32>(rems[k]);
+}
+
+// `select_count` over the remainder keys: the `left`-th smallest is the threshold.
+@compute @workgroup_size(256)
+fn paper_select_count(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) t: u32) {
+    atomicStore(&local_hist[t], 0u);
+    workgroupBarrier();
+    let k = gid.x;
+    let r = state.digit_round;
+    if (k < params.n && state.stopped == 0u && pstate.left > 0u) {
+        let hi = rem_key(k);
+        if (prefix_matches(hi, k, r)) {
+            atomicAdd(&local_hist[digit(hi, k, r)], 1u);
+        }
+    }
+    workgroupBarrier();
+    let h = atomicLoad(&local_hist[t]);
+    if (h != 0u) {
+        atomicAdd(&hist[t], h);
+    }
+}
+
+var<workgroup> wscan: array<u32, STATS_WG>;
+
+// Per rank: its copies (one more at or below the remainder threshold), then the inclusive
+// prefix sum within the workgroup (integers: exact in any order); the group's total.
+@compute @workgroup_size(256)
+fn paper_scan(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_index) t: u32, @builtin(workgroup_id) wg: vec3<u32>) {
+    let k = gid.x;
+    var c = 0u;
+    if (k < params.n) {
+        c = counts[k];
+        let extra = pstate.left > 0u
+            && !key_less(state.prefix_hi, state.prefix_lo, rem_key(k), k);
+        c = c + select(0u, 1u, extra);
+    }
+    wscan[t] = c;
+    for (var s = 1u; s < STATS_WG; s = s * 2u) {
+        workgroupBarrier();
+        var v = wscan[t];
+        if (t >= s) {
+            v = v + wscan[t - s];
+        }
+        workgroupBarrier();
+        wscan[t] = v;
+    }
+    workgroupBarrier();
+    if (k < params.n && state.stopped == 0u) {
+        counts[k] = wscan[t];
+    }
+    if (t == STATS_WG - 1u && state.stopped == 0u) {
+        pgroups[wg.x].offset = wscan[t];
+    }
+}
+
+// One invocation: the groups' totals into their exclusive offsets, in order.
+@compute @workgroup_size(1)
+fn paper_scan_groups() {
+    if (state.stopped != 0u) {
+        return;
+    }
+    let groups = (params.n + STATS_WG - 1u) / STATS_WG;
+    var run = 0u;
+    for (var w = 0u; w < groups; w++) {
+        let c = pgroups[w].offset;
+        pgroups[w].offset = run;
+        run = run + c;
+    }
+}
+
+// The end of rank k's slots.
+fn slot_end(k: u32) -> u32 {
+    return pgroups[k / STATS_WG].offset + counts[k];
+}
+
+// The parent of slot s: the first rank whose slots end after s; slots past every rank's (the
+// floors and remainders fell short by rounding) go to the best.
+fn parent(s: u32) -> u32 {
+    var lo = 0u;
+    var hi = params.n;
+    while (lo < hi) {
+        let mid = lo + (hi - lo) / 2u;
+        if (slot_end(mid) > s) {
+            hi = mid;
+        } else {
+            lo = mid + 1u;
+        }
+    }
+    return order[select(lo, 0u, lo == params.n)];
+}
+
+// A uniform draw from gene j's box: lo + width u, as `init` makes it.
+fn uniform_gene(j: u32, w: u32) -> f32 {
+    let u = w >> 8u;
+    let hi_part = f32(u >> 12u) * (1.0 / 4096.0);
+    let lo_part = f32(u & 0xfffu) * (1.0 / 16777216.0);
+    let width = keep12(params.width[j]);
+    return clamp_gene(j, (params.lo[j] + width * hi_part) + width * lo_part);
+}
+
+fn clamp_gene(j: u32, x: f32) -> f32 {
+    return rmin(rmax(x, params.lo[j]), params.hi[j]);
+}
+
+// Slot s of the next population from its (crossed) gene values `x`: per-gene uniform mutation
+// with the slot's Pm; the last slot is the best.
+fn paper_place(s: u32, x: vec3<f32>, g: u32) {
+    let st = params.stride;
+    if (s == params.n - 1u) {
+        let b = order[0];
+        for (var j = 0u; j < 3u; j++) {
+            next[j * st + s] = gene(j, b);
+        }
+        return;
+    }
+    let p24 = pm_slots[s];
+    let d = block(s, g, 1u, PAPER_STREAM);
+    let u = block(s, g, 2u, PAPER_STREAM);
+    for (var j = 0u; j < 3u; j++) {
+        next[j * st + s] = select(x[j], uniform_gene(j, u[j]), chance(d[j], p24));
+    }
+}
+
+// Pair p (slots 2p, 2p + 1): reproduction, arithmetic crossover with probability Pc
+// (a x1 + (1 - a) x0 as x0 + a (x1 - x0), the product exact), mutation, the best into the last
+// slot. After a stop it copies the population.
+@compute @workgroup_size(64)
+fn paper_breed(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let p = gid.x;
+    let s0 = 2u * p;
+    if (s0 >= params.n) {
+        return;
+    }
+    let s1 = s0 + 1u;
+    let pair = s1 < params.n;
+    let st = params.stride;
+    if (state.stopped != 0u) {
+        for (var j = 0u; j < 3u; j++) {
+            next[j * st + s0] = cur[j * st + s0];
+            if (pair) {
+                next[j * st + s1] = cur[j * st + s1];
+            }
+        }
+        return;
+    }
+    let g = state.generation - 1u;
+    let i0 = parent(s0);
+    var x0 = vec3<f32>(gene(0u, i0), gene(1u, i0), gene(2u, i0));
+    if (!pair) {
+        paper_place(s0, x0, g);
+        return;
+    }
+    let i1 = parent(s1);
+    var x1 = vec3<f32>(gene(0u, i1), gene(1u, i1), gene(2u, i1));
+    let w = block(p, g, 0u, PAPER_STREAM);
+    if (chance(w.x, params.pc24)) {
+        var y0 = x0;
+        var y1 = x1;
+        if ((params.flags & GA_PAPER_PRE) != 0u) {
+            y0 = vec3<f32>(gene(0u, s0), gene(1u, s0), gene(2u, s0));
+            y1 = vec3<f32>(gene(0u, s1), gene(1u, s1), gene(2u, s1));
+        }
+        let a = keep12(unit24(w.y));
+        for (var j = 0u; j < 3u; j++) {
+            let d = a * keep12(y1[j] - y0[j]);
+            x0[j] = clamp_gene(j, y0[j] + d);
+            x1[j] = clamp_gene(j, y1[j] - d);
+        }
+    }
+    paper_place(s0, x0, g);
+    paper_place(s1, x1, g);
+}

@@ -83,7 +83,7 @@ pub struct GaConfig {
     /// (at least 1).
     pub elite: Option<usize>,
     /// Breed on the host even where the evaluator is a GPU that could keep the population
-    /// (the modern GA otherwise runs wholly on the device there: [`super::device`]).
+    /// (either GA otherwise runs wholly on the device there: [`super::device`]).
     pub on_host: bool,
 }
 
@@ -251,12 +251,21 @@ impl GaConfig {
         })
     }
 
-    /// True when a run on `evaluator` keeps its population on the device: the modern GA
-    /// within [`super::device::supports`], not `on_host`, on a GPU evaluator that can hold it.
+    /// True when a run on `evaluator` keeps its population on the device: either GA within
+    /// [`super::device::supports`], not `on_host`, on a GPU evaluator that can hold it (and,
+    /// for the paper GA, bind its passes' buffers).
     pub fn on_device(&self, evaluator: &mut dyn BatchEvaluator) -> bool {
         !self.on_host
             && super::device::supports(self)
-            && evaluator.gpu().is_some_and(|g| g.can_reside(self.pop))
+            && evaluator.gpu().is_some_and(|g| {
+                g.can_reside(self.pop)
+                    && (self.kind == GaKind::Modern
+                        || g.context()
+                            .device
+                            .limits()
+                            .max_storage_buffers_per_shader_stage
+                            >= super::device::PAPER_STORAGE_BUFFERS)
+            })
     }
 
     /// Runs this GA on `bounds` with `evaluator`: wholly on the device where

@@ -341,7 +341,7 @@ pub struct GaParams {
     pub seed_lo: u32,
     pub seed_hi: u32,
     pub tournament: u32,
-    /// `GA_SBX | GA_POLYNOMIAL | GA_REFLECT | GA_TARGET | GA_STALL`.
+    /// `GA_SBX | GA_POLYNOMIAL | GA_REFLECT | GA_TARGET | GA_STALL | GA_PAPER_PRE`.
     pub flags: u32,
     /// Pc and Pm in units of 2^-24.
     pub pc24: u32,
@@ -370,6 +370,8 @@ pub const GA_POLYNOMIAL: u32 = 2;
 pub const GA_REFLECT: u32 = 4;
 pub const GA_TARGET: u32 = 8;
 pub const GA_STALL: u32 = 16;
+/// The paper GA's crossover of the population from before reproduction.
+pub const GA_PAPER_PRE: u32 = 32;
 
 /// [`GaState::stopped`]: why the device GA stopped (0: it runs).
 pub const GA_STOP_GENERATIONS: u32 = 1;

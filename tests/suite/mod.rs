@@ -8,6 +8,7 @@ mod closed_loop;
 mod constrained;
 mod damper;
 mod device_ga;
+mod device_paper_ga;
 mod discretisation;
 mod export;
 mod ga;

@@ -324,6 +324,7 @@ fn ga_structs_and_codes_match_rust() {
         ("GA_REFLECT", layout::GA_REFLECT),
         ("GA_TARGET", layout::GA_TARGET),
         ("GA_STALL", layout::GA_STALL),
+        ("GA_PAPER_PRE", layout::GA_PAPER_PRE),
         ("GA_STOP_GENERATIONS", layout::GA_STOP_GENERATIONS),
         ("GA_STOP_TARGET", layout::GA_STOP_TARGET),
         ("GA_STOP_STALL", layout::GA_STOP_STALL),

@@ -14,7 +14,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use super::twin::fresh_state;
-use super::{STATS_WG, Spec, stop_reason, twin};
+use super::{PaperSpec, STATS_WG, Spec, stop_reason, twin};
 use crate::error::{Error, Result};
 use crate::eval::batch::Population;
 use crate::eval::gpu::GpuEvaluator;
@@ -108,6 +108,28 @@ struct Passes {
     ga: [wgpu::BindGroup; 2],
     /// `eval[p]` evaluates population p.
     eval: [wgpu::BindGroup; 2],
+    /// The paper GA's passes (`None`: the modern GA).
+    paper: Option<PaperPasses>,
+}
+
+/// The paper GA's passes and its group-1 buffers (shaders/ga.wgsl, "the paper's GA").
+struct PaperPasses {
+    sort: wgpu::ComputePipeline,
+    sum_partial: wgpu::ComputePipeline,
+    sum_final: wgpu::ComputePipeline,
+    copies: wgpu::ComputePipeline,
+    left: wgpu::ComputePipeline,
+    select_count: wgpu::ComputePipeline,
+    scan: wgpu::ComputePipeline,
+    scan_groups: wgpu::ComputePipeline,
+    breed: wgpu::ComputePipeline,
+    /// Group 1, bound at one dynamic offset per bitonic step.
+    group: wgpu::BindGroup,
+    /// The bitonic steps' offsets into the step uniform, in order.
+    steps: Vec<u32>,
+    /// Workgroups of a bitonic step (n_pad / 2 pairs) and of `paper_breed` (one per pair).
+    sort_groups: u32,
+    pair_groups: u32,
 }
 
 const STATE_BYTES: u64 = std::mem::size_of::<GaState>() as u64;
@@ -155,11 +177,11 @@ impl Passes {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = |entry: &str| {
+        let pipeline_in = |pipeline_layout: &wgpu::PipelineLayout, entry: &str| {
             scoped(device, &format!("ga pass {entry}"), || {
                 device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                     label: Some(entry),
-                    layout: Some(&pipeline_layout),
+                    layout: Some(pipeline_layout),
                     module: &module,
                     entry_point: Some(entry),
                     compilation_options: wgpu::PipelineCompilationOptions::default(),
@@ -167,6 +189,7 @@ impl Passes {
                 })
             })
         };
+        let pipeline = |entry: &str| pipeline_in(&pipeline_layout, entry);
         let usage = wgpu::BufferUsages::STORAGE
             | wgpu::BufferUsages::COPY_SRC
             | wgpu::BufferUsages::COPY_DST;
@@ -226,7 +249,12 @@ impl Passes {
             ev.resident_bind_group(&pops[0]),
             ev.resident_bind_group(&pops[1]),
         ];
+        let paper = match &spec.paper {
+            None => None,
+            Some(ps) => Some(PaperPasses::new(ev, spec, ps, &layout, &pipeline_in)?),
+        };
         Ok(Passes {
+            paper,
             init: pipeline("init")?,
             stats_partial: pipeline("stats_partial")?,
             stats_final: pipeline("stats_final")?,
@@ -239,6 +267,160 @@ impl Passes {
             ga,
             eval,
         })
+    }
+}
+
+impl PaperPasses {
+    fn new(
+        ev: &GpuEvaluator,
+        spec: &Spec,
+        ps: &PaperSpec,
+        group0: &wgpu::BindGroupLayout,
+        pipeline_in: &dyn Fn(&wgpu::PipelineLayout, &str) -> Result<wgpu::ComputePipeline>,
+    ) -> Result<PaperPasses> {
+        let ctx = ev.context();
+        let device = &ctx.device;
+        let queue = &ctx.queue;
+        let rw = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let n = spec.n as u64;
+        let entries = [
+            storage_entry(0, false),
+            storage_entry(1, false),
+            storage_entry(2, false),
+            storage_entry(3, true),
+            storage_entry(4, false),
+            storage_entry(5, false),
+            wgpu::BindGroupLayoutEntry {
+                binding: 6,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: true,
+                    min_binding_size: wgpu::BufferSize::new(16),
+                },
+                count: None,
+            },
+        ];
+        let layout = scoped(device, "paper ga bind group layout", || {
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some("paper ga"),
+                entries: &entries,
+            })
+        })?;
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("paper ga"),
+            bind_group_layouts: &[Some(group0), Some(&layout)],
+            immediate_size: 0,
+        });
+        // Any permutation sorts to the same order (the keys are distinct); start from 0..n_pad.
+        let order = buffer(device, "paper order", 4 * ps.n_pad as u64, rw);
+        let identity: Vec<u32> = (0..ps.n_pad as u32).collect();
+        queue.write_buffer(&order, 0, bytemuck::cast_slice(&identity));
+        let counts = buffer(device, "paper counts", 4 * n, rw);
+        let rems = buffer(device, "paper remainders", 4 * n, rw);
+        let pm = buffer(device, "paper pm", 4 * n, rw);
+        queue.write_buffer(&pm, 0, bytemuck::cast_slice(&ps.pm_slots));
+        let groups = spec.n.div_ceil(STATS_WG) as u64;
+        let pgroups = buffer(device, "paper groups", 8 * groups, rw);
+        let pstate = buffer(device, "paper state", 16, rw);
+        let align = device.limits().min_uniform_buffer_offset_alignment.max(16) as u64;
+        let sort_steps = ps.sort_steps();
+        let mut bytes = vec![0u8; (align as usize) * sort_steps.len().max(1)];
+        let half = (ps.n_pad / 2) as u32;
+        for (i, &(k, j)) in sort_steps.iter().enumerate() {
+            let at = i * align as usize;
+            bytes[at..at + 16].copy_from_slice(bytemuck::cast_slice(&[k, j, half, 0u32]));
+        }
+        let step = buffer(
+            device,
+            "paper sort steps",
+            bytes.len() as u64,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        );
+        queue.write_buffer(&step, 0, &bytes);
+        let res = [&order, &counts, &rems, &pm, &pgroups, &pstate];
+        let mut bind: Vec<wgpu::BindGroupEntry> = res
+            .iter()
+            .enumerate()
+            .map(|(b, buf)| wgpu::BindGroupEntry {
+                binding: b as u32,
+                resource: buf.as_entire_binding(),
+            })
+            .collect();
+        bind.push(wgpu::BindGroupEntry {
+            binding: 6,
+            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: &step,
+                offset: 0,
+                size: wgpu::BufferSize::new(16),
+            }),
+        });
+        let group = scoped(device, "paper ga bind group", || {
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("paper ga"),
+                layout: &layout,
+                entries: &bind,
+            })
+        })?;
+        let p = |entry: &str| pipeline_in(&pipeline_layout, entry);
+        Ok(PaperPasses {
+            sort: p("paper_sort")?,
+            sum_partial: p("paper_sum_partial")?,
+            sum_final: p("paper_sum_final")?,
+            copies: p("paper_copies")?,
+            left: p("paper_left")?,
+            select_count: p("paper_select_count")?,
+            scan: p("paper_scan")?,
+            scan_groups: p("paper_scan_groups")?,
+            breed: p("paper_breed")?,
+            group,
+            steps: (0..sort_steps.len() as u32)
+                .map(|i| i * align as u32)
+                .collect(),
+            sort_groups: half.div_ceil(WG),
+            pair_groups: (spec.n as u32).div_ceil(2).div_ceil(WG),
+        })
+    }
+
+    /// Records one paper breeding after the statistics: `ga` is group 0 of this parity.
+    fn record(
+        &self,
+        pass: &mut wgpu::ComputePass,
+        ga: &wgpu::BindGroup,
+        select_pick: &wgpu::ComputePipeline,
+        rounds: u32,
+        stat_groups: u32,
+    ) {
+        pass.set_bind_group(0, ga, &[]);
+        pass.set_pipeline(&self.sort);
+        for &offset in &self.steps {
+            pass.set_bind_group(1, &self.group, &[offset]);
+            pass.dispatch_workgroups(self.sort_groups, 1, 1);
+        }
+        pass.set_bind_group(1, &self.group, &[0]);
+        for (pipe, groups) in [
+            (&self.sum_partial, stat_groups),
+            (&self.sum_final, 1),
+            (&self.copies, stat_groups),
+            (&self.left, 1),
+        ] {
+            pass.set_pipeline(pipe);
+            pass.dispatch_workgroups(groups, 1, 1);
+        }
+        for _ in 0..rounds {
+            pass.set_pipeline(&self.select_count);
+            pass.dispatch_workgroups(stat_groups, 1, 1);
+            pass.set_pipeline(select_pick);
+            pass.dispatch_workgroups(1, 1, 1);
+        }
+        for (pipe, groups) in [
+            (&self.scan, stat_groups),
+            (&self.scan_groups, 1),
+            (&self.breed, self.pair_groups),
+        ] {
+            pass.set_pipeline(pipe);
+            pass.dispatch_workgroups(groups, 1, 1);
+        }
     }
 }
 
@@ -312,7 +494,7 @@ fn inject(ev: &GpuEvaluator, fault: Fault, g: usize) -> Result<()> {
     }
 }
 
-/// Runs the modern GA `ga` on `ev`'s device, the population never leaving it.
+/// Runs the GA `ga` (either kind) on `ev`'s device, the population never leaving it.
 pub fn run(
     ga: &GaConfig,
     bounds: &Bounds,
@@ -393,7 +575,17 @@ pub fn run(
                 pass.dispatch_workgroups(stat_groups, 1, 1);
                 pass.set_pipeline(&passes.stats_final);
                 pass.dispatch_workgroups(1, 1, 1);
-                if g < spec.generations {
+                if g < spec.generations
+                    && let Some(pp) = &passes.paper
+                {
+                    pp.record(
+                        &mut pass,
+                        &passes.ga[p],
+                        &passes.select_pick,
+                        spec.rounds,
+                        stat_groups,
+                    );
+                } else if g < spec.generations {
                     for _ in 0..spec.rounds {
                         pass.set_pipeline(&passes.select_count);
                         pass.dispatch_workgroups(stat_groups, 1, 1);

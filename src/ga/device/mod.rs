@@ -1,8 +1,8 @@
-//! The modern GA in the shape of GPU compute passes: the whole generation loop on the device
+//! Both GAs in the shape of GPU compute passes: the whole generation loop on the device
 //! ([`gpu`], shaders/ga.wgsl) and its CPU twin ([`twin`]), on the same counter-based random
 //! numbers ([`philox`]), so that a seed gives the same run on either.
 //!
-//! One generation, after the evaluation of population P with costs c:
+//! One generation of the modern GA, after the evaluation of population P with costs c:
 //!
 //! 1. statistics: per workgroup of 256 individuals the sum and count of the finite costs and the
 //!    smallest key (cost total order, index), combined in a fixed binary tree, then the partials
@@ -37,11 +37,60 @@
 //! (docs/model.md section 4), so a run on the CPU kernel and one on a GPU part after a few
 //! generations; there the contract is the result's quality, not its bits.
 //!
-//! The history's means are kept as f32 sums (tree order) and divided on the host. What stays on
-//! the host: the paper's GA (its proportional fitness 1 / (J + 1e-10), the normalisation and
-//! the largest-remainder apportionment are f64, which WGSL lacks, and its operators are a few
-//! microseconds at its 30 individuals), the CVaR reduction over plants (a sort per individual),
-//! the `--time` budget (polled between batches of generations) and the f64 re-scoring.
+//! The history's means are kept as f32 sums (tree order) and divided on the host.
+//!
+//! The paper GA (docs/model.md section 5) after the same statistics pass:
+//!
+//! 1. order: the population sorted best first by the same key (cost total order, then index),
+//!    which is the fitness order, by a bitonic network (Batcher 1968) over the keys padded to a
+//!    power of two: log2(N) (log2(N) + 1) / 2 passes of N / 2 compare-exchanges, 210 at
+//!    N = 2^20, each pass one dispatch. Counting ranks instead would take one pass but n^2
+//!    comparisons (10^12 at 2^20); a radix sort fewer passes but a stable multi-pass scatter;
+//!    the paper's own sizes (30) make the sort nothing, and at 2^20 its O(N log^2 N) work is a
+//!    small fraction of one evaluation of 100+ steps. The keys are distinct, so the order is
+//!    the same whatever sorts them (the twin sorts with the standard library);
+//! 2. fitness f = 1 / (J + 1e-10) in f32 (0 where not positive and finite), summed in index
+//!    order by the statistics' fixed tree; one share's worth u = sum / n; per rank, share = f / u
+//!    (a quotient, so no product meets the subtraction below), copies = floor(share),
+//!    remainder = share - floor(share) (exact); a sum that is not positive and finite keeps
+//!    everyone once, best first, as the host does;
+//! 3. the `left` = n - sum(copies) leftover slots (none when rounding assigned n or more) to
+//!    the largest remainders, ties to the better rank: the `left`-th smallest key
+//!    (not(remainder bits), rank) by the modern GA's radix selection, and one more copy for
+//!    every key at or below it;
+//! 4. the slots' end positions by a prefix sum of the copies in rank order (integers: exact in
+//!    any order); slot s takes the rank whose slots first end after s (a binary search), and
+//!    slots past every rank's end (rounding fell short) the best, as on the host, which also
+//!    drops the copies past slot n;
+//! 5. one invocation per pair of slots (2p, 2p + 1): with probability Pc (Philox block
+//!    (p, g, 0, 2): word 0 the decision, word 1 the weight a, cut to 12 bits) the arithmetic
+//!    crossover x0 + a (x1 - x0) and x1 - a (x1 - x0), the difference cut to 12 bits so the
+//!    product is exact, of the reproduced pair (or the pre-reproduction pair, as the MATLAB
+//!    program); then per slot s < n - 1 and gene j, with the slot's Pm (the constant or the
+//!    graded schedule, rounded once from f64 to units of 2^-24 by the host), a uniform draw from
+//!    the box (blocks (s, g, 1, 2) for the decisions and (s, g, 2, 2) for the draws); the last
+//!    slot gets the generation's best (the smallest key), which is what the host's two writes
+//!    of the best leave there. Clamped into the box after each operator, as on the host.
+//!
+//! What differs from the host paper GA ([`super::paper`]): the fitness, its sum, the shares
+//! and the remainders are f32, not f64, so a share within a few f32 ulps of an integer, or two
+//! remainders within an ulp, can round to another apportionment than the host's (on the test
+//! costs of tests/suite/device_paper_ga.rs none does); among equal costs the lower index ranks
+//! better (the host ranks the higher index first, MATLAB's stable ascending sort read from the
+//! end); the random numbers are Philox draws keyed by (pair or slot, generation, block), not
+//! one sequential stream, and the crossover weight has 12 bits; so a seed gives another run
+//! than on the host, of the same distribution of results (tests/suite/device_paper_ga.rs checks
+//! the paper preset over 50 seeds by a Mann-Whitney U test). The paper passes bind 14 storage
+//! buffers ([`PAPER_STORAGE_BUFFERS`]); an adapter allowing fewer breeds the paper GA on the
+//! host. Division: the fitness and the shares divide, and lavapipe's f32 division is correctly
+//! rounded, so the twin matches it bit for bit there; GPUs may divide to within an ulp or two
+//! (WGSL allows 2.5 ulp), and there, as for the evaluation, the contract is the result's
+//! quality, not its bits.
+//!
+//! What stays on the host: the CVaR reduction over plants (a sort per individual), the
+//! `--time` budget (polled between batches of generations), the f64 re-scoring of the final
+//! candidates (the truth, docs/model.md section 4), and any run under robustness constraints
+//! (ranked through the margins evaluator).
 
 pub mod gpu;
 pub mod philox;
@@ -51,6 +100,7 @@ use super::bounds::{BoundHandling, Bounds};
 use super::config::{GaConfig, GaKind};
 use super::modern::{CrossoverKind, MutationKind, normal_quantile};
 use super::outcome::History;
+use super::paper::{self, CrossoverSource};
 use super::stopping::StopReason;
 use crate::error::{Error, Result};
 use crate::sim::layout::{self, GaParams, GaRecord};
@@ -80,14 +130,48 @@ pub struct Spec {
     /// Selection rounds: 4 for the cost order, one per byte of the index.
     pub rounds: u32,
     pub time_s: Option<f64>,
+    /// The paper GA's own inputs (`None`: the modern GA).
+    pub paper: Option<PaperSpec>,
 }
 
-/// True when `ga` runs on the device GA: the modern GA within its limits.
+/// What the paper GA's passes need besides [`GaParams`].
+#[derive(Debug, Clone)]
+pub struct PaperSpec {
+    /// Each slot's Pm in units of 2^-24 ([`paper::pm_at`] rounded once from f64).
+    pub pm_slots: Vec<u32>,
+    /// The population padded to a power of two (the bitonic sort's length).
+    pub n_pad: usize,
+}
+
+impl PaperSpec {
+    /// The bitonic steps (k, j) in their order: k = 2, 4, ..., n_pad, j = k / 2, ..., 1.
+    pub fn sort_steps(&self) -> Vec<(u32, u32)> {
+        let mut steps = Vec::new();
+        let mut k = 2;
+        while k <= self.n_pad {
+            let mut j = k / 2;
+            while j >= 1 {
+                steps.push((k as u32, j as u32));
+                j /= 2;
+            }
+            k *= 2;
+        }
+        steps
+    }
+}
+
+/// Storage buffers per shader stage the paper GA's passes bind (the modern GA's 8 and the
+/// paper's 6); an adapter with fewer breeds the paper GA on the host.
+pub const PAPER_STORAGE_BUFFERS: u32 = 14;
+
+/// True when `ga` runs on the device GA: either kind within its limits.
 pub fn supports(ga: &GaConfig) -> bool {
-    ga.kind == GaKind::Modern
-        && ga.pop <= u32::MAX as usize
-        && ga.generations <= MAX_GENERATIONS
-        && ga.tournament <= u32::MAX as usize
+    let common = ga.pop <= 1 << 31 && ga.generations <= MAX_GENERATIONS;
+    common
+        && match ga.kind {
+            GaKind::Modern => ga.tournament <= u32::MAX as usize,
+            GaKind::Paper => true,
+        }
 }
 
 /// The largest f32 not above `t` (so that `best <= t` in f32 is `best as f64 <= t`).
@@ -113,12 +197,70 @@ impl Spec {
             return Err(Error::invalid(
                 "ga",
                 format!(
-                    "the device GA runs the modern GA with at most {MAX_GENERATIONS} generations"
+                    "the device GA runs at most {MAX_GENERATIONS} generations of at most 2^31 individuals"
                 ),
             ));
         }
         let n = ga.pop;
         let b = bounds.f32_box();
+        let index_bytes = (u32::BITS - ((n - 1) as u32).leading_zeros())
+            .div_ceil(8)
+            .max(1);
+        let pad = |v: [f32; 3]| [v[0], v[1], v[2], 0.0];
+        let mut stops = 0;
+        if ga.target.is_some() {
+            stops |= layout::GA_TARGET;
+        }
+        if ga.stall.is_some() {
+            stops |= layout::GA_STALL;
+        }
+        if ga.kind == GaKind::Paper {
+            let mut flags = stops;
+            if ga.crossover_source == CrossoverSource::PreReproduction {
+                flags |= layout::GA_PAPER_PRE;
+            }
+            let params = GaParams {
+                n: n as u32,
+                stride: n as u32,
+                elite: 0,
+                index_bytes,
+                seed_lo: ga.seed as u32,
+                seed_hi: (ga.seed >> 32) as u32,
+                tournament: 0,
+                flags,
+                pc24: p24(ga.pc),
+                pm24: p24(ga.pm()),
+                stall: ga.stall.unwrap_or(0).min(u32::MAX as usize) as u32,
+                max_generations: ga.generations as u32,
+                target_cost: ga.target.map_or(0.0, f32_at_most),
+                alpha: 0.0,
+                blend_span: 0.0,
+                sigma: 0.0,
+                sigma_end: 0.0,
+                sigma_ratio: 1.0,
+                sigma_span: 1,
+                _pad: 0,
+                lo: pad(b.lo),
+                hi: pad(b.hi),
+                width: pad(b.width),
+            };
+            let pm_slots = (0..n)
+                .map(|i| p24(paper::pm_at(ga.pm_schedule, ga.pm(), i, n)))
+                .collect();
+            return Ok(Spec {
+                params,
+                // Unread by the paper passes; the binding needs a buffer.
+                tables: vec![0.0; 4],
+                n,
+                generations: ga.generations,
+                rounds: 4 + index_bytes,
+                time_s: ga.time_s,
+                paper: Some(PaperSpec {
+                    pm_slots,
+                    n_pad: n.next_power_of_two(),
+                }),
+            });
+        }
         let span = ga.generations.saturating_sub(2).max(1);
         let eta_c = ga.eta_c;
         let sbx_exp = 1.0 / (eta_c + 1.0);
@@ -139,10 +281,7 @@ impl Spec {
                 1.0 - (2.0 * (1.0 - u)).powf(poly_exp)
             }
         }));
-        let index_bytes = (u32::BITS - ((n - 1) as u32).leading_zeros())
-            .div_ceil(8)
-            .max(1);
-        let mut flags = 0;
+        let mut flags = stops;
         if ga.crossover == CrossoverKind::Sbx {
             flags |= layout::GA_SBX;
         }
@@ -152,13 +291,6 @@ impl Spec {
         if ga.bound_handling == BoundHandling::Reflect {
             flags |= layout::GA_REFLECT;
         }
-        if ga.target.is_some() {
-            flags |= layout::GA_TARGET;
-        }
-        if ga.stall.is_some() {
-            flags |= layout::GA_STALL;
-        }
-        let pad = |v: [f32; 3]| [v[0], v[1], v[2], 0.0];
         let params = GaParams {
             n: n as u32,
             stride: n as u32,
@@ -191,6 +323,7 @@ impl Spec {
             generations: ga.generations,
             rounds: 4 + index_bytes,
             time_s: ga.time_s,
+            paper: None,
         })
     }
 

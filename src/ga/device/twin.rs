@@ -340,6 +340,183 @@ pub fn breed(spec: &Spec, costs: &[f32], pop: &Population, st: &GaState, next: &
     }
 }
 
+/// Philox stream of the paper GA's breeding draws. Keep in sync with shaders/ga.wgsl.
+const PAPER_STREAM: u32 = 2;
+
+/// The shader's `fitness`: 1 / (J + 1e-10) in f32, 0 where not a positive finite number.
+#[inline(always)]
+fn fitness(c: f32) -> f32 {
+    let f = 1.0 / (c + 1e-10);
+    if f.is_finite() && f > 0.0 { f } else { 0.0 }
+}
+
+/// The shader's `sum_tree` over one workgroup.
+fn sum_tree(w: &mut [f32; STATS_WG]) -> f32 {
+    let mut s = STATS_WG / 2;
+    while s > 0 {
+        for t in 0..s {
+            w[t] += w[t + s];
+        }
+        s /= 2;
+    }
+    w[0]
+}
+
+/// `paper_sum_partial` and `paper_sum_final`: the fitness sum in the shader's order.
+fn fitness_sum(costs: &[f32]) -> f32 {
+    let partials: Vec<f32> = costs
+        .chunks(STATS_WG)
+        .map(|c| {
+            let mut w = [0.0f32; STATS_WG];
+            for (slot, &j) in w.iter_mut().zip(c) {
+                *slot = fitness(j);
+            }
+            sum_tree(&mut w)
+        })
+        .collect();
+    let mut w = [0.0f32; STATS_WG];
+    for (t, slot) in w.iter_mut().enumerate() {
+        let mut sum = 0.0f32;
+        for p in partials.iter().skip(t).step_by(STATS_WG) {
+            sum += p;
+        }
+        *slot = sum;
+    }
+    sum_tree(&mut w)
+}
+
+/// The parent of every slot (the passes from `paper_sort` to `paper_scan_groups`, and
+/// `parent`), and the best individual.
+pub fn paper_parents(costs: &[f32]) -> (Vec<u32>, u32) {
+    let n = costs.len();
+    // Keys are distinct, so any sort gives the bitonic network's order.
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    order.sort_unstable_by_key(|&i| (order_key(costs[i as usize]), i));
+    let sum = fitness_sum(costs);
+    let unit = sum / n as f32;
+    let shares = sum > 0.0 && sum.is_finite() && unit > 0.0;
+    let mut counts = vec![1u32; n];
+    let mut rems = vec![0.0f32; n];
+    if shares {
+        for k in 0..n {
+            let share = fitness(costs[order[k] as usize]) / unit;
+            let fl = share.floor();
+            counts[k] = fl as u32;
+            rems[k] = share - fl;
+        }
+    }
+    let total: u32 = counts.iter().fold(0u32, |a, &c| a.wrapping_add(c));
+    let left = n as u32 - total.min(n as u32);
+    if left > 0 {
+        let key = |k: usize| (!rems[k].to_bits(), k as u32);
+        let mut keys: Vec<(u32, u32)> = (0..n).map(key).collect();
+        let (_, &mut thr, _) = keys.select_nth_unstable(left as usize - 1);
+        for (k, c) in counts.iter_mut().enumerate() {
+            if !key_less(thr, key(k)) {
+                *c += 1;
+            }
+        }
+    }
+    let mut ends = counts;
+    let mut run = 0u32;
+    for e in ends.iter_mut() {
+        run = run.wrapping_add(*e);
+        *e = run;
+    }
+    let parents = (0..n as u32)
+        .map(|s| {
+            let k = ends.partition_point(|&e| e <= s);
+            order[if k == n { 0 } else { k }]
+        })
+        .collect();
+    (parents, order[0])
+}
+
+/// The shader's `uniform_gene`.
+#[inline(always)]
+fn uniform_gene(p: &GaParams, j: usize, w: u32) -> f32 {
+    let u = w >> 8;
+    let hi_part = (u >> 12) as f32 * (1.0 / 4096.0);
+    let lo_part = (u & 0xfff) as f32 * (1.0 / 16_777_216.0);
+    let width = keep12(p.width[j]);
+    clamp_gene(p, j, (p.lo[j] + width * hi_part) + width * lo_part)
+}
+
+#[inline(always)]
+fn clamp_gene(p: &GaParams, j: usize, x: f32) -> f32 {
+    rmin(rmax(x, p.lo[j]), p.hi[j])
+}
+
+/// The `paper_breed` pass, into `next` (the paper GA's whole breeding after the statistics).
+pub fn paper_breed(
+    spec: &Spec,
+    costs: &[f32],
+    pop: &Population,
+    st: &GaState,
+    next: &mut Population,
+) {
+    let n = spec.n;
+    if st.stopped != 0 {
+        next.clone_from(pop);
+        return;
+    }
+    let p = &spec.params;
+    let paper = spec.paper.as_ref().expect("a paper spec");
+    let (parents, best) = paper_parents(costs);
+    let cur = genes(pop);
+    let g = st.generation - 1;
+    let at = |i: u32| -> [f32; 3] { std::array::from_fn(|j| cur[j][i as usize]) };
+    let place = |s: usize, x: [f32; 3]| -> [f32; 3] {
+        if s == n - 1 {
+            return at(best);
+        }
+        let p24 = paper.pm_slots[s];
+        let d = block(p, s as u32, g, 1, PAPER_STREAM);
+        let u = block(p, s as u32, g, 2, PAPER_STREAM);
+        std::array::from_fn(|j| {
+            if chance(d[j], p24) {
+                uniform_gene(p, j, u[j])
+            } else {
+                x[j]
+            }
+        })
+    };
+    let kids: Vec<[f32; 3]> = (0..n.div_ceil(2))
+        .into_par_iter()
+        .with_min_len(512)
+        .flat_map_iter(|pair| {
+            let (s0, s1) = (2 * pair, 2 * pair + 1);
+            let mut x0 = at(parents[s0]);
+            if s1 >= n {
+                return vec![place(s0, x0)];
+            }
+            let mut x1 = at(parents[s1]);
+            let w = block(p, pair as u32, g, 0, PAPER_STREAM);
+            if chance(w[0], p.pc24) {
+                let (y0, y1) = if p.flags & layout::GA_PAPER_PRE != 0 {
+                    (at(s0 as u32), at(s1 as u32))
+                } else {
+                    (x0, x1)
+                };
+                let a = keep12(unit24(w[1]));
+                for j in 0..3 {
+                    let d = a * keep12(y1[j] - y0[j]);
+                    x0[j] = clamp_gene(p, j, y0[j] + d);
+                    x1[j] = clamp_gene(p, j, y1[j] - d);
+                }
+            }
+            vec![place(s0, x0), place(s1, x1)]
+        })
+        .collect();
+    for (j, gene) in [&mut next.kp, &mut next.kd, &mut next.ki]
+        .into_iter()
+        .enumerate()
+    {
+        gene.clear();
+        gene.extend(kids.iter().map(|k| k[j]));
+    }
+}
+
 /// A fresh state: nothing evaluated, no best yet.
 pub fn fresh_state() -> GaState {
     GaState {
@@ -397,8 +574,12 @@ pub fn run(
             time_up = true;
             break;
         }
-        select(&spec, &costs, &mut st);
-        breed(&spec, &costs, &pop, &st, &mut next);
+        if spec.paper.is_some() {
+            paper_breed(&spec, &costs, &pop, &st, &mut next);
+        } else {
+            select(&spec, &costs, &mut st);
+            breed(&spec, &costs, &pop, &st, &mut next);
+        }
         std::mem::swap(&mut pop, &mut next);
     }
     let stop = if time_up {
