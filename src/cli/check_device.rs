@@ -58,20 +58,21 @@ pub fn run(a: CheckDeviceArgs) -> Result<()> {
                 c.disagree
             );
         }
-        let g = &r.ga;
-        println!(
-            "device GA against its CPU twin, {} x {}: {}; best J device {:.6}, twin {:.6}; {} read-back(s)",
-            g.pop,
-            g.generations,
-            match g.first_difference {
-                None if g.identical => "identical".to_string(),
-                None => "same history, populations differ".to_string(),
-                Some(g) => format!("part at generation {g}"),
-            },
-            g.device_best,
-            g.twin_best,
-            g.read_backs
-        );
+        for (kind, g) in [("modern", &r.ga), ("paper", &r.paper_ga)] {
+            println!(
+                "device GA ({kind}) against its CPU twin, {} x {}: {}; best J device {:.6}, twin {:.6}; {} read-back(s)",
+                g.pop,
+                g.generations,
+                match g.first_difference {
+                    None if g.identical => "identical".to_string(),
+                    None => "same history, populations differ".to_string(),
+                    Some(g) => format!("part at generation {g}"),
+                },
+                g.device_best,
+                g.twin_best,
+                g.read_backs
+            );
+        }
         let t = &r.throughput;
         println!(
             "throughput, {} x {}: gpu {:.3e} individual-steps/s ({:.2} ms), cpu {:.3e} ({:.2} ms)",

@@ -393,8 +393,10 @@ fn check_device_reports_agreement_and_throughput() {
         assert_eq!(k["individuals"], 512 + 32);
         assert_eq!(k["disagree"], 0, "{k}");
     }
-    assert_eq!(c["ga"]["identical"], true);
-    assert_eq!(c["ga"]["read_backs"], 1);
+    for kind in ["ga", "paper_ga"] {
+        assert_eq!(c[kind]["identical"], true, "{kind}");
+        assert_eq!(c[kind]["read_backs"], 1, "{kind}");
+    }
     assert!(c["throughput"]["gpu_steps_per_s"].as_f64().unwrap() > 0.0);
     assert!(c["throughput"]["cpu_steps_per_s"].as_f64().unwrap() > 0.0);
 }

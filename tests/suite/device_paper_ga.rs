@@ -90,6 +90,15 @@ fn device_apportionment_equals_the_hosts() {
         }
     }
     assert_eq!(checked, 200);
+    // No finite cost: no shares, everyone keeps one slot, best first; among equal costs the
+    // device ranks the lower index first (the host the higher: MATLAB's ascending sort read
+    // from the end), so the two orders are each other's reverse.
+    let costs = vec![f32::INFINITY; 31];
+    let (parents, best) = twin::paper_parents(&costs);
+    assert_eq!(parents, (0..31).collect::<Vec<u32>>());
+    assert_eq!(best, 0);
+    paper::reproduce(&costs, &mut scratch);
+    assert_eq!(scratch.slots, (0..31).rev().collect::<Vec<usize>>());
 }
 
 /// Both Pm schedules, both crossover sources, odd and even populations, one past a workgroup

@@ -1,7 +1,8 @@
 //! "Does my GPU compute the same numbers, and how fast": the evaluation shader against the f32
 //! CPU kernel on one adapter, on random gains of the paper's box and strongly unstable ones
 //! beyond it, for a plant of every order the kernels support (1 to 4, with whole-sample and
-//! fractional delays), then the device GA against its CPU twin over the same costs, and the
+//! fractional delays), then the device GA of either kind (modern, paper) against its CPU twin over
+//! the same costs, and the
 //! throughput of both evaluators. `ibl-gpu check-device` prints it.
 //!
 //! Agreement follows docs/model.md section 4: equal bits, or a relative 1e-4, or both costs
@@ -77,7 +78,10 @@ pub struct Throughput {
 pub struct DeviceCheck {
     pub adapter: AdapterSummary,
     pub cases: Vec<CaseCheck>,
+    /// The modern GA's passes.
     pub ga: GaCheck,
+    /// The paper GA's passes.
+    pub paper_ga: GaCheck,
     pub throughput: Throughput,
     /// Every case within its tolerance (at most one disagreement in 10 000).
     pub ok: bool,
@@ -204,47 +208,23 @@ pub fn check(ctx: &GpuContext, n: usize, seed: u64) -> Result<DeviceCheck> {
         cases.push(compare(name, order, &c, &g));
     }
 
-    // The GA passes: a device run against its twin on the same costs.
+    // The GA passes: device runs of both kinds against their twin on the same costs.
     let problem = Problem::single(step_scenario(&Plant::paper(), 0.1, 100)?);
-    let cfg = GaConfig {
+    let mut ev = GpuEvaluator::new(ctx, &problem)?;
+    let modern = GaConfig {
         pop: 1024,
         generations: 20,
         seed,
         ..GaConfig::default()
     };
-    let mut ev = GpuEvaluator::new(ctx, &problem)?;
-    let (dev, run) = gpu::run(
-        &cfg,
-        &Bounds::PAPER,
-        &mut ev,
-        &mut (),
-        gpu::Options::default(),
-    )?;
-    let host = twin::run(&cfg, &Bounds::PAPER, &mut ev, &mut ())?;
-    let bits = |p: &Population| {
-        (0..p.len())
-            .map(|i| [p.kp[i].to_bits(), p.kd[i].to_bits(), p.ki[i].to_bits()])
-            .collect::<Vec<_>>()
+    let ga = ga_check(&modern, &mut ev)?;
+    let paper = GaConfig {
+        pop: 1024,
+        generations: 20,
+        seed,
+        ..GaConfig::paper()
     };
-    let identical = bits(&dev.population) == bits(&host.population)
-        && dev.history.best_so_far == host.history.best_so_far
-        && dev.best == host.best;
-    let first_difference = dev
-        .history
-        .best_so_far
-        .iter()
-        .zip(&host.history.best_so_far)
-        .position(|(a, b)| a.to_bits() != b.to_bits())
-        .map(|g| g + 1);
-    let ga = GaCheck {
-        pop: cfg.pop,
-        generations: cfg.generations,
-        identical,
-        first_difference,
-        device_best: dev.best_cost,
-        twin_best: host.best_cost,
-        read_backs: run.read_backs,
-    };
+    let paper_ga = ga_check(&paper, &mut ev)?;
 
     // Throughput: the paper's problem at 65 536 x 100, after a warm-up call.
     let big = gains(65_536, seed ^ 1);
@@ -278,7 +258,38 @@ pub fn check(ctx: &GpuContext, n: usize, seed: u64) -> Result<DeviceCheck> {
         adapter: ctx.summary(),
         cases,
         ga,
+        paper_ga,
         throughput,
         ok,
+    })
+}
+
+/// A device run of `cfg` against its twin over the same costs.
+fn ga_check(cfg: &GaConfig, ev: &mut GpuEvaluator) -> Result<GaCheck> {
+    let (dev, run) = gpu::run(cfg, &Bounds::PAPER, ev, &mut (), gpu::Options::default())?;
+    let host = twin::run(cfg, &Bounds::PAPER, ev, &mut ())?;
+    let bits = |p: &Population| {
+        (0..p.len())
+            .map(|i| [p.kp[i].to_bits(), p.kd[i].to_bits(), p.ki[i].to_bits()])
+            .collect::<Vec<_>>()
+    };
+    let identical = bits(&dev.population) == bits(&host.population)
+        && dev.history.best_so_far == host.history.best_so_far
+        && dev.best == host.best;
+    let first_difference = dev
+        .history
+        .best_so_far
+        .iter()
+        .zip(&host.history.best_so_far)
+        .position(|(a, b)| a.to_bits() != b.to_bits())
+        .map(|g| g + 1);
+    Ok(GaCheck {
+        pop: cfg.pop,
+        generations: cfg.generations,
+        identical,
+        first_difference,
+        device_best: dev.best_cost,
+        twin_best: host.best_cost,
+        read_backs: run.read_backs,
     })
 }
