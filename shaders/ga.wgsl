@@ -541,7 +541,7 @@ fn breed(@builtin(global_invocation_id) gid: vec3<u32>) {
 // --- the paper's GA (docs/model.md section 5) ---
 //
 // One generation after `stats_partial` and `stats_final`: the population sorted best first by
-// key (bitonic, `paper_sort`), the f32 fitness 1 / (J + 1e-10) summed in a fixed tree
+// key (bitonic: `paper_keys`, then `paper_sort_local` and `paper_sort`), the f32 fitness 1 / (J + 1e-10) summed in a fixed tree
 // (`paper_sum_partial`, `paper_sum_final`), each rank's floor(share) copies and remainder
 // (`paper_copies`), the leftover slots to the largest remainders, ties to the better rank (radix
 // selection of the threshold: `paper_left`, then `paper_select_count` and `select_pick` per
@@ -565,7 +565,8 @@ struct PaperState {
     total: atomic<u32>,
 }
 
-// One bitonic step: the sequence length k being merged and the compare distance j.
+// One bitonic step: the length k of the runs being merged and the compare distance j (for
+// `paper_sort_local`, the first distance; k == 0: sort the blocks from scratch).
 struct SortStep {
     k: u32,
     j: u32,
@@ -580,8 +581,9 @@ struct PaperGroup {
     offset: u32,
 }
 
-// Individuals by rank, best first (a permutation of 0..n_pad; slots n.. are padding).
-@group(1) @binding(0) var<storage, read_write> order: array<u32>;
+// (cost order, index) by rank, best first, over the population padded to a power of two
+// (the padding's keys sort last).
+@group(1) @binding(0) var<storage, read_write> order: array<vec2<u32>>;
 // Per rank: floor(share) (then the end of its slots within its workgroup) and the remainder.
 @group(1) @binding(1) var<storage, read_write> counts: array<u32>;
 @group(1) @binding(2) var<storage, read_write> rems: array<f32>;
@@ -591,16 +593,29 @@ struct PaperGroup {
 @group(1) @binding(5) var<storage, read_write> pstate: PaperState;
 @group(1) @binding(6) var<uniform> step: SortStep;
 
-// The sort key of the individual at `idx`: (cost order, index); padding sorts last.
-fn sort_key(idx: u32) -> vec2<u32> {
-    if (idx < params.n) {
-        return vec2<u32>(order_key(costs[idx]), idx);
+// The sort keys of this generation: (cost order, index) per individual, padding last.
+@compute @workgroup_size(256)
+fn paper_keys(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let t = gid.x;
+    if (t >= 2u * step.half || state.stopped != 0u) {
+        return;
     }
-    return vec2<u32>(0xffffffffu, idx);
+    var hi = 0xffffffffu;
+    if (t < params.n) {
+        hi = order_key(costs[t]);
+    }
+    order[t] = vec2<u32>(hi, t);
 }
 
-// One compare-exchange of a bitonic step (Batcher 1968): pair t of the padded sequence.
-@compute @workgroup_size(64)
+// The compare-exchange of positions a < b of a bitonic step merging runs of length k: the
+// smaller key first where the run of a is ascending ((a & k) == 0), last where descending.
+fn exchange(x: vec2<u32>, y: vec2<u32>, a: u32, k: u32) -> bool {
+    let up = (a & k) == 0u;
+    return key_less(y.x, y.y, x.x, x.y) == up;
+}
+
+// One global compare-exchange step (k, j) of a bitonic sort (Batcher 1968): pair t.
+@compute @workgroup_size(256)
 fn paper_sort(@builtin(global_invocation_id) gid: vec3<u32>) {
     let t = gid.x;
     if (t >= step.half || state.stopped != 0u) {
@@ -609,15 +624,67 @@ fn paper_sort(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j = step.j;
     let a = 2u * j * (t / j) + (t % j);
     let b = a + j;
-    let ia = order[a];
-    let ib = order[b];
-    let ka = sort_key(ia);
-    let kb = sort_key(ib);
-    let up = (a & step.k) == 0u;
-    let b_first = key_less(kb.x, kb.y, ka.x, ka.y);
-    if (b_first == up) {
-        order[a] = ib;
-        order[b] = ia;
+    let x = order[a];
+    let y = order[b];
+    if (exchange(x, y, a, step.k)) {
+        order[a] = y;
+        order[b] = x;
+    }
+}
+
+// Elements a workgroup sorts in its memory: 2 per invocation.
+const SORT_BLOCK: u32 = 512u;
+var<workgroup> wkeys: array<vec2<u32>, SORT_BLOCK>;
+
+// The steps of a bitonic sort that stay within blocks of SORT_BLOCK, in workgroup memory:
+// with step.k == 0 every step of k = 2 .. min(n_pad, SORT_BLOCK) (the blocks sorted), else
+// the steps j = step.j, step.j / 2, ..., 1 of the merge of length step.k.
+@compute @workgroup_size(256)
+fn paper_sort_local(@builtin(local_invocation_index) t: u32, @builtin(workgroup_id) wg: vec3<u32>) {
+    let len = min(2u * step.half, SORT_BLOCK);
+    let base = wg.x * len;
+    let live = state.stopped == 0u;
+    if (live && t < len) {
+        wkeys[t] = order[base + t];
+    }
+    if (live && t + 256u < len) {
+        wkeys[t + 256u] = order[base + t + 256u];
+    }
+    var k = step.k;
+    var j = step.j;
+    var last_k = step.k;
+    if (step.k == 0u) {
+        k = 2u;
+        j = 1u;
+        last_k = len;
+    }
+    loop {
+        workgroupBarrier();
+        if (t < len / 2u) {
+            let a = 2u * j * (t / j) + (t % j);
+            let b = a + j;
+            let x = wkeys[a];
+            let y = wkeys[b];
+            if (exchange(x, y, base + a, k)) {
+                wkeys[a] = y;
+                wkeys[b] = x;
+            }
+        }
+        if (j > 1u) {
+            j = j / 2u;
+        } else if (k < last_k) {
+            k = 2u * k;
+            j = k / 2u;
+        } else {
+            break;
+        }
+    }
+    workgroupBarrier();
+    if (live && t < len) {
+        order[base + t] = wkeys[t];
+    }
+    if (live && t + 256u < len) {
+        order[base + t + 256u] = wkeys[t + 256u];
     }
 }
 
@@ -691,7 +758,7 @@ fn paper_copies(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_in
         var c = 1u;
         var r = 0.0;
         if (shares_defined()) {
-            let share = fitness(costs[order[k]]) / pstate.unit;
+            let share = fitness(costs[order[k].y]) / pstate.unit;
             let fl = floor(share);
             c = u32(fl);
             r = share - fl;
@@ -815,7 +882,7 @@ fn parent(s: u32) -> u32 {
             lo = mid + 1u;
         }
     }
-    return order[select(lo, 0u, lo == params.n)];
+    return order[select(lo, 0u, lo == params.n)].y;
 }
 
 // A uniform draw from gene j's box: lo + width u, as `init` makes it.
@@ -836,7 +903,7 @@ fn clamp_gene(j: u32, x: f32) -> f32 {
 fn paper_place(s: u32, x: vec3<f32>, g: u32) {
     let st = params.stride;
     if (s == params.n - 1u) {
-        let b = order[0];
+        let b = order[0].y;
         for (var j = 0u; j < 3u; j++) {
             next[j * st + s] = gene(j, b);
         }

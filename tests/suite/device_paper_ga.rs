@@ -101,8 +101,9 @@ fn device_apportionment_equals_the_hosts() {
     assert_eq!(scratch.slots, (0..31).rev().collect::<Vec<usize>>());
 }
 
-/// Both Pm schedules, both crossover sources, odd and even populations, one past a workgroup
-/// (two partial sums, a two-byte rank).
+/// Both Pm schedules, both crossover sources, odd and even populations, one of 1100 (five
+/// partial sums, a two-byte rank, and a sort of 2048 keys: blocks of 512 in workgroup memory
+/// merged by global steps).
 fn variants() -> Vec<(&'static str, GaConfig)> {
     vec![
         ("constant pm, n 30", config(30, 20, 7)),
@@ -114,12 +115,12 @@ fn variants() -> Vec<(&'static str, GaConfig)> {
             },
         ),
         (
-            "graded pm, pre-reproduction crossover, pc 0.6, n 300",
+            "graded pm, pre-reproduction crossover, pc 0.6, n 1100",
             GaConfig {
                 pm_schedule: PmSchedule::Graded,
                 crossover_source: CrossoverSource::PreReproduction,
                 pc: 0.6,
-                ..config(300, 20, u64::MAX - 5)
+                ..config(1100, 20, u64::MAX - 5)
             },
         ),
         ("constant pm, n 2", config(2, 20, 3)),

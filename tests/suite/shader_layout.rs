@@ -227,7 +227,7 @@ fn shared_constants_agree() {
 /// shaders/ga.wgsl: its four structs have the Rust layouts, its codes and sizes the host's.
 #[test]
 fn ga_structs_and_codes_match_rust() {
-    use ibl_gpu::ga::device::{CONTENDER_WORD, STATS_WG, TABLE_POINTS, gpu};
+    use ibl_gpu::ga::device::{CONTENDER_WORD, SORT_BLOCK, STATS_WG, TABLE_POINTS, gpu};
     use ibl_gpu::sim::layout::{self, GaParams, GaPartial, GaRecord, GaState};
     let m = parse(gpu::SHADER, "ga.wgsl");
     type P = GaParams;
@@ -333,6 +333,7 @@ fn ga_structs_and_codes_match_rust() {
         ("T_POLY", 2 * (TABLE_POINTS as u32 + 1)),
         ("CONTENDER_WORD", CONTENDER_WORD),
         ("STATS_WG", STATS_WG as u32),
+        ("SORT_BLOCK", SORT_BLOCK as u32),
     ] {
         assert_eq!(value(name), v, "{name}");
     }

@@ -14,7 +14,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use super::twin::fresh_state;
-use super::{PaperSpec, STATS_WG, Spec, stop_reason, twin};
+use super::{PaperSpec, SORT_BLOCK, STATS_WG, Spec, stop_reason, twin};
 use crate::error::{Error, Result};
 use crate::eval::batch::Population;
 use crate::eval::gpu::GpuEvaluator;
@@ -38,6 +38,9 @@ const RECORD_EVERY: usize = 32;
 
 /// Workgroup of the per-individual passes (`init`, `breed`).
 const WG: u32 = 64;
+
+/// Workgroup of the paper GA's `paper_keys` and `paper_sort`.
+const SORT_WG: u32 = 256;
 
 /// An injected failure (the `IBL_GPU_FAULT` test hook).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -114,7 +117,9 @@ struct Passes {
 
 /// The paper GA's passes and its group-1 buffers (shaders/ga.wgsl, "the paper's GA").
 struct PaperPasses {
+    keys: wgpu::ComputePipeline,
     sort: wgpu::ComputePipeline,
+    sort_local: wgpu::ComputePipeline,
     sum_partial: wgpu::ComputePipeline,
     sum_final: wgpu::ComputePipeline,
     copies: wgpu::ComputePipeline,
@@ -125,10 +130,14 @@ struct PaperPasses {
     breed: wgpu::ComputePipeline,
     /// Group 1, bound at one dynamic offset per bitonic step.
     group: wgpu::BindGroup,
-    /// The bitonic steps' offsets into the step uniform, in order.
-    steps: Vec<u32>,
-    /// Workgroups of a bitonic step (n_pad / 2 pairs) and of `paper_breed` (one per pair).
+    /// The bitonic sort's dispatches in order: local or global, and the step's offset into
+    /// the step uniform.
+    steps: Vec<(bool, u32)>,
+    /// Workgroups of `paper_keys` (one key per invocation), of a global bitonic step (one
+    /// pair), of a local one (a block) and of `paper_breed` (one pair of slots).
+    key_groups: u32,
     sort_groups: u32,
+    block_groups: u32,
     pair_groups: u32,
 }
 
@@ -312,10 +321,7 @@ impl PaperPasses {
             bind_group_layouts: &[Some(group0), Some(&layout)],
             immediate_size: 0,
         });
-        // Any permutation sorts to the same order (the keys are distinct); start from 0..n_pad.
-        let order = buffer(device, "paper order", 4 * ps.n_pad as u64, rw);
-        let identity: Vec<u32> = (0..ps.n_pad as u32).collect();
-        queue.write_buffer(&order, 0, bytemuck::cast_slice(&identity));
+        let order = buffer(device, "paper order", 8 * ps.n_pad as u64, rw);
         let counts = buffer(device, "paper counts", 4 * n, rw);
         let rems = buffer(device, "paper remainders", 4 * n, rw);
         let pm = buffer(device, "paper pm", 4 * n, rw);
@@ -327,7 +333,7 @@ impl PaperPasses {
         let sort_steps = ps.sort_steps();
         let mut bytes = vec![0u8; (align as usize) * sort_steps.len().max(1)];
         let half = (ps.n_pad / 2) as u32;
-        for (i, &(k, j)) in sort_steps.iter().enumerate() {
+        for (i, &(_, k, j)) in sort_steps.iter().enumerate() {
             let at = i * align as usize;
             bytes[at..at + 16].copy_from_slice(bytemuck::cast_slice(&[k, j, half, 0u32]));
         }
@@ -364,7 +370,9 @@ impl PaperPasses {
         })?;
         let p = |entry: &str| pipeline_in(&pipeline_layout, entry);
         Ok(PaperPasses {
+            keys: p("paper_keys")?,
             sort: p("paper_sort")?,
+            sort_local: p("paper_sort_local")?,
             sum_partial: p("paper_sum_partial")?,
             sum_final: p("paper_sum_final")?,
             copies: p("paper_copies")?,
@@ -374,10 +382,14 @@ impl PaperPasses {
             scan_groups: p("paper_scan_groups")?,
             breed: p("paper_breed")?,
             group,
-            steps: (0..sort_steps.len() as u32)
-                .map(|i| i * align as u32)
+            steps: sort_steps
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (s.0, i as u32 * align as u32))
                 .collect(),
-            sort_groups: half.div_ceil(WG),
+            key_groups: (ps.n_pad as u32).div_ceil(SORT_WG),
+            sort_groups: half.div_ceil(SORT_WG),
+            block_groups: (ps.n_pad as u32).div_ceil(SORT_BLOCK as u32),
             pair_groups: (spec.n as u32).div_ceil(2).div_ceil(WG),
         })
     }
@@ -392,10 +404,18 @@ impl PaperPasses {
         stat_groups: u32,
     ) {
         pass.set_bind_group(0, ga, &[]);
-        pass.set_pipeline(&self.sort);
-        for &offset in &self.steps {
+        pass.set_bind_group(1, &self.group, &[0]);
+        pass.set_pipeline(&self.keys);
+        pass.dispatch_workgroups(self.key_groups, 1, 1);
+        for &(local, offset) in &self.steps {
             pass.set_bind_group(1, &self.group, &[offset]);
-            pass.dispatch_workgroups(self.sort_groups, 1, 1);
+            if local {
+                pass.set_pipeline(&self.sort_local);
+                pass.dispatch_workgroups(self.block_groups, 1, 1);
+            } else {
+                pass.set_pipeline(&self.sort);
+                pass.dispatch_workgroups(self.sort_groups, 1, 1);
+            }
         }
         pass.set_bind_group(1, &self.group, &[0]);
         for (pipe, groups) in [

@@ -41,14 +41,20 @@
 //!
 //! The paper GA (docs/model.md section 5) after the same statistics pass:
 //!
-//! 1. order: the population sorted best first by the same key (cost total order, then index),
-//!    which is the fitness order, by a bitonic network (Batcher 1968) over the keys padded to a
-//!    power of two: log2(N) (log2(N) + 1) / 2 passes of N / 2 compare-exchanges, 210 at
-//!    N = 2^20, each pass one dispatch. Counting ranks instead would take one pass but n^2
-//!    comparisons (10^12 at 2^20); a radix sort fewer passes but a stable multi-pass scatter;
-//!    the paper's own sizes (30) make the sort nothing, and at 2^20 its O(N log^2 N) work is a
-//!    small fraction of one evaluation of 100+ steps. The keys are distinct, so the order is
-//!    the same whatever sorts them (the twin sorts with the standard library);
+//! 1. order: the keys (cost total order, index), which give the fitness order, sorted best
+//!    first by a bitonic network (Batcher 1968) over the population padded to a power of two
+//!    N: blocks of [`SORT_BLOCK`] keys sorted in workgroup memory in one dispatch, then per merge
+//!    length k > SORT_BLOCK the steps with distance j >= SORT_BLOCK as global passes and the rest
+//!    in one more workgroup-memory pass. That is 1 dispatch at the paper's 30 (N = 32), 36 at
+//!    65 536 and 78 at 1 048 576 (a plain global network: 15, 136 and 210), each global pass
+//!    reading and writing the 8-byte keys once, in order. Chosen by cost at n up to 2^20:
+//!    counting ranks (each key against all) is one pass but n^2 comparisons, 10^12 at 2^20; a
+//!    radix sort over the 32-bit cost key needs a stable multi-pass scatter with per-workgroup
+//!    histograms and scans, more passes and code than the bitonic merges for keys that already
+//!    tie-break by index; the bitonic network is data-independent, so no branch depends on the
+//!    keys, and its O(N log^2 N) work at 2^20 is some 66 coalesced global passes, comparable to
+//!    one evaluation of 100 steps. The keys are distinct, so the order is the same whatever
+//!    sorts them (the twin sorts with the standard library);
 //! 2. fitness f = 1 / (J + 1e-10) in f32 (0 where not positive and finite), summed in index
 //!    order by the statistics' fixed tree; one share's worth u = sum / n; per rank, share = f / u
 //!    (a quotient, so no product meets the subtraction below), copies = floor(share),
@@ -115,6 +121,10 @@ pub const CONTENDER_WORD: u32 = 12;
 /// Workgroup of the statistics passes. Keep in sync with `STATS_WG` in shaders/ga.wgsl.
 pub const STATS_WG: usize = 256;
 
+/// Keys a workgroup of the paper GA's sort orders in its memory. Keep in sync with
+/// `SORT_BLOCK` in shaders/ga.wgsl.
+pub const SORT_BLOCK: usize = 512;
+
 /// Most generations a device run records (16 bytes each); a longer run stays on the host.
 pub const MAX_GENERATIONS: usize = 1 << 20;
 
@@ -144,16 +154,19 @@ pub struct PaperSpec {
 }
 
 impl PaperSpec {
-    /// The bitonic steps (k, j) in their order: k = 2, 4, ..., n_pad, j = k / 2, ..., 1.
-    pub fn sort_steps(&self) -> Vec<(u32, u32)> {
-        let mut steps = Vec::new();
-        let mut k = 2;
+    /// The bitonic sort's dispatches in their order, as (local, k, j): first the blocks of
+    /// [`SORT_BLOCK`] sorted in workgroup memory (k = 0), then per merge length k = 2 SORT_BLOCK,
+    /// ..., n_pad the global steps j = k / 2, ..., SORT_BLOCK and one local pass for the rest.
+    pub fn sort_steps(&self) -> Vec<(bool, u32, u32)> {
+        let mut steps = vec![(true, 0, 0)];
+        let mut k = 2 * SORT_BLOCK;
         while k <= self.n_pad {
             let mut j = k / 2;
-            while j >= 1 {
-                steps.push((k as u32, j as u32));
+            while j >= SORT_BLOCK {
+                steps.push((false, k as u32, j as u32));
                 j /= 2;
             }
+            steps.push((true, k as u32, (SORT_BLOCK / 2) as u32));
             k *= 2;
         }
         steps
