@@ -9,6 +9,7 @@ mod constrained;
 mod damper;
 mod device_choice;
 mod device_ga;
+mod device_paper_ga;
 mod discretisation;
 mod export;
 mod ga;
