@@ -8,6 +8,7 @@ use std::process::ExitCode;
 fn main() -> ExitCode {
     quiet_headless_vulkan();
     default_sigpipe();
+    main_thread_in_pool();
     match cli::run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -15,6 +16,19 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+/// The main thread joins rayon's global pool as its worker 0: a parallel call made on it (the
+/// evaluator's, once a generation) then starts where it is instead of being handed to the pool
+/// and waited for (a wake-up across threads each way, each call), and N threads use N cores
+/// instead of N workers beside a sleeping main thread. Its queue is served only while it is in
+/// a rayon call, so work that the main thread then blocks on belongs on a thread of its own
+/// (std::thread), never rayon::spawn.
+fn main_thread_in_pool() {
+    // It fails only if the pool exists already, which then stays as it is.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .use_current_thread()
+        .build_global();
 }
 
 /// Mesa's Vulkan device-select layer asks Wayland for the display's GPU; without a session

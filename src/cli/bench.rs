@@ -1,6 +1,7 @@
 //! `ibl-gpu bench`: whole GA runs of the paper's problem at several population sizes, on the
 //! CPU kernel and (when one opens) the GPU: wall time, evaluations per second, the GA's own
-//! share of the time, and the best J reached (f64). With `--plants M` the problem is robust
+//! share of the GA loop (the loop less the evaluator), the GPU-to-host read-backs a run waited
+//! on, and the best J reached (f64). With `--plants M` the problem is robust
 //! tuning's: every individual on M plants drawn around the paper's model, reduced by
 //! a robust statistic, pop x M closed loops per generation.
 
@@ -25,9 +26,12 @@ use super::args::DeviceArgs;
 
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// Population sizes (30 runs the paper's GA, the others the modern GA)
+    /// Population sizes (without --ga: 30 runs the paper's preset, the others the modern GA)
     #[arg(long, value_delimiter = ',', default_values_t = [30usize, 256, 4096, 65536])]
     pub sizes: Vec<usize>,
+    /// The GA of every size, with the settings `ibl-gpu tune --ga GA --pop SIZE` has
+    #[arg(long, value_enum)]
+    pub ga: Option<GaKind>,
     /// Generations per run
     #[arg(long, default_value_t = 100)]
     pub generations: usize,
@@ -76,22 +80,33 @@ struct Row {
     evaluations_per_s: f64,
     /// evaluations x plants per second of the fastest run.
     closed_loops_per_s: f64,
-    /// Of the fastest run: time outside the evaluator (the GA's operators and bookkeeping).
+    /// Of the fastest run: the GA loop (what a tune report's `elapsed_s` is: evaluation,
+    /// breeding and bookkeeping; the f64 re-scoring after it is the rest of `wall_s`).
+    loop_s: f64,
+    /// Of the fastest run: time in the loop outside the evaluator (the GA's operators and
+    /// bookkeeping).
     ga_s: f64,
+    /// `ga_s` / `loop_s`: the GA's own share of the loop.
+    ga_share: f64,
     evaluate_s: f64,
     /// GPU-to-host transfers one run waited on (0 on the CPU). A GPU run of the modern GA keeps
     /// its population on the device, and its `evaluate_s` is then the whole device loop
-    /// (evaluation and GA passes together), `ga_s` the setup and the f64 re-scoring.
+    /// (evaluation and GA passes together), `ga_s` the setup and the host's bookkeeping.
     read_backs: u64,
+    /// The run bred on the device (`read_backs` then counts the device loop's polls).
+    ga_on_device: bool,
     horizon: usize,
     best_j: f64,
 }
 
-fn config(pop: usize, generations: usize, seed: u64) -> GaConfig {
-    let base = if pop == 30 {
-        GaConfig::paper()
-    } else {
-        GaConfig::default()
+fn config(ga: Option<GaKind>, pop: usize, generations: usize, seed: u64) -> GaConfig {
+    let base = match ga {
+        None if pop == 30 => GaConfig::paper(),
+        None => GaConfig::default(),
+        Some(kind) => GaConfig {
+            kind,
+            ..GaConfig::default()
+        },
     };
     GaConfig {
         pop,
@@ -110,8 +125,9 @@ fn bench_device(
 ) -> Result<()> {
     let bounds = Bounds::PAPER;
     for &pop in &a.sizes {
-        let cfg = config(pop, a.generations, a.seed);
+        let cfg = config(a.ga, pop, a.generations, a.seed);
         cfg.validate()?;
+        let on_device = cfg.on_device(ev);
         // One untimed run: first-touch allocations, GPU buffer growth, thread pool start.
         tune::tune(problem, ev, &cfg, &bounds, &mut ())?;
         let mut walls = Vec::new();
@@ -141,9 +157,12 @@ fn bench_device(
             evaluations: r.evaluations,
             evaluations_per_s: r.evaluations as f64 / wall,
             closed_loops_per_s: (r.evaluations * problem.scenarios.len() as u64) as f64 / wall,
+            loop_s: r.elapsed_s,
             ga_s: r.elapsed_s - r.evaluate_s,
+            ga_share: (r.elapsed_s - r.evaluate_s) / r.elapsed_s,
             evaluate_s: r.evaluate_s,
             read_backs,
+            ga_on_device: on_device,
             horizon: a.horizon,
             best_j: r.best.j,
         });
@@ -208,14 +227,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "ibl-gpu {} bench: GA runs on {what}, {} generations, fastest of {} (rayon threads: {})",
+        "ibl-gpu {} bench: GA runs on {what}, {} generations, fastest of {} (rayon threads: {}; GA %: of the loop)",
         ibl_gpu::VERSION,
         a.generations,
         a.repeat.max(1),
         rayon::current_num_threads()
     );
     println!(
-        "{:<5} {:<7} {:>7} {:>11} {:>11} {:>12} {:>12} {:>10} {:>7} {:>6} {:>10}",
+        "{:<5} {:<10} {:>7} {:>11} {:>11} {:>12} {:>12} {:>10} {:>10} {:>7} {:>6} {:>10}",
         "dev",
         "ga",
         "pop",
@@ -223,6 +242,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "median ms",
         "evals/s",
         "loops/s",
+        "loop ms",
         "GA ms",
         "GA %",
         "reads",
@@ -230,16 +250,21 @@ pub fn run(a: BenchArgs) -> Result<()> {
     );
     for r in &rows {
         println!(
-            "{:<5} {:<7} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>12.3e} {:>10.3} {:>7.1} {:>6} {:>10.4}",
+            "{:<5} {:<10} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>12.3e} {:>10.3} {:>10.3} {:>7.1} {:>6} {:>10.4}",
             r.device,
-            r.ga.name(),
+            if r.ga_on_device {
+                format!("{}@dev", r.ga.name())
+            } else {
+                r.ga.name().to_string()
+            },
             r.pop,
             1e3 * r.wall_s,
             1e3 * r.wall_median_s,
             r.evaluations_per_s,
             r.closed_loops_per_s,
+            1e3 * r.loop_s,
             1e3 * r.ga_s,
-            100.0 * r.ga_s / r.wall_s,
+            100.0 * r.ga_share,
             r.read_backs,
             r.best_j
         );

@@ -26,6 +26,8 @@ use serde::{Deserialize, Serialize};
 
 use super::bounds::{BoundHandling, Box32, repair};
 use super::genes::{DIM, gene, gene_mut};
+use rayon::prelude::*;
+
 use super::rng::{Draws, SplitMix};
 use super::strategy::{Context, Strategy};
 use crate::eval::batch::Population;
@@ -124,7 +126,35 @@ pub struct Scratch {
     best: Vec<u64>,
     /// Keys being partitioned for a large elite.
     sel: Vec<u64>,
-    block: Option<Box<Block>>,
+    blocks: Blocks,
+}
+
+/// One block buffer per thread breeding.
+#[derive(Debug, Clone, Default)]
+struct Blocks(Vec<Box<Block>>);
+
+impl Blocks {
+    fn ensure(&mut self, k: usize) {
+        while self.0.len() < k {
+            self.0.push(Block::new());
+        }
+    }
+
+    fn first_mut_or_new(&mut self) -> &mut Block {
+        self.ensure(1);
+        &mut self.0[0]
+    }
+}
+
+/// What every pair of one generation is bred from.
+struct Run<'a> {
+    pop: &'a Population,
+    costs: &'a [f32],
+    keys: &'a [u64],
+    seq: &'a [SplitMix; WORDS],
+    ops: &'a [GeneOp; DIM],
+    /// Offspring slots (the population less the elite).
+    slots: usize,
 }
 
 /// One block of pairs: the 16-bit fields of their random words (field k of sequence 2 + w in
@@ -467,19 +497,22 @@ impl ModernGa {
     /// Draws both parents of pairs `first..first + len` and gathers their genes into the
     /// block: pairwise tournaments from sequences 0 and 1 (the better of two is the smaller
     /// key, ties to the lower index, with no branch to mispredict), larger ones from the
-    /// run's stream, pair by pair.
-    #[allow(clippy::too_many_arguments)] // everything a pair's parents come from
+    /// run's stream, pair by pair (`rng`: given exactly when the tournament is larger).
     fn parents(
         &self,
-        pop: &Population,
-        costs: &[f32],
-        keys: &[u64],
-        seq: &[SplitMix; WORDS],
+        run: &Run,
         first: usize,
         len: usize,
         blk: &mut Block,
-        rng: &mut Draws,
+        rng: Option<&mut Draws>,
     ) {
+        let Run {
+            pop,
+            costs,
+            keys,
+            seq,
+            ..
+        } = *run;
         let n = costs.len();
         let len = len.min(BLOCK);
         let [p0, p1] = &mut blk.parents;
@@ -493,6 +526,7 @@ impl ModernGa {
                 }
             }
         } else {
+            let rng = rng.expect("a tournament of more than two draws from the run's stream");
             let k = self.tournament;
             let mut one = || {
                 let mut best = rng.index(n);
@@ -516,6 +550,65 @@ impl ModernGa {
             for (j, g) in genes.iter().enumerate() {
                 blk.a[j][p] = g[x];
                 blk.b[j][p] = g[y];
+            }
+        }
+    }
+
+    /// Breeds pairs `first..end` into `out` (every gene's offspring slots from pair `first`'s
+    /// on), block by block.
+    fn breed_pairs(
+        &self,
+        run: &Run,
+        first: usize,
+        end: usize,
+        blk: &mut Block,
+        out: [&mut [f32]; DIM],
+        mut rng: Option<&mut Draws>,
+    ) {
+        let sbx = matches!(self.crossover, Crossover::Sbx { .. });
+        let table = quantile_table();
+        for at in (first..end).step_by(BLOCK) {
+            let len = BLOCK.min(end - at);
+            for (w, &word) in run.seq.iter().enumerate().take(WORDS).skip(2) {
+                // SBX reads no field of sequence 3 (see `tap`).
+                if !(sbx && w == 3) {
+                    expand(word, at as u64, len, &mut blk.fields[w - 2]);
+                }
+            }
+            self.parents(run, at, len, blk, rng.as_deref_mut());
+            let children = (2 * len).min(run.slots - 2 * at);
+            for (j, op) in run.ops.iter().enumerate() {
+                let field = |(w, k): (usize, usize)| &blk.fields[w - 2][k];
+                let [c0, c1] = &mut blk.children;
+                for (child, o) in [(0, c0), (1, c1)] {
+                    let [x, m, z] = tap(child, j);
+                    // SBX's children share one spread factor (see `tap`).
+                    let x = if sbx { tap(0, j)[0] } else { x };
+                    child_gene(
+                        op,
+                        child == 1,
+                        &blk.a[j],
+                        &blk.b[j],
+                        field((2, 0)),
+                        field(x),
+                        field(m),
+                        field(z),
+                        table,
+                        len,
+                        o,
+                    );
+                }
+                let o = &mut out[j][2 * (at - first)..][..children];
+                let mut slots = o.chunks_exact_mut(2);
+                for (o, (&x, &y)) in (&mut slots).zip(blk.children[0].iter().zip(&blk.children[1]))
+                {
+                    o[0] = x;
+                    o[1] = y;
+                }
+                // An odd number of offspring slots: the last pair's first child fills the last.
+                if let [o] = slots.into_remainder() {
+                    *o = blk.children[0][len - 1];
+                }
             }
         }
     }
@@ -582,57 +675,43 @@ impl Strategy for ModernGa {
 
         // The sequences' keys in their fixed order, whether or not a sequence is read.
         let seq: [SplitMix; WORDS] = std::array::from_fn(|_| rng.split());
-        let sbx = matches!(self.crossover, Crossover::Sbx { .. });
         let sigma = self.sigma(ctx.generation, ctx.max_generations);
         let ops: [GeneOp; DIM] =
             std::array::from_fn(|j| self.gene_op(ctx.bounds, j, ctx.bound_handling, sigma));
-        let table = quantile_table();
-        let blk = s.block.get_or_insert_with(Block::new);
         let slots = n - e;
         let pairs = slots.div_ceil(2);
-        for first in (0..pairs).step_by(BLOCK) {
-            let len = BLOCK.min(pairs - first);
-            for (w, &word) in seq.iter().enumerate().take(WORDS).skip(2) {
-                // SBX reads no field of sequence 3 (see `tap`).
-                if !(sbx && w == 3) {
-                    expand(word, first as u64, len, &mut blk.fields[w - 2]);
-                }
-            }
-            self.parents(pop, costs, &s.keys, &seq, first, len, blk, rng);
-            let children = (2 * len).min(slots - 2 * first);
-            for (j, op) in ops.iter().enumerate() {
-                let field = |(w, k): (usize, usize)| &blk.fields[w - 2][k];
-                let [c0, c1] = &mut blk.children;
-                for (child, out) in [(0, c0), (1, c1)] {
-                    let [x, m, z] = tap(child, j);
-                    // SBX's children share one spread factor (see `tap`).
-                    let x = if sbx { tap(0, j)[0] } else { x };
-                    child_gene(
-                        op,
-                        child == 1,
-                        &blk.a[j],
-                        &blk.b[j],
-                        field((2, 0)),
-                        field(x),
-                        field(m),
-                        field(z),
-                        table,
-                        len,
-                        out,
-                    );
-                }
-                let out = &mut gene_mut(next, j)[e + 2 * first..][..children];
-                let mut slots = out.chunks_exact_mut(2);
-                for (o, (&x, &y)) in (&mut slots).zip(blk.children[0].iter().zip(&blk.children[1]))
-                {
-                    o[0] = x;
-                    o[1] = y;
-                }
-                // An odd number of offspring slots: the last pair's first child fills the last.
-                if let [o] = slots.into_remainder() {
-                    *o = blk.children[0][len - 1];
-                }
-            }
+        let blocks = pairs.div_ceil(BLOCK);
+        let run = Run {
+            pop,
+            costs,
+            keys: &s.keys,
+            seq: &seq,
+            ops: &ops,
+            slots,
+        };
+        let [kp, kd, ki] = [&mut next.kp[e..], &mut next.kd[e..], &mut next.ki[e..]];
+        if self.tournament != 2 || blocks < 2 {
+            // Larger tournaments draw from the run's stream, pair by pair, so in order.
+            let blk = s.blocks.first_mut_or_new();
+            self.breed_pairs(&run, 0, pairs, blk, [kp, kd, ki], Some(rng));
+        } else {
+            // Every pair's draws are words of its own index (see `tap`), so the generation is
+            // the same however its pairs are split: here into one contiguous run of whole
+            // blocks per thread, each with its own block buffer.
+            let tasks = rayon::current_num_threads().clamp(1, blocks);
+            let per = blocks.div_ceil(tasks) * BLOCK;
+            s.blocks.ensure(blocks.div_ceil(per / BLOCK));
+            let span = 2 * per;
+            kp.par_chunks_mut(span)
+                .zip(kd.par_chunks_mut(span))
+                .zip(ki.par_chunks_mut(span))
+                .zip(s.blocks.0.par_iter_mut())
+                .enumerate()
+                .for_each(|(t, (((kp, kd), ki), blk))| {
+                    let first = t * per;
+                    let end = (first + per).min(pairs);
+                    self.breed_pairs(&run, first, end, blk, [kp, kd, ki], None);
+                });
         }
         self.scratch = s;
     }

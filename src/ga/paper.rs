@@ -58,19 +58,92 @@ pub fn pm_at(schedule: PmSchedule, pm: f64, i: usize, n: usize) -> f64 {
     }
 }
 
-/// Buffers of [`reproduce`], kept across generations so that breeding does not allocate.
+/// Buffers of [`reproduce`], kept across generations (breeding then allocates only the radix
+/// sort's own buffer).
 #[derive(Debug, Clone, Default)]
 pub struct Scratch {
     /// Parent of each slot of the new population, best first.
     pub slots: Vec<usize>,
-    order: Vec<usize>,
+    /// Every individual as (fitness bits << 64 | index), sorted: rank k's individual.
+    order: Vec<u128>,
+    /// Every individual as (falling cost order << 32 | index), while ranking.
+    by_cost: Vec<u64>,
     fitness: Vec<f64>,
     copies: Vec<usize>,
-    remainders: Vec<(f64, usize)>,
+    /// Every rank as (remainder bits << 64 | rank).
+    remainders: Vec<u128>,
+}
+
+/// A fitness or a remainder, both finite and >= +0, as an integer of the same order (the
+/// IEEE bit pattern of a non-negative double is monotone in its value).
+#[inline(always)]
+fn key(x: f64, i: usize) -> u128 {
+    debug_assert!(x >= 0.0 && x.is_sign_positive());
+    ((x.to_bits() as u128) << 64) | i as u128
+}
+
+/// The index in a [`key`].
+#[inline(always)]
+fn index(k: u128) -> usize {
+    k as u64 as usize
+}
+
+/// `f32::total_cmp` order reversed, as an unsigned integer: a higher cost, a lower key.
+#[inline(always)]
+fn falling(c: f32) -> u32 {
+    let b = c.to_bits();
+    !(if b >> 31 == 1 { !b } else { b | 0x8000_0000 })
+}
+
+/// Fills `s.order` with every individual's [`key`], ascending (fitness, index).
+///
+/// Fitness is a non-increasing function of the cost, so the costs' falling order (equal costs
+/// in index order) is nearly always the fitness order: it is sorted on 32-bit keys, then
+/// checked to have fitness rise strictly wherever the cost changes. Where it does not (distinct
+/// costs of equal fitness: every cost without a share has 0, and two tiny costs can round to
+/// one 1 / (J + eps)), the fitness keys themselves are sorted.
+fn rank(costs: &[f32], s: &mut Scratch) {
+    let n = costs.len();
+    let fitness = &s.fitness;
+    s.order.clear();
+    if n <= u32::MAX as usize {
+        s.by_cost.clear();
+        s.by_cost.extend(
+            costs
+                .iter()
+                .enumerate()
+                .map(|(i, &c)| ((falling(c) as u64) << 32) | i as u64),
+        );
+        // Stable on the cost half, and the keys start in index order.
+        radsort::sort_by_key(&mut s.by_cost, |&k| (k >> 32) as u32);
+        let at = |k: u64| k as u32 as usize;
+        let agrees = s.by_cost.windows(2).all(|w| {
+            let (fa, fb) = (fitness[at(w[0])], fitness[at(w[1])]);
+            if w[0] >> 32 == w[1] >> 32 {
+                fa == fb
+            } else {
+                fa < fb
+            }
+        });
+        if agrees {
+            s.order
+                .extend(s.by_cost.iter().map(|&k| key(fitness[at(k)], at(k))));
+            return;
+        }
+    }
+    s.order
+        .extend(fitness.iter().enumerate().map(|(i, &f)| key(f, i)));
+    // Stable on the fitness half, and the keys start in index order.
+    radsort::sort_by_key(&mut s.order, |&k| (k >> 64) as u64);
 }
 
 /// Proportional reproduction: fills `s.slots` with the parent of each slot of the new
 /// population (best first) and returns the index of the best individual.
+///
+/// A radix sort of integer keys gives the ranks (ascending fitness, equal fitness in index
+/// order: MATLAB's stable sort; see [`rank`]); the leftover slots go to the largest remainders, found by a
+/// selection: the set of the `left` largest (remainder, rank) keys is the last `left` of
+/// MATLAB's stable ascending sort of the remainders, and only the set matters.
 pub fn reproduce(costs: &[f32], s: &mut Scratch) -> usize {
     let n = costs.len();
     s.fitness.clear();
@@ -79,19 +152,14 @@ pub fn reproduce(costs: &[f32], s: &mut Scratch) -> usize {
         // A non-finite cost gets no share (1/inf is 0 already; this also catches J < -eps).
         if f.is_finite() && f > 0.0 { f } else { 0.0 }
     }));
-    // Ascending by fitness, equal fitness in index order: MATLAB's stable sort (without the
-    // buffer a stable sort allocates).
+    rank(costs, s);
     let fitness = &s.fitness;
-    s.order.clear();
-    s.order.extend(0..n);
-    s.order
-        .sort_unstable_by(|&a, &b| fitness[a].total_cmp(&fitness[b]).then(a.cmp(&b)));
-    let best = s.order[n - 1];
+    let best = index(s.order[n - 1]);
     let sum: f64 = fitness.iter().sum();
     s.slots.clear();
     if !(sum > 0.0 && sum.is_finite()) {
         // Nothing to prefer: keep everyone, best first.
-        s.slots.extend(s.order.iter().rev());
+        s.slots.extend(s.order.iter().rev().map(|&k| index(k)));
         return best;
     }
     // Copies per rank k (individual order[k]), then the leftover slots to the largest
@@ -99,25 +167,29 @@ pub fn reproduce(costs: &[f32], s: &mut Scratch) -> usize {
     s.copies.clear();
     s.remainders.clear();
     let mut assigned = 0usize;
-    for (k, &i) in s.order.iter().enumerate() {
-        let share = fitness[i] / sum * n as f64;
-        let c = share.floor() as usize;
-        s.copies.push(c);
+    let scale = n as f64;
+    s.copies.extend(s.order.iter().enumerate().map(|(k, &o)| {
+        // The key's high half is the fitness itself; shares lie in [0, n], where truncation
+        // is the floor and the integer is exact.
+        let share = f64::from_bits((o >> 64) as u64) / sum * scale;
+        let c = share as usize;
         assigned += c;
-        s.remainders.push((share - share.floor(), k));
-    }
-    let left = n.saturating_sub(assigned);
-    // Stable ascending sort; the last `left` get one more (MATLAB loops from the end), so among
-    // equal remainders the better rank wins.
-    s.remainders
-        .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    for &(_, k) in s.remainders.iter().rev().take(left) {
-        s.copies[k] += 1;
+        s.remainders.push(key(share - c as f64, k));
+        c
+    }));
+    let left = n.saturating_sub(assigned).min(n);
+    // MATLAB loops from the end of the ascending sort: among equal remainders the better rank
+    // wins, which the rank in the key's low bits decides.
+    if left > 0 {
+        s.remainders.select_nth_unstable(n - left);
+        for &r in &s.remainders[n - left..] {
+            s.copies[index(r)] += 1;
+        }
     }
     for k in (0..n).rev() {
         for _ in 0..s.copies[k] {
             if s.slots.len() < n {
-                s.slots.push(s.order[k]);
+                s.slots.push(index(s.order[k]));
             }
         }
     }
@@ -197,8 +269,12 @@ impl Strategy for PaperGa {
             gene_mut(next, j)[n - 1] = x;
         }
 
+        let constant = self.pm as f32;
         for i in 0..n {
-            let pm = pm_at(self.schedule, self.pm, i, n) as f32;
+            let pm = match self.schedule {
+                PmSchedule::Constant => constant,
+                PmSchedule::Graded => pm_at(self.schedule, self.pm, i, n) as f32,
+            };
             for j in 0..DIM {
                 if rng.unit() < pm {
                     let (lo, w) = (ctx.bounds.lo[j], ctx.bounds.width[j]);

@@ -11,6 +11,7 @@ mod device_ga;
 mod discretisation;
 mod export;
 mod ga;
+mod ga_parallel;
 mod gpu_parity;
 mod identify;
 mod identify_lab;
