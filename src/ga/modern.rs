@@ -10,7 +10,10 @@
 //! one branch-free loop per child crosses, mutates and repairs (vectorised with AVX-512 / AVX2
 //! / NEON where present, bit-identical to the scalar path: no fused multiply-add, the same
 //! IEEE operations in the same order) before the two children are interleaved into the next
-//! generation. Nothing is allocated once the buffers have their size.
+//! generation. Nothing is allocated once the buffers have their size (one block buffer a
+//! thread). The blocks are bred on every core, one rayon task a block: a block's random fields
+//! depend on its pairs' indices alone, so a seed breeds the same generations on any number of
+//! threads.
 //!
 //! The random words of a generation are eight SplitMix64 sequences, one key each from the
 //! run's stream ([`Draws::split`]), word p of each belonging to pair p: so a block reads its
@@ -126,24 +129,16 @@ pub struct Scratch {
     best: Vec<u64>,
     /// Keys being partitioned for a large elite.
     sel: Vec<u64>,
-    blocks: Blocks,
 }
 
-/// One block buffer per thread breeding.
-#[derive(Debug, Clone, Default)]
-struct Blocks(Vec<Box<Block>>);
+thread_local! {
+    /// The block buffer of this thread, reused by every generation bred on it.
+    static BUFFER: std::cell::RefCell<Option<Box<Block>>> = const { std::cell::RefCell::new(None) };
+}
 
-impl Blocks {
-    fn ensure(&mut self, k: usize) {
-        while self.0.len() < k {
-            self.0.push(Block::new());
-        }
-    }
-
-    fn first_mut_or_new(&mut self) -> &mut Block {
-        self.ensure(1);
-        &mut self.0[0]
-    }
+/// Runs `f` on this thread's block buffer.
+fn with_block<R>(f: impl FnOnce(&mut Block) -> R) -> R {
+    BUFFER.with_borrow_mut(|b| f(b.get_or_insert_with(Block::new)))
 }
 
 /// What every pair of one generation is bred from.
@@ -692,25 +687,20 @@ impl Strategy for ModernGa {
         let [kp, kd, ki] = [&mut next.kp[e..], &mut next.kd[e..], &mut next.ki[e..]];
         if self.tournament != 2 || blocks < 2 {
             // Larger tournaments draw from the run's stream, pair by pair, so in order.
-            let blk = s.blocks.first_mut_or_new();
-            self.breed_pairs(&run, 0, pairs, blk, [kp, kd, ki], Some(rng));
+            with_block(|blk| self.breed_pairs(&run, 0, pairs, blk, [kp, kd, ki], Some(rng)));
         } else {
             // Every pair's draws are words of its own index (see `tap`), so the generation is
-            // the same however its pairs are split: here into one contiguous run of whole
-            // blocks per thread, each with its own block buffer.
-            let tasks = rayon::current_num_threads().clamp(1, blocks);
-            let per = blocks.div_ceil(tasks) * BLOCK;
-            s.blocks.ensure(blocks.div_ceil(per / BLOCK));
-            let span = 2 * per;
+            // the same however its blocks are shared out: one task a block, so that a thread
+            // that wakes late still takes its part.
+            let span = 2 * BLOCK;
             kp.par_chunks_mut(span)
                 .zip(kd.par_chunks_mut(span))
                 .zip(ki.par_chunks_mut(span))
-                .zip(s.blocks.0.par_iter_mut())
                 .enumerate()
-                .for_each(|(t, (((kp, kd), ki), blk))| {
-                    let first = t * per;
-                    let end = (first + per).min(pairs);
-                    self.breed_pairs(&run, first, end, blk, [kp, kd, ki], None);
+                .for_each(|(b, ((kp, kd), ki))| {
+                    let first = b * BLOCK;
+                    let end = (first + BLOCK).min(pairs);
+                    with_block(|blk| self.breed_pairs(&run, first, end, blk, [kp, kd, ki], None));
                 });
         }
         self.scratch = s;
