@@ -10,7 +10,10 @@
 //! one branch-free loop per child crosses, mutates and repairs (vectorised with AVX-512 / AVX2
 //! / NEON where present, bit-identical to the scalar path: no fused multiply-add, the same
 //! IEEE operations in the same order) before the two children are interleaved into the next
-//! generation. Nothing is allocated once the buffers have their size.
+//! generation. Nothing is allocated once the buffers have their size (one block buffer a
+//! thread). The blocks are bred on every core, one rayon task a block: a block's random fields
+//! depend on its pairs' indices alone, so a seed breeds the same generations on any number of
+//! threads.
 //!
 //! The random words of a generation are eight SplitMix64 sequences, one key each from the
 //! run's stream ([`Draws::split`]), word p of each belonging to pair p: so a block reads its
@@ -26,6 +29,8 @@ use serde::{Deserialize, Serialize};
 
 use super::bounds::{BoundHandling, Box32, repair};
 use super::genes::{DIM, gene, gene_mut};
+use rayon::prelude::*;
+
 use super::rng::{Draws, SplitMix};
 use super::strategy::{Context, Strategy};
 use crate::eval::batch::Population;
@@ -124,7 +129,27 @@ pub struct Scratch {
     best: Vec<u64>,
     /// Keys being partitioned for a large elite.
     sel: Vec<u64>,
-    block: Option<Box<Block>>,
+}
+
+thread_local! {
+    /// The block buffer of this thread, reused by every generation bred on it.
+    static BUFFER: std::cell::RefCell<Option<Box<Block>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` on this thread's block buffer.
+fn with_block<R>(f: impl FnOnce(&mut Block) -> R) -> R {
+    BUFFER.with_borrow_mut(|b| f(b.get_or_insert_with(Block::new)))
+}
+
+/// What every pair of one generation is bred from.
+struct Run<'a> {
+    pop: &'a Population,
+    costs: &'a [f32],
+    keys: &'a [u64],
+    seq: &'a [SplitMix; WORDS],
+    ops: &'a [GeneOp; DIM],
+    /// Offspring slots (the population less the elite).
+    slots: usize,
 }
 
 /// One block of pairs: the 16-bit fields of their random words (field k of sequence 2 + w in
@@ -467,19 +492,22 @@ impl ModernGa {
     /// Draws both parents of pairs `first..first + len` and gathers their genes into the
     /// block: pairwise tournaments from sequences 0 and 1 (the better of two is the smaller
     /// key, ties to the lower index, with no branch to mispredict), larger ones from the
-    /// run's stream, pair by pair.
-    #[allow(clippy::too_many_arguments)] // everything a pair's parents come from
+    /// run's stream, pair by pair (`rng`: given exactly when the tournament is larger).
     fn parents(
         &self,
-        pop: &Population,
-        costs: &[f32],
-        keys: &[u64],
-        seq: &[SplitMix; WORDS],
+        run: &Run,
         first: usize,
         len: usize,
         blk: &mut Block,
-        rng: &mut Draws,
+        rng: Option<&mut Draws>,
     ) {
+        let Run {
+            pop,
+            costs,
+            keys,
+            seq,
+            ..
+        } = *run;
         let n = costs.len();
         let len = len.min(BLOCK);
         let [p0, p1] = &mut blk.parents;
@@ -493,6 +521,7 @@ impl ModernGa {
                 }
             }
         } else {
+            let rng = rng.expect("a tournament of more than two draws from the run's stream");
             let k = self.tournament;
             let mut one = || {
                 let mut best = rng.index(n);
@@ -516,6 +545,65 @@ impl ModernGa {
             for (j, g) in genes.iter().enumerate() {
                 blk.a[j][p] = g[x];
                 blk.b[j][p] = g[y];
+            }
+        }
+    }
+
+    /// Breeds pairs `first..end` into `out` (every gene's offspring slots from pair `first`'s
+    /// on), block by block.
+    fn breed_pairs(
+        &self,
+        run: &Run,
+        first: usize,
+        end: usize,
+        blk: &mut Block,
+        out: [&mut [f32]; DIM],
+        mut rng: Option<&mut Draws>,
+    ) {
+        let sbx = matches!(self.crossover, Crossover::Sbx { .. });
+        let table = quantile_table();
+        for at in (first..end).step_by(BLOCK) {
+            let len = BLOCK.min(end - at);
+            for (w, &word) in run.seq.iter().enumerate().take(WORDS).skip(2) {
+                // SBX reads no field of sequence 3 (see `tap`).
+                if !(sbx && w == 3) {
+                    expand(word, at as u64, len, &mut blk.fields[w - 2]);
+                }
+            }
+            self.parents(run, at, len, blk, rng.as_deref_mut());
+            let children = (2 * len).min(run.slots - 2 * at);
+            for (j, op) in run.ops.iter().enumerate() {
+                let field = |(w, k): (usize, usize)| &blk.fields[w - 2][k];
+                let [c0, c1] = &mut blk.children;
+                for (child, o) in [(0, c0), (1, c1)] {
+                    let [x, m, z] = tap(child, j);
+                    // SBX's children share one spread factor (see `tap`).
+                    let x = if sbx { tap(0, j)[0] } else { x };
+                    child_gene(
+                        op,
+                        child == 1,
+                        &blk.a[j],
+                        &blk.b[j],
+                        field((2, 0)),
+                        field(x),
+                        field(m),
+                        field(z),
+                        table,
+                        len,
+                        o,
+                    );
+                }
+                let o = &mut out[j][2 * (at - first)..][..children];
+                let mut slots = o.chunks_exact_mut(2);
+                for (o, (&x, &y)) in (&mut slots).zip(blk.children[0].iter().zip(&blk.children[1]))
+                {
+                    o[0] = x;
+                    o[1] = y;
+                }
+                // An odd number of offspring slots: the last pair's first child fills the last.
+                if let [o] = slots.into_remainder() {
+                    *o = blk.children[0][len - 1];
+                }
             }
         }
     }
@@ -582,57 +670,38 @@ impl Strategy for ModernGa {
 
         // The sequences' keys in their fixed order, whether or not a sequence is read.
         let seq: [SplitMix; WORDS] = std::array::from_fn(|_| rng.split());
-        let sbx = matches!(self.crossover, Crossover::Sbx { .. });
         let sigma = self.sigma(ctx.generation, ctx.max_generations);
         let ops: [GeneOp; DIM] =
             std::array::from_fn(|j| self.gene_op(ctx.bounds, j, ctx.bound_handling, sigma));
-        let table = quantile_table();
-        let blk = s.block.get_or_insert_with(Block::new);
         let slots = n - e;
         let pairs = slots.div_ceil(2);
-        for first in (0..pairs).step_by(BLOCK) {
-            let len = BLOCK.min(pairs - first);
-            for (w, &word) in seq.iter().enumerate().take(WORDS).skip(2) {
-                // SBX reads no field of sequence 3 (see `tap`).
-                if !(sbx && w == 3) {
-                    expand(word, first as u64, len, &mut blk.fields[w - 2]);
-                }
-            }
-            self.parents(pop, costs, &s.keys, &seq, first, len, blk, rng);
-            let children = (2 * len).min(slots - 2 * first);
-            for (j, op) in ops.iter().enumerate() {
-                let field = |(w, k): (usize, usize)| &blk.fields[w - 2][k];
-                let [c0, c1] = &mut blk.children;
-                for (child, out) in [(0, c0), (1, c1)] {
-                    let [x, m, z] = tap(child, j);
-                    // SBX's children share one spread factor (see `tap`).
-                    let x = if sbx { tap(0, j)[0] } else { x };
-                    child_gene(
-                        op,
-                        child == 1,
-                        &blk.a[j],
-                        &blk.b[j],
-                        field((2, 0)),
-                        field(x),
-                        field(m),
-                        field(z),
-                        table,
-                        len,
-                        out,
-                    );
-                }
-                let out = &mut gene_mut(next, j)[e + 2 * first..][..children];
-                let mut slots = out.chunks_exact_mut(2);
-                for (o, (&x, &y)) in (&mut slots).zip(blk.children[0].iter().zip(&blk.children[1]))
-                {
-                    o[0] = x;
-                    o[1] = y;
-                }
-                // An odd number of offspring slots: the last pair's first child fills the last.
-                if let [o] = slots.into_remainder() {
-                    *o = blk.children[0][len - 1];
-                }
-            }
+        let blocks = pairs.div_ceil(BLOCK);
+        let run = Run {
+            pop,
+            costs,
+            keys: &s.keys,
+            seq: &seq,
+            ops: &ops,
+            slots,
+        };
+        let [kp, kd, ki] = [&mut next.kp[e..], &mut next.kd[e..], &mut next.ki[e..]];
+        if self.tournament != 2 || blocks < 2 {
+            // Larger tournaments draw from the run's stream, pair by pair, so in order.
+            with_block(|blk| self.breed_pairs(&run, 0, pairs, blk, [kp, kd, ki], Some(rng)));
+        } else {
+            // Every pair's draws are words of its own index (see `tap`), so the generation is
+            // the same however its blocks are shared out: one task a block, so that a thread
+            // that wakes late still takes its part.
+            let span = 2 * BLOCK;
+            kp.par_chunks_mut(span)
+                .zip(kd.par_chunks_mut(span))
+                .zip(ki.par_chunks_mut(span))
+                .enumerate()
+                .for_each(|(b, ((kp, kd), ki))| {
+                    let first = b * BLOCK;
+                    let end = (first + BLOCK).min(pairs);
+                    with_block(|blk| self.breed_pairs(&run, first, end, blk, [kp, kd, ki], None));
+                });
         }
         self.scratch = s;
     }

@@ -13,6 +13,7 @@ mod device_paper_ga;
 mod discretisation;
 mod export;
 mod ga;
+mod ga_parallel;
 mod gpu_parity;
 mod identify;
 mod identify_lab;
