@@ -5,7 +5,8 @@
 //! The GA sees one f32 per individual, so the constraint enters through that number:
 //! - [`Ranking::FeasibleFirst`] (the modern GA, whose tournaments and elite compare costs only
 //!   by order): a feasible individual keeps its cost J (capped at [`FEASIBLE_CAP`]); an
-//!   infeasible one gets [`INFEASIBLE`] (1 + v), v its [`violation`] (> 0). Every feasible key is
+//!   infeasible one gets [`INFEASIBLE`] (1 + v), v its [`violation`] (> 0; an unstable one's
+//!   plus its [`divergence`]). Every feasible key is
 //!   below every infeasible one, so the order is exactly feasibility first, then J among the
 //!   feasible and the violation among the infeasible (Deb's feasibility rules, Deb 2000,
 //!   Comput. Methods Appl. Mech. Engrg. 186, 311-338).
@@ -81,6 +82,23 @@ pub fn violation(c: &Constraints, o: &MarginOut) -> f32 {
         v += excess((l - o.gm.ln().abs()) / l);
     }
     v.min(MAX_VIOLATION)
+}
+
+/// What the modern GA adds to an unstable individual's violation: ln(1 + J) / ln(1 + f32::MAX),
+/// in [0, 1] (1 for a non-finite or negative J).
+///
+/// Why: every unstable loop whose grid Ms is within the limit has a violation of exactly 1, so
+/// without it the tournaments among them are coin tosses and most of the population drifts
+/// through the box's unstable high-gain region (measured: 94 % of the final population of
+/// `tune --ms-max 1.4` had kp > 3). Over a finite horizon an unstable loop's cost grows with how
+/// fast it diverges, so ranking them by it leads the search back towards stability; the
+/// logarithm keeps costs from 10 to 1e30 apart in an f32 key.
+pub fn divergence(j: f32) -> f32 {
+    if j.is_finite() && j >= 0.0 {
+        (j.ln_1p() / f32::MAX.ln_1p()).min(1.0)
+    } else {
+        1.0
+    }
 }
 
 /// The cost the GA ranks, from the evaluator's cost `j` and the violation `v`.
@@ -212,7 +230,11 @@ impl BatchEvaluator for ConstrainedEvaluator<'_> {
         let t = Instant::now();
         self.evaluate_margins(pop)?;
         for (o, m) in out.iter_mut().zip(&self.margins) {
-            *o = key(self.ranking, *o, violation(&self.constraints, m));
+            let mut v = violation(&self.constraints, m);
+            if self.ranking == Ranking::FeasibleFirst && m.stable != 1 {
+                v += divergence(*o);
+            }
+            *o = key(self.ranking, *o, v);
         }
         self.margin_time += t.elapsed();
         Ok(())

@@ -327,6 +327,10 @@ fn feasibility_first_keys_order_feasible_by_cost_then_infeasible_by_violation() 
             }
         }
     }
+    // An unstable loop's divergence term orders by cost, within [0, 1].
+    let d = constrained::divergence;
+    assert!(d(0.0) == 0.0 && d(10.0) < d(1e6) && d(1e6) < d(1e30) && d(1e30) <= 1.0);
+    assert!(d(f32::INFINITY) == 1.0 && d(f32::NAN) == 1.0 && d(-1.0) == 1.0);
     // The paper GA's penalty is finite and grows with the violation.
     let p = |j: f32, v: f32| constrained::key(Ranking::Penalty, j, v);
     assert_eq!(p(12.5, 0.0), 12.5);
@@ -459,9 +463,10 @@ fn best_gains(v: &Value) -> Gains {
 }
 
 /// How much worse than the dense search the GA's winner may be: the GA at 4096 x 200 (seed 1)
-/// stops within this share of the constrained optimum (measured: 0.3 % above it under
-/// Ms <= 1.4, 0.04 % below it under PM >= 60).
-const SEARCH_TOL: f64 = 0.01;
+/// stops within this share of the constrained optimum (measured: 0.001 % above it under
+/// Ms <= 1.4, 0.04 % below it under PM >= 60; 0.3 % above under Ms <= 1.4 while unstable
+/// individuals all had the same violation, which `constrained::divergence` now breaks).
+const SEARCH_TOL: f64 = 0.001;
 
 #[test]
 fn tune_under_an_ms_limit_is_feasible_in_f64_and_as_good_as_a_dense_search() {
