@@ -57,12 +57,14 @@ step 60 "shader and GA passes against the CPU kernel" check-device --json
 step 60 "bench P 100" bench --device gpu --sizes 4096,65536 --horizon 100 --repeat 3 --json
 step 60 "bench P 1000" bench --device gpu --sizes 4096,65536 --horizon 1000 --repeat 3 --json
 step 90 "bench 1 048 576, P 100" bench --device gpu --sizes 1048576 --horizon 100 --repeat 1 --json
-step 120 "bench 1 048 576, P 1000" bench --device gpu --sizes 1048576 --horizon 1000 --repeat 1 --json
+step 105 "bench 1 048 576, P 1000" bench --device gpu --sizes 1048576 --horizon 1000 --repeat 1 --json
 # The main job as a whole process, GPU beside CPU.
 for pop in 4096 65536; do
   for dev in gpu cpu; do
     step 15 "tune --pop $pop --device $dev" tune --pop "$pop" --device "$dev" --json
   done
 done
+# The paper's GA bred on the device (its passes: sort, apportionment, crossover, mutation).
+step 15 "tune --ga paper --pop 65536 --device gpu" tune --ga paper --pop 65536 --device gpu --json
 echo "# total $(( $(date +%s) - start )) s" >>"$OUT"
 echo "wrote $OUT" >&2
