@@ -18,7 +18,7 @@ use super::util::{gpu as context, paper_scenario, rel, run_cli};
 /// The best J the host GA reaches at 4096 and 65 536 x 100 on the paper's problem.
 const J_HOST: f64 = 8.3993;
 
-fn problem() -> Problem {
+pub(super) fn problem() -> Problem {
     Problem::single(paper_scenario())
 }
 
@@ -37,7 +37,8 @@ fn bits(p: &Population) -> Vec<[u32; 3]> {
         .collect()
 }
 
-fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
+/// Two runs identical bit for bit: populations, costs, best and history.
+pub(super) fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
     assert_eq!(a.generations, b.generations, "{what}: generations");
     assert_eq!(a.stop, b.stop, "{what}: stop");
     assert!(
@@ -52,6 +53,7 @@ fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
         b.best_cost.to_bits(),
         "{what}: best cost"
     );
+    assert_eq!(a.history.best, b.history.best, "{what}: history");
     assert_eq!(
         a.history.best_so_far, b.history.best_so_far,
         "{what}: history"
@@ -218,14 +220,21 @@ fn a_device_run_reads_back_once() {
 /// them; the wall-clock budget at the first poll.
 #[test]
 fn stopping_rules_work_on_the_device() {
+    // A target the free run reaches at generation 13 or so.
+    check_stopping_rules(&config(128, 100), 12, 2);
+}
+
+/// The stopping rules of a 100-generation run `cfg` on the device against its twin: the
+/// target the free run reaches at generation `target_at` + 1 (the device stops there too),
+/// a stall limit of `stall` generations, and a wall-clock budget that ends it at the first
+/// poll; read-backs are the polls plus the final transfer.
+pub(super) fn check_stopping_rules(cfg: &GaConfig, target_at: usize, stall: usize) {
     let Some(ctx) = context() else { return };
     let p = problem();
     let b = Bounds::PAPER;
-    let cfg = config(128, 100);
     let mut ev = GpuEvaluator::new(ctx, &p).unwrap();
-    let free = twin::run(&cfg, &b, &mut ev, &mut ()).unwrap();
-    // A target the free run reaches at generation 13 or so.
-    let target = free.history.best_so_far[12];
+    let free = twin::run(cfg, &b, &mut ev, &mut ()).unwrap();
+    let target = free.history.best_so_far[target_at];
     let g_target = free
         .history
         .best_so_far
@@ -244,7 +253,7 @@ fn stopping_rules_work_on_the_device() {
         ),
         (
             GaConfig {
-                stall: Some(2),
+                stall: Some(stall),
                 ..cfg.clone()
             },
             StopReason::Stall,
@@ -272,7 +281,7 @@ fn stopping_rules_work_on_the_device() {
     }
     let timed = GaConfig {
         time_s: Some(1e-6),
-        ..cfg
+        ..cfg.clone()
     };
     let (dev, _) = gpu::run(&timed, &b, &mut ev, &mut (), gpu::Options::default()).unwrap();
     assert_eq!(dev.stop, StopReason::Time);
@@ -308,6 +317,12 @@ fn a_live_observer_sees_every_generation() {
 /// A device that refuses a buffer or is lost mid-run: one line, exit 2, no output folder.
 #[test]
 fn device_failure_mid_run_is_an_error_and_writes_nothing() {
+    check_failure_mid_run(&["--pop", "64"]);
+}
+
+/// `tune --device gpu --generations 30 -q --out DIR` with `args` and an injected device fault
+/// (a refused buffer at generation 5, a lost device at 12): one line, exit 2, no output folder.
+pub(super) fn check_failure_mid_run(args: &[&str]) {
     if context().is_none() {
         return;
     }
@@ -315,16 +330,8 @@ fn device_failure_mid_run_is_an_error_and_writes_nothing() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("results");
         let o = std::process::Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
-            .args([
-                "tune",
-                "--device",
-                "gpu",
-                "--pop",
-                "64",
-                "--generations",
-                "30",
-                "-q",
-            ])
+            .args(["tune", "--device", "gpu", "--generations", "30", "-q"])
+            .args(args)
             .arg("--out")
             .arg(&out)
             .env("IBL_GPU_FAULT", fault)

@@ -3,20 +3,15 @@
 //! software adapter, the read-backs of a run, the stopping rules, failures mid-run, and its
 //! quality against the host paper GA over 50 seeds by a one-sided Mann-Whitney U test.
 
-use std::path::Path;
-
-use ibl_gpu::eval::batch::{CpuEvaluator, Population, Problem};
+use ibl_gpu::eval::batch::CpuEvaluator;
 use ibl_gpu::eval::gpu::GpuEvaluator;
 use ibl_gpu::experiments::tune;
 use ibl_gpu::ga::device::{gpu, twin};
 use ibl_gpu::ga::paper::{self, CrossoverSource, PmSchedule};
-use ibl_gpu::ga::{Bounds, GaConfig, Outcome, StopReason};
+use ibl_gpu::ga::{Bounds, GaConfig, Outcome};
 
-use super::util::{gpu as context, paper_scenario, run_cli};
-
-fn problem() -> Problem {
-    Problem::single(paper_scenario())
-}
+use super::device_ga::{assert_same, check_failure_mid_run, check_stopping_rules, problem};
+use super::util::{gpu as context, run_cli};
 
 fn config(pop: usize, generations: usize, seed: u64) -> GaConfig {
     GaConfig {
@@ -25,31 +20,6 @@ fn config(pop: usize, generations: usize, seed: u64) -> GaConfig {
         seed,
         ..GaConfig::paper()
     }
-}
-
-fn bits(p: &Population) -> Vec<[u32; 3]> {
-    (0..p.len())
-        .map(|i| [p.kp[i].to_bits(), p.kd[i].to_bits(), p.ki[i].to_bits()])
-        .collect()
-}
-
-fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
-    assert_eq!(a.generations, b.generations, "{what}: generations");
-    assert_eq!(a.stop, b.stop, "{what}: stop");
-    assert!(
-        bits(&a.population) == bits(&b.population),
-        "{what}: populations differ"
-    );
-    let cb = |c: &[f32]| c.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
-    assert_eq!(cb(&a.costs), cb(&b.costs), "{what}: costs");
-    assert_eq!(a.best, b.best, "{what}: best");
-    assert_eq!(a.history.best, b.history.best, "{what}: history");
-    assert_eq!(
-        a.history.best_so_far, b.history.best_so_far,
-        "{what}: history"
-    );
-    let mb = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<u64>>();
-    assert_eq!(mb(&a.history.mean), mb(&b.history.mean), "{what}: means");
 }
 
 /// The device's f32 apportionment (sort, fitness sum, floors, largest remainders, slot ends)
@@ -194,103 +164,14 @@ fn paper_preset_breeds_on_the_device_and_reads_back_once() {
 /// wall-clock budget at the first poll.
 #[test]
 fn paper_stopping_rules_work_on_the_device() {
-    let Some(ctx) = context() else { return };
-    let p = problem();
-    let b = Bounds::PAPER;
-    let cfg = config(30, 100, 5);
-    let mut ev = GpuEvaluator::new(ctx, &p).unwrap();
-    let free = twin::run(&cfg, &b, &mut ev, &mut ()).unwrap();
-    let target = free.history.best_so_far[14];
-    let g_target = free
-        .history
-        .best_so_far
-        .iter()
-        .position(|&v| v <= target)
-        .unwrap()
-        + 1;
-    let rules = [
-        (
-            GaConfig {
-                target: Some(target),
-                ..cfg.clone()
-            },
-            StopReason::Target,
-            Some(g_target),
-        ),
-        (
-            GaConfig {
-                stall: Some(3),
-                ..cfg.clone()
-            },
-            StopReason::Stall,
-            None,
-        ),
-    ];
-    for (rule, reason, at) in rules {
-        let (dev, run) = gpu::run(&rule, &b, &mut ev, &mut (), gpu::Options::default()).unwrap();
-        let host = twin::run(&rule, &b, &mut ev, &mut ()).unwrap();
-        assert_same(&dev, &host, &format!("{reason:?}"));
-        assert_eq!(dev.stop, reason);
-        assert!(dev.generations < 100);
-        if let Some(g) = at {
-            assert_eq!(dev.generations, g);
-        }
-        assert_eq!(
-            run.read_backs as usize,
-            dev.generations
-                .div_ceil(gpu::POLL_EVERY)
-                .min(99 / gpu::POLL_EVERY)
-                + 1
-        );
-    }
-    let timed = GaConfig {
-        time_s: Some(1e-6),
-        ..cfg
-    };
-    let (dev, _) = gpu::run(&timed, &b, &mut ev, &mut (), gpu::Options::default()).unwrap();
-    assert_eq!(dev.stop, StopReason::Time);
-    assert_eq!(dev.generations, gpu::POLL_EVERY);
+    check_stopping_rules(&config(30, 100, 5), 14, 3);
 }
 
 /// A device that refuses a buffer or is lost mid-run of the paper GA: one line, exit 2, no
 /// output folder.
 #[test]
 fn paper_device_failure_mid_run_is_an_error_and_writes_nothing() {
-    if context().is_none() {
-        return;
-    }
-    for (fault, says) in [("oom@5", "generation 5"), ("lost@12", "lost")] {
-        let dir = tempfile::tempdir().unwrap();
-        let out = dir.path().join("results");
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_ibl-gpu"))
-            .args([
-                "tune",
-                "--preset",
-                "paper",
-                "--device",
-                "gpu",
-                "--generations",
-                "30",
-                "-q",
-            ])
-            .arg("--out")
-            .arg(&out)
-            .env("IBL_GPU_FAULT", fault)
-            .output()
-            .unwrap();
-        let stderr = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{fault}: {stderr}");
-        let last = stderr.lines().last().unwrap_or_default();
-        assert!(
-            last.starts_with("ibl-gpu: ") && last.contains(says),
-            "{fault}: {stderr}"
-        );
-        assert!(
-            !Path::new(&out).exists(),
-            "{fault}: wrote {}",
-            out.display()
-        );
-    }
+    check_failure_mid_run(&["--preset", "paper"]);
 }
 
 /// One-sided Mann-Whitney U test (Mann and Whitney 1947, "On a test of whether one of two
