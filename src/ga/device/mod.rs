@@ -227,41 +227,42 @@ impl Spec {
         if ga.stall.is_some() {
             stops |= layout::GA_STALL;
         }
+        // What both kinds read; the paper's passes leave the modern operators' fields at 0.
+        let common = GaParams {
+            n: n as u32,
+            stride: n as u32,
+            elite: 0,
+            index_bytes,
+            seed_lo: ga.seed as u32,
+            seed_hi: (ga.seed >> 32) as u32,
+            tournament: 0,
+            flags: stops,
+            pc24: p24(ga.pc),
+            pm24: p24(ga.pm()),
+            stall: ga.stall.unwrap_or(0).min(u32::MAX as usize) as u32,
+            max_generations: ga.generations as u32,
+            target_cost: ga.target.map_or(0.0, f32_at_most),
+            alpha: 0.0,
+            blend_span: 0.0,
+            sigma: 0.0,
+            sigma_end: 0.0,
+            sigma_ratio: 1.0,
+            sigma_span: 1,
+            _pad: 0,
+            lo: pad(b.lo),
+            hi: pad(b.hi),
+            width: pad(b.width),
+        };
         if ga.kind == GaKind::Paper {
             let mut flags = stops;
             if ga.crossover_source == CrossoverSource::PreReproduction {
                 flags |= layout::GA_PAPER_PRE;
             }
-            let params = GaParams {
-                n: n as u32,
-                stride: n as u32,
-                elite: 0,
-                index_bytes,
-                seed_lo: ga.seed as u32,
-                seed_hi: (ga.seed >> 32) as u32,
-                tournament: 0,
-                flags,
-                pc24: p24(ga.pc),
-                pm24: p24(ga.pm()),
-                stall: ga.stall.unwrap_or(0).min(u32::MAX as usize) as u32,
-                max_generations: ga.generations as u32,
-                target_cost: ga.target.map_or(0.0, f32_at_most),
-                alpha: 0.0,
-                blend_span: 0.0,
-                sigma: 0.0,
-                sigma_end: 0.0,
-                sigma_ratio: 1.0,
-                sigma_span: 1,
-                _pad: 0,
-                lo: pad(b.lo),
-                hi: pad(b.hi),
-                width: pad(b.width),
-            };
             let pm_slots = (0..n)
                 .map(|i| p24(paper::pm_at(ga.pm_schedule, ga.pm(), i, n)))
                 .collect();
             return Ok(Spec {
-                params,
+                params: GaParams { flags, ..common },
                 // Unread by the paper passes; the binding needs a buffer.
                 tables: vec![0.0; 4],
                 n,
@@ -305,29 +306,16 @@ impl Spec {
             flags |= layout::GA_REFLECT;
         }
         let params = GaParams {
-            n: n as u32,
-            stride: n as u32,
             elite: ga.elite() as u32,
-            index_bytes,
-            seed_lo: ga.seed as u32,
-            seed_hi: (ga.seed >> 32) as u32,
             tournament: ga.tournament as u32,
             flags,
-            pc24: p24(ga.pc),
-            pm24: p24(ga.pm()),
-            stall: ga.stall.unwrap_or(0).min(u32::MAX as usize) as u32,
-            max_generations: ga.generations as u32,
-            target_cost: ga.target.map_or(0.0, f32_at_most),
             alpha: ga.alpha as f32,
             blend_span: (1.0 + 2.0 * ga.alpha) as f32,
             sigma: ga.sigma as f32,
             sigma_end: ga.sigma_end as f32,
             sigma_ratio: (ga.sigma_end / ga.sigma).powf(1.0 / span as f64) as f32,
             sigma_span: span.min(u32::MAX as usize) as u32,
-            _pad: 0,
-            lo: pad(b.lo),
-            hi: pad(b.hi),
-            width: pad(b.width),
+            ..common
         };
         Ok(Spec {
             params,
