@@ -205,18 +205,39 @@ fn phase_crossing(a: vec2<f32>, b: vec2<f32>) -> f32 {
     return select(BIG, 1.0 - re, re < 1.0);
 }
 
-// The gain crossover between fine points i and i + 1 as a pm_key: Newton's method on
-// |L(x)|^2 - 1 on the complex quadratic through three fine points (the CPU twin's
-// `gain_crossing_fine`).
-fn gain_crossing_fine(off: u32, i: u32, nf: u32, g: vec3<f32>) -> f32 {
+// The complex quadratic W(x) = w0 + b x + c2 x^2 through the fine points c - 1, c, c + 1 around
+// the chord from fine point i (value p) to i + 1 (value q), with c kept inside the grid and
+// x = 0 at c: where both crossing refinements start (the CPU twin's `quadratic`).
+struct Quadratic {
+    c: u32,
+    w0: vec2<f32>,
+    b: vec2<f32>,
+    c2: vec2<f32>,
+    p: vec2<f32>,
+    q: vec2<f32>,
+}
+
+fn quadratic(off: u32, i: u32, nf: u32, g: vec3<f32>) -> Quadratic {
     let c = clamp(i + 1u, 1u, nf - 2u);
     let wb = w_at(off, c - 1u, g);
     let w0 = w_at(off, c, g);
     let wa = w_at(off, c + 1u, g);
     let b = vec2<f32>(0.5 * (wa.x - wb.x), 0.5 * (wa.y - wb.y));
     let c2 = vec2<f32>(0.5 * fma(-2.0, w0.x, wa.x + wb.x), 0.5 * fma(-2.0, w0.y, wa.y + wb.y));
-    let lp = l2m1(w_at(off, i, g));
-    let lq = l2m1(w_at(off, i + 1u, g));
+    return Quadratic(c, w0, b, c2, w_at(off, i, g), w_at(off, i + 1u, g));
+}
+
+// The gain crossover between fine points i and i + 1 as a pm_key: Newton's method on
+// |L(x)|^2 - 1 on the complex quadratic through three fine points (the CPU twin's
+// `gain_crossing_fine`).
+fn gain_crossing_fine(off: u32, i: u32, nf: u32, g: vec3<f32>) -> f32 {
+    let qd = quadratic(off, i, nf, g);
+    let c = qd.c;
+    let w0 = qd.w0;
+    let b = qd.b;
+    let c2 = qd.c2;
+    let lp = l2m1(qd.p);
+    let lq = l2m1(qd.q);
     let lo = f32(i) - f32(c);
     var x = lo + lp / (lp - lq);
     for (var it = 0; it < 3; it++) {
@@ -234,14 +255,13 @@ fn gain_crossing_fine(off: u32, i: u32, nf: u32, g: vec3<f32>) -> f32 {
 // |L| at the phase crossover between fine points i and i + 1, BIG where Re L > 0 there:
 // Newton's method on Im W(x) = 0 on the complex quadratic (the CPU twin's `phase_crossing_fine`).
 fn phase_crossing_fine(off: u32, i: u32, nf: u32, g: vec3<f32>) -> f32 {
-    let c = clamp(i + 1u, 1u, nf - 2u);
-    let wb = w_at(off, c - 1u, g);
-    let w0 = w_at(off, c, g);
-    let wa = w_at(off, c + 1u, g);
-    let b = vec2<f32>(0.5 * (wa.x - wb.x), 0.5 * (wa.y - wb.y));
-    let c2 = vec2<f32>(0.5 * fma(-2.0, w0.x, wa.x + wb.x), 0.5 * fma(-2.0, w0.y, wa.y + wb.y));
-    let p = w_at(off, i, g);
-    let q = w_at(off, i + 1u, g);
+    let qd = quadratic(off, i, nf, g);
+    let c = qd.c;
+    let w0 = qd.w0;
+    let b = qd.b;
+    let c2 = qd.c2;
+    let p = qd.p;
+    let q = qd.q;
     let lo = f32(i) - f32(c);
     var x = lo + p.y / (p.y - q.y);
     for (var it = 0; it < 3; it++) {

@@ -40,15 +40,9 @@ impl ConstraintArgs {
     /// The settings' `[constraints]` with the flags over them, validated.
     pub fn resolve(&self, settings: &Settings) -> ibl_gpu::Result<Constraints> {
         let mut c = settings.constraints;
-        if self.ms_max.is_some() {
-            c.ms_max = self.ms_max;
-        }
-        if self.pm_min.is_some() {
-            c.pm_min = self.pm_min;
-        }
-        if self.gm_min.is_some() {
-            c.gm_min = self.gm_min;
-        }
+        c.ms_max = self.ms_max.or(c.ms_max);
+        c.pm_min = self.pm_min.or(c.pm_min);
+        c.gm_min = self.gm_min.or(c.gm_min);
         c.validate()?;
         Ok(c)
     }

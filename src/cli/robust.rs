@@ -121,13 +121,9 @@ fn ga_config(a: &RobustArgs, settings: &Settings) -> Result<GaConfig> {
 fn robust_section(a: &RobustArgs, settings: &Settings) -> Result<RobustSection> {
     let mut s = RobustSection::from_settings(settings)?;
     set(&mut s.uncertainty, a.uncertainty.clone());
-    if a.models.is_some() {
-        s.models = a.models.clone();
-    }
+    s.models = a.models.clone().or(s.models);
     set(&mut s.plants, a.plants);
-    if a.eval_plants.is_some() {
-        s.eval_plants = a.eval_plants;
-    }
+    s.eval_plants = a.eval_plants.or(s.eval_plants);
     set(&mut s.sampling, a.sampling);
     set(&mut s.seed, a.seed);
     set(&mut s.eval_seed, a.eval_seed);

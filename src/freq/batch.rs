@@ -323,13 +323,7 @@ impl MarginBatch {
         ki: &[f32],
         out: &mut [MarginOut],
     ) -> Result<()> {
-        let n = kp.len();
-        if kd.len() != n || ki.len() != n || out.len() != n {
-            return Err(Error::invalid(
-                "population",
-                "kp, kd, ki and the output differ in length",
-            ));
-        }
+        same_lengths(kp, kd, ki, out)?;
         const CHUNK: usize = 16 * LANES;
         out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
             for (b, ob) in o.chunks_mut(LANES).enumerate() {
@@ -352,13 +346,7 @@ impl MarginBatch {
         idx: &[u32],
         out: &mut [MarginOut],
     ) -> Result<()> {
-        let n = kp.len();
-        if kd.len() != n || ki.len() != n || out.len() != n {
-            return Err(Error::invalid(
-                "population",
-                "kp, kd, ki and the output differ in length",
-            ));
-        }
+        let n = same_lengths(kp, kd, ki, out)?;
         if idx.iter().any(|&i| i as usize >= n) {
             return Err(Error::invalid(
                 "subset",
@@ -414,6 +402,18 @@ impl MarginBatch {
             _ => block::<true, true, true>(h, t, g, lean),
         }
     }
+}
+
+/// The population's size, if the gains and the output agree on it.
+fn same_lengths(kp: &[f32], kd: &[f32], ki: &[f32], out: &[MarginOut]) -> Result<usize> {
+    let n = kp.len();
+    if kd.len() != n || ki.len() != n || out.len() != n {
+        return Err(Error::invalid(
+            "population",
+            "kp, kd, ki and the output differ in length",
+        ));
+    }
+    Ok(n)
 }
 
 /// Individuals evaluated side by side on the CPU: the scan over the grid runs on all of them at
