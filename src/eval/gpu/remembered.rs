@@ -100,10 +100,11 @@ fn fingerprint(name: Option<&str>) -> String {
         f.push(format!("{k}={:?}", std::env::var_os(k)));
     }
     let mut dirs: Vec<PathBuf> = MANIFEST_DIRS.iter().map(PathBuf::from).collect();
-    if let Some(home) = std::env::var_os("XDG_DATA_HOME")
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share").into()))
-    {
-        dirs.push(PathBuf::from(home).join("vulkan/icd.d"));
+    let data_home = std::env::var_os("XDG_DATA_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")));
+    if let Some(d) = data_home {
+        dirs.push(d.join("vulkan/icd.d"));
     }
     for d in dirs {
         let Ok(entries) = std::fs::read_dir(&d) else {
