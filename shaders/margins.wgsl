@@ -87,6 +87,21 @@ fn wide(a: vec2<f32>, b: vec2<f32>) -> bool {
     return fma(a.x, b.x, a.y * b.y) <= abs(cross2(a, b));
 }
 
+// Whether the chord a -> b keeps a distance of more than r from 0 (src/freq/batch.rs `clear`).
+fn clear(a: vec2<f32>, b: vec2<f32>, r: f32) -> bool {
+    let d = b - a;
+    let along = fma(a.x, d.x, a.y * d.y);
+    let nn = norm2(d);
+    let inside = along < 0.0 && -along < nn;
+    let x = cross2(a, b);
+    let rr = r * r;
+    var margin = min(norm2(a), norm2(b)) - rr;
+    if (inside) {
+        margin = fma(x, x, -(rr * nn));
+    }
+    return margin > 0.0;
+}
+
 // Point i with |W|^2 = v between neighbours `before` and `after`: if a local minimum, it enters
 // the two deepest so far.
 struct Minima {
@@ -371,9 +386,11 @@ const FLAG_MS: u32 = 1u;
 const FLAG_PM: u32 = 2u;
 const FLAG_GM: u32 = 4u;
 const FLAG_LEAN: u32 = 8u;
+const FLAG_SKIP: u32 = 16u;
 // The band cut (the CPU twin's `scan`): tested every CUT_EVERY scan points, with CUT_MARGIN.
 const CUT_EVERY: u32 = 4u;
 const CUT_MARGIN: f32 = 1.0625;
+const SPAN_ROUNDING: f32 = 4e-6;
 
 fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let off = h.offset;
@@ -385,6 +402,7 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let f_pm = (params.flags & FLAG_PM) != 0u;
     let f_gm = (params.flags & FLAG_GM) != 0u;
     let lean = (params.flags & FLAG_LEAN) != 0u;
+    let skip = (params.flags & FLAG_SKIP) != 0u;
 
     // The Nyquist count's start (src/freq/nyquist.rs): H = (z - 1)^m W at the first grid point,
     // relative to H(1)'s sign, and arg W at both ends.
@@ -411,13 +429,31 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let tail = f32(m) * h.tail;
 
     // The scan: the two deepest local minima of |W|^2 and the signed crossings; wide chords
-    // split into the fine ones; stopped by the band cut.
+    // split into the fine ones; spans stepped over (the span skip, Ms alone); stopped by the
+    // band cut (src/freq/batch.rs `scan`).
     var mins = Minima(BIG, 0u, BIG, 0u);
     var q2 = BIG;
     var q1 = norm2(w1);
+    // The span skip's first pass: Q, the least |W|^2 on the span ends, and sqrt(CUT_MARGIN Q).
+    var vq = BIG;
+    var reach = 0.0;
+    if (skip) {
+        vq = q1;
+        var e = 0u;
+        loop {
+            if (e >= h.coarse - 1u) {
+                break;
+            }
+            e = min(e + CUT_EVERY, h.coarse - 1u);
+            vq = min(vq, norm2(w_at(off, s * e, g)));
+        }
+        reach = sqrt(CUT_MARGIN * vq);
+    }
+    let spans = off + 6u * nf + 3u * h.coarse;
+    // The scan point in q1.
+    var at = 0u;
     var prev = w1;
     var turns = 0;
-    var had_wide = false;
     var pl = l2m1(w1);
     var pk = BIG;
     var gk = BIG;
@@ -426,6 +462,21 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let ag = abs(g);
     var end = h.coarse;
     for (var c = 1u; c < h.coarse; c++) {
+        var over = false;
+        if (skip && (c - 1u) % CUT_EVERY == 0u) {
+            let e = min(c - 1u + CUT_EVERY, h.coarse - 1u);
+            if (e > c) {
+                let md = spans + 3u * ((c - 1u) / CUT_EVERY);
+                let mb = off + 6u * nf + 3u * (c - 1u);
+                let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
+                let b = fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
+                let r = fma(CUT_MARGIN, dv, fma(SPAN_ROUNDING, 1.0 + b, reach));
+                if (clear(prev, w_at(off, s * e, g), r)) {
+                    c = e;
+                    over = true;
+                }
+            }
+        }
         let w = w_at(off, s * c, g);
         if (f_pm) {
             let lb = l2m1(w);
@@ -445,12 +496,12 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
         }
         if (f_ms) {
             let q = norm2(w);
-            mins = insert_minimum(mins, q2, q1, q, c - 1u);
+            mins = insert_minimum(mins, q2, q1, q, at);
             q2 = q1;
             q1 = q;
         }
-        if (wide(prev, w)) {
-            had_wide = true;
+        at = c;
+        if (!over && wide(prev, w)) {
             var a = prev;
             for (var j = 1u; j <= s; j++) {
                 let b = w_at(off, s * (c - 1u) + j, g);
@@ -465,10 +516,11 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
             let mb = off + 6u * nf + 3u * c;
             let bl = CUT_MARGIN * fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
             let d = 1.0 - bl;
-            var done = (!f_ms || d * d > CUT_MARGIN * min(mins.v1, q1)) && (!f_gm || bl * gk < 1.0);
+            let deepest = min(min(mins.v1, q1), vq);
+            var done = (!f_ms || d * d > CUT_MARGIN * deepest) && (!f_gm || bl * gk < 1.0);
             if (lean) {
                 let x = (base + 2.0 * PI * f32(turns) + tail) / PI;
-                done = done || !valid || (abs(x - f32(expected)) > 0.5 && !had_wide);
+                done = done || !valid || abs(x - f32(expected)) > 0.5;
             }
             if (done && bl < 1.0) {
                 end = c + 1u;
@@ -479,7 +531,7 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     if (end < h.coarse) {
         prev = w_end;
     }
-    mins = insert_minimum(mins, q2, q1, BIG, end - 1u);
+    mins = insert_minimum(mins, q2, q1, BIG, at);
     var second = mins.i2;
     if (mins.v2 >= BIG) {
         second = mins.i1;
@@ -492,9 +544,12 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let refined = stable || !lean;
     var ms = 0.0;
     if (f_ms) {
-        var q_peak = mins.v1;
+        var q_peak = min(mins.v1, vq);
         if (refined) {
-            q_peak = min(refine(h, mins.i1, g), refine(h, second, g));
+            q_peak = refine(h, mins.i1, g);
+            if (second != mins.i1) {
+                q_peak = min(q_peak, refine(h, second, g));
+            }
         }
         ms = 1.0 / sqrt(q_peak);
     }

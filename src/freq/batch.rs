@@ -28,8 +28,12 @@
 //!
 //! What makes it cheap: the scan stops per individual where the rest of the band cannot change
 //! the result (the band cut, see `scan`: past it |L| < 1, so no crossing, no gain crossover, and
-//! no |W| below what the scan has); the args of the count are a polynomial atan2 that runs across
-//! the lanes; and a batch made [`MarginBatch::for_ranking`] computes only the figures the
+//! no |W| below what the scan has); where Ms alone is asked for, it steps over spans of the band
+//! that provably hold neither the Ms peak nor a change to the count (the span skip, see `scan`:
+//! on the paper's loop it reads 41 scan points a block instead of 100); the refinement runs
+//! across the lanes, once per distinct scan point to refine; the args of the count are a
+//! polynomial atan2 that runs across the lanes; and a batch made [`MarginBatch::for_ranking`]
+//! computes only the figures the
 //! constraints read, refining them only for stable individuals (an unstable one is infeasible
 //! whatever they are), and stops an individual's scan as soon as the cut finds it unstable.
 //! On the populations of the paper's constrained runs this costs 0.6 (`--ms-max 1.4`, whose
@@ -76,7 +80,8 @@ pub const BATCH_DECADES: f64 = 4.0;
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable)]
 pub struct Header {
     /// First float of this scenario's table: 6 floats (t0, t1, t2 as re, im) per fine point,
-    /// then 3 per scan point (the band cut's bounds of |t0|, |t1|, |t2| from there on).
+    /// then 3 per scan point (the band cut's bounds of |t0|, |t1|, |t2| from there on), then 3
+    /// per span of [`CUT_EVERY`] scan steps (the span skip's deviations, [`span_deviations`]).
     pub offset: u32,
     /// Fine points: stride (coarse - 1) + 1.
     pub points: u32,
@@ -97,6 +102,43 @@ pub struct Header {
     /// (pi - theta_1) / 2: what arg(z - 1) turns by from the first grid point to z = -1.
     pub tail: f32,
     pub _pad: u32,
+}
+
+impl Header {
+    /// Spans of [`CUT_EVERY`] scan steps (the last may be shorter).
+    pub fn spans(&self) -> usize {
+        (self.coarse as usize - 1).div_ceil(CUT_EVERY)
+    }
+
+    /// Floats of this scenario's table.
+    pub fn floats(&self) -> usize {
+        6 * self.points as usize + 3 * self.coarse as usize + 3 * self.spans()
+    }
+}
+
+/// The span skip's table (`scan`): per span of [`CUT_EVERY`] scan steps, from scan point
+/// k CUT_EVERY to the next (or to the last), the largest distance of each t_j over the span's
+/// fine points from the chord between t_j at its ends (linear in the fine index), in f64 from
+/// the f32 table, rounded up. `fine`: the scenario's table from its first float.
+fn span_deviations(fine: &[f32], points: usize, stride: usize) -> Vec<f32> {
+    let coarse = (points - 1) / stride + 1;
+    let at = |f: usize, j: usize| (fine[6 * f + 2 * j] as f64, fine[6 * f + 2 * j + 1] as f64);
+    let mut out = Vec::with_capacity(3 * (coarse - 1).div_ceil(CUT_EVERY));
+    for a in (0..coarse - 1).step_by(CUT_EVERY) {
+        let (fa, fb) = (stride * a, (stride * (a + CUT_EVERY)).min(points - 1));
+        for j in 0..3 {
+            let (ta, tb) = (at(fa, j), at(fb, j));
+            let mut dev = 0.0f64;
+            for f in fa..=fb {
+                let x = (f - fa) as f64 / (fb - fa) as f64;
+                let t = at(f, j);
+                let lin = (ta.0 + x * (tb.0 - ta.0), ta.1 + x * (tb.1 - ta.1));
+                dev = dev.max((t.0 - lin.0).hypot(t.1 - lin.1));
+            }
+            out.push((dev * (1.0 + 1e-6)) as f32);
+        }
+    }
+    out
 }
 
 /// One individual's result. Keep in sync with `struct MarginOut` in `shaders/margins.wgsl`.
@@ -146,6 +188,9 @@ pub struct MarginBatch {
     /// Set by [`MarginBatch::for_ranking`]: [`MarginBatch::evaluate`] then computes only what
     /// a constrained ranking reads.
     pub ranking: Option<Needs>,
+    /// Where only Ms is computed, the scan passes over spans that cannot hold its minimum
+    /// (`scan`); on unless turned off ([`MarginBatch::with_span_skip`]), for studies and tests.
+    pub span_skip: bool,
 }
 
 /// The figures a constrained ranking reads ([`MarginBatch::for_ranking`]): an unstable
@@ -165,6 +210,9 @@ pub const FLAG_MS: u32 = 1;
 pub const FLAG_PM: u32 = 2;
 pub const FLAG_GM: u32 = 4;
 pub const FLAG_LEAN: u32 = 8;
+/// Set where only Ms is computed and [`MarginBatch::span_skip`] is on: the scan skips spans
+/// (`scan`).
+pub const FLAG_SKIP: u32 = 16;
 
 /// The batch grid of the sampled loop `model` with open-loop facts `ol`.
 /// The fine grid of the sampled loop `model` (open-loop facts `ol`): `stride` points per scan
@@ -249,6 +297,7 @@ impl MarginBatch {
                 }
             }
             table.extend(bounds.iter().flatten());
+            table.extend(span_deviations(&table[offset as usize..], w.len(), stride));
             if table[offset as usize..].iter().any(|v| !v.is_finite()) {
                 return Err(Error::invalid(
                     "plant",
@@ -279,6 +328,7 @@ impl MarginBatch {
             omega,
             classical: false,
             ranking: None,
+            span_skip: true,
         })
     }
 
@@ -296,9 +346,16 @@ impl MarginBatch {
         self
     }
 
+    /// The same tables, with the span skip on or off (the results differ at most in which
+    /// second local minimum of |1 + L| is refined).
+    pub fn with_span_skip(mut self, on: bool) -> Self {
+        self.span_skip = on;
+        self
+    }
+
     /// What [`MarginBatch::evaluate`] computes, as the shader's flags.
     pub fn flags(&self) -> u32 {
-        match self.ranking {
+        self.with_skip(match self.ranking {
             Some(n) => {
                 FLAG_LEAN
                     | if n.ms { FLAG_MS } else { 0 }
@@ -307,7 +364,18 @@ impl MarginBatch {
             }
             None if self.classical => FLAG_MS | FLAG_PM | FLAG_GM,
             None => FLAG_MS,
-        }
+        })
+    }
+
+    /// `flags` with [`FLAG_SKIP`] where it applies.
+    fn with_skip(&self, flags: u32) -> u32 {
+        let ms_only = flags & (FLAG_MS | FLAG_PM | FLAG_GM) == FLAG_MS;
+        flags
+            | if ms_only && self.span_skip {
+                FLAG_SKIP
+            } else {
+                0
+            }
     }
 
     /// Grid points per individual, summed over the scenarios.
@@ -370,11 +438,11 @@ impl MarginBatch {
     /// One individual over every scenario, every figure (classical ones where the batch is
     /// [`MarginBatch::with_classical`]), whatever [`MarginBatch::for_ranking`] says.
     pub fn individual(&self, kp: f32, kd: f32, ki: f32) -> MarginOut {
-        let flags = if self.classical {
+        let flags = self.with_skip(if self.classical {
             FLAG_MS | FLAG_PM | FLAG_GM
         } else {
             FLAG_MS
-        };
+        });
         self.block(flags, &[kp; LANES], &[kd; LANES], &[ki; LANES])[0]
     }
 
@@ -390,16 +458,16 @@ impl MarginBatch {
         ki: &[f32; LANES],
     ) -> [MarginOut; LANES] {
         let (h, t, g) = (&self.headers[..], &self.table[..], [kp, kd, ki]);
-        let lean = flags & FLAG_LEAN != 0;
+        let (lean, skip) = (flags & FLAG_LEAN != 0, flags & FLAG_SKIP != 0);
         match flags & (FLAG_MS | FLAG_PM | FLAG_GM) {
-            0 => block::<false, false, false>(h, t, g, lean),
-            FLAG_MS => block::<true, false, false>(h, t, g, lean),
-            FLAG_PM => block::<false, true, false>(h, t, g, lean),
-            FLAG_GM => block::<false, false, true>(h, t, g, lean),
-            f if f == FLAG_MS | FLAG_PM => block::<true, true, false>(h, t, g, lean),
-            f if f == FLAG_MS | FLAG_GM => block::<true, false, true>(h, t, g, lean),
-            f if f == FLAG_PM | FLAG_GM => block::<false, true, true>(h, t, g, lean),
-            _ => block::<true, true, true>(h, t, g, lean),
+            0 => block::<false, false, false>(h, t, g, lean, false),
+            FLAG_MS => block::<true, false, false>(h, t, g, lean, skip),
+            FLAG_PM => block::<false, true, false>(h, t, g, lean, false),
+            FLAG_GM => block::<false, false, true>(h, t, g, lean, false),
+            f if f == FLAG_MS | FLAG_PM => block::<true, true, false>(h, t, g, lean, false),
+            f if f == FLAG_MS | FLAG_GM => block::<true, false, true>(h, t, g, lean, false),
+            f if f == FLAG_PM | FLAG_GM => block::<false, true, true>(h, t, g, lean, false),
+            _ => block::<true, true, true>(h, t, g, lean, false),
         }
     }
 }
@@ -531,7 +599,8 @@ fn insert_minimum(
 struct Scan {
     first: [u32; LANES],
     second: [u32; LANES],
-    /// The deepest |W|^2 on the scan points (the scan's Ms of an individual not refined).
+    /// The deepest |W|^2 on the scan points (the scan's Ms of an individual not refined), with
+    /// the span skip's Q.
     v_first: [f32; LANES],
     stable: [u32; LANES],
     half_turns: [i32; LANES],
@@ -693,6 +762,30 @@ pub const CUT_EVERY: usize = 4;
 /// far less than 6 % of |W|^2 on a grid that resolves |W|.
 pub const CUT_MARGIN: f32 = 1.0625;
 
+/// The span skip's allowance for rounding, relative to 1 + |kp| M0 + |ki| M1 + |kd| M2 (the band
+/// cut's bound at the span's start, which bounds |W| there): W is a sum of terms of at most that
+/// size, rounded a few times in f32 at each fine point and at the span's ends, and the chord's
+/// distance from 0 is rounded in the same way.
+pub const SPAN_ROUNDING: f32 = 4e-6;
+
+/// Whether the chord from `a` to `b` keeps a distance of more than `r` from 0: the distance is
+/// |a x b| / |b - a| where the nearest point is inside the chord, else that of the nearer end.
+#[inline(always)]
+fn clear(a: (f32, f32), b: (f32, f32), r: f32) -> bool {
+    let d = (b.0 - a.0, b.1 - a.1);
+    let along = a.0.mul_add(d.0, a.1 * d.1);
+    let nn = norm2(d);
+    let inside = (along < 0.0) & (-along < nn);
+    let x = cross(a, b);
+    let rr = r * r;
+    let margin = if inside {
+        x.mul_add(x, -(rr * nn))
+    } else {
+        norm2(a).min(norm2(b)) - rr
+    };
+    margin > 0.0
+}
+
 /// The Nyquist count's start, before the scan: H = (z - 1)^m (1 + L) at the first grid point
 /// relative to H(1)'s sign, and the arg of W at both ends of the band. What the count needs
 /// besides the scan's crossings.
@@ -770,19 +863,41 @@ fn half_turns(w: &Winding, turns: i32) -> i32 {
 /// Only the second minimum can differ from a full scan: it is the second deepest before the
 /// cut. The bound holds on the fine points, which is all the batch reads (the refinement's
 /// quadratic between them is within the margin).
-/// On the CPU a block of lanes stops when all have; a lane that has stopped feeds +inf to its
-/// minima and gain-margin keys, so that it ends as the shader's invocation does.
+///
+/// The span skip (`skip`, Ms alone): most of the band is far from the Ms peak (|L| >> 1 below
+/// the crossover, where the integrator acts over decades of the log grid), yet the band cut
+/// only ends the band. Per span of CUT_EVERY scan steps the host's table holds D_j, the largest
+/// distance of t_j's fine points from the chord between its ends; W then stays within
+/// E = |kp| D0 + |ki| D1 + |kd| D2 of its own chord on every fine point of the span. A first
+/// pass over the span ends gives Q, the least |W|^2 on them, which the deepest point cannot
+/// exceed. Where the chord keeps a distance of more than E + sqrt(CUT_MARGIN Q) from 0 (E with
+/// CUT_MARGIN and the rounding of W), no fine point of the span can be the deepest or come
+/// within the refinement's reach of it, and the tube of radius E around the chord, convex and
+/// without 0, holds the chords the scan would count: the span's chord gives the same crossings.
+/// So the scan steps over the span to its end. Q also stands in the band cut's deepest |W|^2
+/// so far and in the Ms of an individual not refined: a point one scan reads and another steps
+/// over is above Q, so these do not depend on which spans were stepped over (the CPU's block
+/// and the shader's invocation agree), and only which second minimum is refined can differ
+/// from the scan without the skip.
+/// On the CPU a block of lanes steps over a span when every lane still scanning may (the
+/// shader's invocation alone); a block stops when all lanes have, and a lane that has stopped
+/// feeds +inf to its minima and gain-margin keys, so that it ends as the shader's invocation
+/// does.
 #[inline(always)]
 fn scan<const MS: bool, const PM: bool, const GM: bool>(
     h: &Header,
     t: &[f32],
     g: [&[f32; LANES]; 3],
     lean: bool,
+    skip: bool,
 ) -> Scan {
-    let [kp, kd, ki] = g;
+    // By value: the gains stay in registers instead of being read through the references.
+    let (kp, kd, ki) = (*g[0], *g[1], *g[2]);
     let s = h.stride as usize;
     let nf = h.points as usize;
-    let bound = &t[6 * nf..];
+    let nc = h.coarse as usize;
+    let bound = &t[6 * nf..6 * nf + 3 * nc];
+    let dev = &t[6 * nf + 3 * nc..];
     // Plain loops, not closures: a closure is not compiled for the vector target of `block`
     // (its mul_add became a libm call).
     let mut wind = [Winding::NONE; LANES];
@@ -815,13 +930,30 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
         pi[l] = w.1;
         q1[l] = norm2(w);
     }
+    // The span skip's first pass: Q (+inf without the skip) and sqrt(CUT_MARGIN Q) per lane.
+    let mut vq = [f32::INFINITY; LANES];
+    let mut reach = [0.0f32; LANES];
+    if skip {
+        vq = q1;
+        let mut c = 0;
+        while c < nc - 1 {
+            c = (c + CUT_EVERY).min(nc - 1);
+            let tc = &t[6 * s * c..6 * s * c + 6];
+            for l in 0..LANES {
+                let re = kp[l].mul_add(tc[0], ki[l].mul_add(tc[2], kd[l].mul_add(tc[4], 1.0)));
+                let im = kp[l].mul_add(tc[1], ki[l].mul_add(tc[3], kd[l] * tc[5]));
+                vq[l] = vq[l].min(re.mul_add(re, im * im));
+            }
+        }
+        for l in 0..LANES {
+            reach[l] = (CUT_MARGIN * vq[l]).sqrt();
+        }
+    }
     let mut v1 = [f32::INFINITY; LANES];
     let mut v2 = [f32::INFINITY; LANES];
     let mut i1 = [0u32; LANES];
     let mut i2 = [0u32; LANES];
     let mut turns = [0i32; LANES];
-    // Individuals with a chord that turns by pi/4 or more: rescanned below, one by one.
-    let mut wide = [0u32; LANES];
     // The classical margins: |L|^2 - 1 at the previous scan point, the worst keys so far and
     // their chords.
     let mut pl = [0.0f32; LANES];
@@ -836,27 +968,54 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
     }
     // 0 for a lane still scanning, +inf once cut: added to what enters its minima and keys.
     let mut dead = [0.0f32; LANES];
-    let nc = h.coarse as usize;
     let mut end = nc;
-    for c in 1..nc {
-        let b = 6 * s * c;
-        let tc = &t[b..b + 6];
+    // The scan point in q1 (the one whose neighbours are known once the next is read).
+    let mut at = 0u32;
+    let mut c = 1;
+    while c < nc {
+        // A span starts at c - 1: step over it if every lane still scanning may.
+        let mut over = false;
+        if skip && (c - 1) % CUT_EVERY == 0 {
+            let e = (c - 1 + CUT_EVERY).min(nc - 1);
+            if e > c {
+                let d = &dev[3 * ((c - 1) / CUT_EVERY)..][..3];
+                let m = &bound[3 * (c - 1)..][..3];
+                let te = &t[6 * s * e..6 * s * e + 6];
+                let mut all = true;
+                for l in 0..LANES {
+                    let re = kp[l].mul_add(te[0], ki[l].mul_add(te[2], kd[l].mul_add(te[4], 1.0)));
+                    let im = kp[l].mul_add(te[1], ki[l].mul_add(te[3], kd[l] * te[5]));
+                    let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
+                    let b = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
+                    let r = CUT_MARGIN.mul_add(dv, SPAN_ROUNDING.mul_add(1.0 + b, reach[l]));
+                    all &= clear((pr[l], pi[l]), (re, im), r) | (dead[l] != 0.0);
+                }
+                if all {
+                    c = e;
+                    over = true;
+                }
+            }
+        }
+        let tc = &t[6 * s * c..6 * s * c + 6];
+        let mut any_wide = false;
+        let mut wide = [false; LANES];
         for l in 0..LANES {
             let re = kp[l].mul_add(tc[0], ki[l].mul_add(tc[2], kd[l].mul_add(tc[4], 1.0)));
             let im = kp[l].mul_add(tc[1], ki[l].mul_add(tc[3], kd[l] * tc[5]));
             if MS {
                 let q = re.mul_add(re, im * im) + dead[l];
-                let m = insert_minimum((v1[l], i1[l], v2[l], i2[l]), q2[l], q1[l], q, c as u32 - 1);
+                let m = insert_minimum((v1[l], i1[l], v2[l], i2[l]), q2[l], q1[l], q, at);
                 (v1[l], i1[l], v2[l], i2[l]) = m;
                 q2[l] = q1[l];
                 q1[l] = q;
             }
             let a = (pr[l], pi[l]);
             let x = cross(a, (re, im));
-            let is_wide = a.0.mul_add(re, a.1 * im) <= x.abs();
+            let is_wide = !over & (a.0.mul_add(re, a.1 * im) <= x.abs()) & (dead[l] == 0.0);
             let k = crossing(a, (re, im), x);
             turns[l] += if is_wide { 0 } else { k };
-            wide[l] |= u32::from(is_wide);
+            wide[l] = is_wide;
+            any_wide |= is_wide;
             if PM {
                 let lb = l2m1((re, im));
                 let key = gain_crossing(a, (re, im), pl[l], lb);
@@ -874,6 +1033,20 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
             pr[l] = re;
             pi[l] = im;
         }
+        at = c as u32;
+        if any_wide {
+            // Rare (W turning fast near 0): the fine chords under the wide one, lane by lane.
+            for l in 0..LANES {
+                if wide[l] {
+                    let mut f = w_at(t, s * (c - 1), kp[l], kd[l], ki[l]);
+                    for j in 1..=s {
+                        let b = w_at(t, s * (c - 1) + j, kp[l], kd[l], ki[l]);
+                        turns[l] += crossing(f, b, cross(f, b));
+                        f = b;
+                    }
+                }
+            }
+        }
         if c % CUT_EVERY == 0 {
             let m = &bound[3 * c..3 * c + 3];
             let mut live = 0u32;
@@ -881,15 +1054,14 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
                 let bl =
                     CUT_MARGIN * abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
                 let d = 1.0 - bl;
-                let mut done =
-                    (!MS || d * d > CUT_MARGIN * v1[l].min(q1[l])) & (!GM || bl * gk[l] < 1.0);
+                let deepest = v1[l].min(q1[l]).min(vq[l]);
+                let mut done = (!MS || d * d > CUT_MARGIN * deepest) & (!GM || bl * gk[l] < 1.0);
                 if lean {
                     // Unstable already: the half turns (rounded, as `half_turns`) are not the
                     // expected ones, in floats so that the test runs across the lanes.
                     let pi = std::f32::consts::PI;
                     let x = (base[l] + 2.0 * pi * turns[l] as f32 + tail[l]) / pi;
-                    let off = (x - expect[l]).abs() > 0.5;
-                    done |= (invalid[l] != 0) | (off & (wide[l] == 0));
+                    done |= (invalid[l] != 0) | ((x - expect[l]).abs() > 0.5);
                 }
                 let cut = done & (bl < 1.0);
                 dead[l] = if cut { f32::INFINITY } else { dead[l] };
@@ -900,6 +1072,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
                 break;
             }
         }
+        c += 1;
     }
     if end < nc {
         for l in 0..LANES {
@@ -914,28 +1087,9 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
                 q2[l],
                 q1[l],
                 f32::INFINITY,
-                end as u32 - 1,
+                at,
             );
             (v1[l], i1[l], v2[l], i2[l]) = m;
-        }
-    }
-    for l in 0..LANES {
-        if wide[l] == 0 {
-            continue;
-        }
-        // The fine chords under each wide scan chord (the shader splits them as it goes).
-        let mut a = w_at(t, 0, kp[l], kd[l], ki[l]);
-        for c in 1..end {
-            let w = w_at(t, s * c, kp[l], kd[l], ki[l]);
-            if a.0.mul_add(w.0, a.1 * w.1) <= cross(a, w).abs() {
-                let mut f = a;
-                for j in 1..=s {
-                    let b = w_at(t, s * (c - 1) + j, kp[l], kd[l], ki[l]);
-                    turns[l] += crossing(f, b, cross(f, b));
-                    f = b;
-                }
-            }
-            a = w;
         }
     }
     let mut stable = [0u32; LANES];
@@ -952,7 +1106,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
     Scan {
         first: i1,
         second: i2,
-        v_first: v1,
+        v_first: std::array::from_fn(|l| v1[l].min(vq[l])),
         stable,
         half_turns: half,
         expected,
@@ -1034,53 +1188,70 @@ fn classical(
     (pm, gm)
 }
 
-/// The smallest |W|^2 near scan point `c`: the fine points of the two scan steps around it, then
-/// the complex quadratic through the fine minimum and its neighbours, minimised in |.|^2 by
-/// Newton's method from the vertex of the parabola through the three |W|^2. The shader's
-/// `refine`.
+/// `if c { a } else { b }` by bit masks: the compiler keeps it in vector registers, where a
+/// select of a lane of an array became a masked store (microcoded, and slow, on AMD cores).
 #[inline(always)]
-fn refine(h: &Header, t: &[f32], c_min: usize, g: [f32; 3]) -> f32 {
-    let [kp, kd, ki] = g;
+fn pick(c: bool, a: f32, b: f32) -> f32 {
+    let m = u32::from(c).wrapping_neg();
+    f32::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+}
+
+/// The smallest |W|^2 near scan point `c` for every lane: the fine points of the two scan steps
+/// around it, then the complex quadratic through the fine minimum and its neighbours, minimised
+/// in |.|^2 by Newton's method from the vertex of the parabola through the three |W|^2. The
+/// shader's `refine`, lane by lane, its branches as selects, so that it runs across the lanes
+/// in vector registers: the lanes of a block that share `c` (most, in a population gathered
+/// near its optimum) cost one pass, where one pass per lane was a third of the batch's time.
+#[inline(always)]
+fn refine(h: &Header, t: &[f32], c: usize, g: [&[f32; LANES]; 3]) -> [f32; LANES] {
+    let (kp, kd, ki) = (*g[0], *g[1], *g[2]);
     let s = h.stride as usize;
     let nf = h.points as usize;
-    // Placeholders: the neighbours are only read once the loop has set them.
-    let w1 = (0.0f32, 0.0f32);
-    let lo = (s * c_min).saturating_sub(s);
-    let hi = (s * c_min + s).min(nf - 1);
-    let mut q0 = f32::INFINITY;
-    let mut jm = lo;
-    let (mut wb, mut w0, mut wa) = (w1, w1, w1);
-    let mut w_prev = w1;
-    let mut capture = false;
+    let lo = (s * c).saturating_sub(s);
+    let hi = (s * c + s).min(nf - 1);
+    // W at the fine minimum (w0) and before (wb) and after (wa) it; wa and wb are only read
+    // where the minimum is inside the window, so that the loop has set them.
+    let z = [0.0f32; LANES];
+    let (mut q0, mut inside) = ([f32::INFINITY; LANES], [false; LANES]);
+    let (mut wb_re, mut wb_im, mut w0_re, mut w0_im, mut wa_re, mut wa_im) = (z, z, z, z, z, z);
+    let (mut pv_re, mut pv_im) = (z, z);
+    let mut capture = [false; LANES];
     for j in lo..=hi {
-        let w = w_at(t, j, kp, kd, ki);
-        let q = norm2(w);
-        if capture {
-            wa = w;
-            capture = false;
+        let tj = &t[6 * j..6 * j + 6];
+        for l in 0..LANES {
+            let re = kp[l].mul_add(tj[0], ki[l].mul_add(tj[2], kd[l].mul_add(tj[4], 1.0)));
+            let im = kp[l].mul_add(tj[1], ki[l].mul_add(tj[3], kd[l] * tj[5]));
+            let q = re.mul_add(re, im * im);
+            wa_re[l] = pick(capture[l], re, wa_re[l]);
+            wa_im[l] = pick(capture[l], im, wa_im[l]);
+            let lower = q < q0[l];
+            q0[l] = pick(lower, q, q0[l]);
+            inside[l] = if lower { j > lo && j < hi } else { inside[l] };
+            wb_re[l] = pick(lower, pv_re[l], wb_re[l]);
+            wb_im[l] = pick(lower, pv_im[l], wb_im[l]);
+            w0_re[l] = pick(lower, re, w0_re[l]);
+            w0_im[l] = pick(lower, im, w0_im[l]);
+            capture[l] = lower;
+            pv_re[l] = re;
+            pv_im[l] = im;
         }
-        if q < q0 {
-            q0 = q;
-            jm = j;
-            wb = w_prev;
-            w0 = w;
-            capture = true;
-        }
-        w_prev = w;
     }
-    let mut q_peak = q0;
-    if jm > lo && jm < hi {
+    let mut out = q0;
+    for l in 0..LANES {
+        let (wa, wb, w0) = (
+            (wa_re[l], wa_im[l]),
+            (wb_re[l], wb_im[l]),
+            (w0_re[l], w0_im[l]),
+        );
         let b = (0.5 * (wa.0 - wb.0), 0.5 * (wa.1 - wb.1));
         let c2 = (
             0.5 * (-2.0f32).mul_add(w0.0, wa.0 + wb.0),
             0.5 * (-2.0f32).mul_add(w0.1, wa.1 + wb.1),
         );
         let (qb, qa) = (norm2(wb), norm2(wa));
-        let curv = (-2.0f32).mul_add(q0, qb) + qa;
-        let mut x = 0.0f32;
-        if curv > 0.0 {
-            x = (-(qa - qb) / (2.0 * curv)).clamp(-1.0, 1.0);
-        }
+        let curv = (-2.0f32).mul_add(q0[l], qb) + qa;
+        let vertex = (-(qa - qb) / (2.0 * curv)).clamp(-1.0, 1.0);
+        let mut x = if curv > 0.0 { vertex } else { 0.0 };
         for _ in 0..3 {
             let p = (
                 x.mul_add(x.mul_add(c2.0, b.0), w0.0),
@@ -1089,17 +1260,20 @@ fn refine(h: &Header, t: &[f32], c_min: usize, g: [f32; 3]) -> f32 {
             let dp = ((2.0 * x).mul_add(c2.0, b.0), (2.0 * x).mul_add(c2.1, b.1));
             let f = dp.0.mul_add(p.0, dp.1 * p.1);
             let fp = 2.0f32.mul_add(c2.0.mul_add(p.0, c2.1 * p.1), norm2(dp));
-            if fp > 0.0 {
-                x = (x - f / fp).clamp(-1.0, 1.0);
-            }
+            let step = (x - f / fp).clamp(-1.0, 1.0);
+            x = if fp > 0.0 { step } else { x };
         }
         let p = (
             x.mul_add(x.mul_add(c2.0, b.0), w0.0),
             x.mul_add(x.mul_add(c2.1, b.1), w0.1),
         );
-        q_peak = norm2(p).min(q0);
+        out[l] = if inside[l] {
+            norm2(p).min(q0[l])
+        } else {
+            q0[l]
+        };
     }
-    q_peak
+    out
 }
 
 /// `LANES` individuals over every scenario: the worst figures, stable when stable on all.
@@ -1115,6 +1289,7 @@ fn block<const MS: bool, const PM: bool, const GM: bool>(
     table: &[f32],
     g: [&[f32; LANES]; 3],
     lean: bool,
+    skip: bool,
 ) -> [MarginOut; LANES] {
     let mut out = [MarginOut {
         ms: 0.0,
@@ -1125,21 +1300,42 @@ fn block<const MS: bool, const PM: bool, const GM: bool>(
         gm: f32::INFINITY,
     }; LANES];
     for h in headers {
-        let t = &table
-            [h.offset as usize..h.offset as usize + 6 * h.points as usize + 3 * h.coarse as usize];
-        let sc = scan::<MS, PM, GM>(h, t, g, lean);
+        let t = &table[h.offset as usize..h.offset as usize + h.floats()];
+        let sc = scan::<MS, PM, GM>(h, t, g, lean, skip);
+        // Each lane's refined |W|^2: one pass over the lanes per distinct scan point to refine
+        // (a lane's first and second minima, the second where it differs).
+        let mut q_peak = sc.v_first;
+        if MS {
+            let mut todo = [[u32::MAX; 2]; LANES];
+            for l in 0..LANES {
+                if sc.stable[l] == 1 || !lean {
+                    q_peak[l] = f32::INFINITY;
+                    todo[l][0] = sc.first[l];
+                    todo[l][1] = if sc.second[l] != sc.first[l] {
+                        sc.second[l]
+                    } else {
+                        u32::MAX
+                    };
+                }
+            }
+            while let Some(&c) = todo.iter().flatten().find(|&&c| c != u32::MAX) {
+                let r = refine(h, t, c as usize, g);
+                for l in 0..LANES {
+                    for k in &mut todo[l] {
+                        if *k == c {
+                            q_peak[l] = q_peak[l].min(r[l]);
+                            *k = u32::MAX;
+                        }
+                    }
+                }
+            }
+        }
         for (l, o) in out.iter_mut().enumerate() {
             let gl = [g[0][l], g[1][l], g[2][l]];
             let refined = sc.stable[l] == 1 || !lean;
             let last = (sc.last_re[l], sc.last_im[l]);
             if MS {
-                let q_peak = if refined {
-                    let (first, second) = (sc.first[l] as usize, sc.second[l] as usize);
-                    refine(h, t, first, gl).min(refine(h, t, second, gl))
-                } else {
-                    sc.v_first[l]
-                };
-                let ms = 1.0 / q_peak.sqrt();
+                let ms = 1.0 / q_peak[l].sqrt();
                 // A NaN Ms (none is expected from finite gains) counts as infinite.
                 o.ms = o.ms.max(if ms.is_finite() { ms } else { f32::INFINITY });
             }

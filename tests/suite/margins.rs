@@ -588,6 +588,51 @@ fn f32_batch_ms_matches_f64_on_random_stable_gains() {
     }
 }
 
+/// The span skip steps over parts of the band that cannot hold the Ms peak: on stable gains and
+/// on the whole box (mostly unstable, some far from stable), the same stability verdicts and
+/// half turns as the scan over every point, and the same refined Ms but where a different second
+/// minimum is refined (then within the refinement's accuracy).
+#[test]
+fn span_skip_leaves_ms_and_stability_as_they_are() {
+    let set = stable_set();
+    let sc = super::util::paper_scenario();
+    let on = MarginBatch::new(std::slice::from_ref(&sc)).unwrap();
+    let off = on.clone().with_span_skip(false);
+    assert!(on.flags() != off.flags());
+    let all = box_gains(4_000, 23);
+    let kp: Vec<f32> = set
+        .kp
+        .iter()
+        .copied()
+        .chain(all.iter().map(|g| g.kp as f32))
+        .collect();
+    let kd: Vec<f32> = set
+        .kd
+        .iter()
+        .copied()
+        .chain(all.iter().map(|g| g.kd as f32))
+        .collect();
+    let ki: Vec<f32> = set
+        .ki
+        .iter()
+        .copied()
+        .chain(all.iter().map(|g| g.ki as f32))
+        .collect();
+    let mut a = vec![MarginOut::zeroed(); kp.len()];
+    let mut b = a.clone();
+    on.evaluate(&kp, &kd, &ki, &mut a).unwrap();
+    off.evaluate(&kp, &kd, &ki, &mut b).unwrap();
+    let mut differ = 0;
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert_eq!((x.stable, x.half_turns), (y.stable, y.half_turns), "{i}");
+        if x.ms != y.ms {
+            differ += 1;
+            assert!(rel(x.ms as f64, y.ms as f64) < 1e-5, "{i}: {x:?} vs {y:?}");
+        }
+    }
+    assert!(differ * 1000 <= kp.len(), "{differ} of {}", kp.len());
+}
+
 #[test]
 fn batch_over_an_ensemble_takes_the_worst_plant() {
     let plants = [Plant::paper(), Plant::paper().with_delay(0.25)];
