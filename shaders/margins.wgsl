@@ -391,6 +391,7 @@ const FLAG_SKIP: u32 = 16u;
 const CUT_EVERY: u32 = 4u;
 const CUT_MARGIN: f32 = 1.0625;
 const SPAN_ROUNDING: f32 = 4e-6;
+const SPAN: u32 = 8u;
 
 fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let off = h.offset;
@@ -444,7 +445,7 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
             if (e >= h.coarse - 1u) {
                 break;
             }
-            e = min(e + CUT_EVERY, h.coarse - 1u);
+            e = min(e + SPAN, h.coarse - 1u);
             vq = min(vq, norm2(w_at(off, s * e, g)));
         }
         reach = sqrt(CUT_MARGIN * vq);
@@ -463,10 +464,10 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     var end = h.coarse;
     for (var c = 1u; c < h.coarse; c++) {
         var over = false;
-        if (skip && (c - 1u) % CUT_EVERY == 0u) {
-            let e = min(c - 1u + CUT_EVERY, h.coarse - 1u);
+        if (skip && (c - 1u) % SPAN == 0u) {
+            let e = min(c - 1u + SPAN, h.coarse - 1u);
             if (e > c) {
-                let md = spans + 3u * ((c - 1u) / CUT_EVERY);
+                let md = spans + 3u * ((c - 1u) / SPAN);
                 let mb = off + 6u * nf + 3u * (c - 1u);
                 let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
                 let b = fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));

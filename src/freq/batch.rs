@@ -30,15 +30,14 @@
 //! the result (the band cut, see `scan`: past it |L| < 1, so no crossing, no gain crossover, and
 //! no |W| below what the scan has); where Ms alone is asked for, it steps over spans of the band
 //! that provably hold neither the Ms peak nor a change to the count (the span skip, see `scan`:
-//! on the paper's loop it reads 41 scan points a block instead of 100); the refinement runs
+//! near the paper's constrained optimum, spans of 4 cut the scan points read from 100 a block to
+//! 41, and spans of 8 read about as many while testing half as many spans); the refinement runs
 //! across the lanes, once per distinct scan point to refine; the args of the count are a
 //! polynomial atan2 that runs across the lanes; and a batch made [`MarginBatch::for_ranking`]
-//! computes only the figures the
-//! constraints read, refining them only for stable individuals (an unstable one is infeasible
-//! whatever they are), and stops an individual's scan as soon as the cut finds it unstable.
-//! On the populations of the paper's constrained runs this costs 0.6 (`--ms-max 1.4`, whose
-//! population is mostly unstable high-gain loops, cut late) and 0.4 (`--pm-min 60`) of the
-//! batch without them (PERFORMANCE.md).
+//! computes only the figures the constraints read, refining them only for stable individuals
+//! (an unstable one is infeasible whatever they are), and stops an individual's scan as soon as
+//! the cut finds it unstable. On the paper's `tune --ms-max 1.4` the margins take 0.59 of the
+//! instructions they took before the span skip and the lane-wide refinement (PERFORMANCE.md).
 //!
 //! Why this grid ([`BATCH_DU`], [`BATCH_STRIDE`], [`BATCH_DECADES`]): on 10 000 random stable
 //! gains of the paper's box the f32 Ms is within 1e-4 + 3e-5 Ms of the f64 peak refined on the
@@ -81,7 +80,7 @@ pub const BATCH_DECADES: f64 = 4.0;
 pub struct Header {
     /// First float of this scenario's table: 6 floats (t0, t1, t2 as re, im) per fine point,
     /// then 3 per scan point (the band cut's bounds of |t0|, |t1|, |t2| from there on), then 3
-    /// per span of [`CUT_EVERY`] scan steps (the span skip's deviations, [`span_deviations`]).
+    /// per span of [`SPAN`] scan steps (the span skip's deviations, [`span_deviations`]).
     pub offset: u32,
     /// Fine points: stride (coarse - 1) + 1.
     pub points: u32,
@@ -105,9 +104,9 @@ pub struct Header {
 }
 
 impl Header {
-    /// Spans of [`CUT_EVERY`] scan steps (the last may be shorter).
+    /// Spans of [`SPAN`] scan steps (the last may be shorter).
     pub fn spans(&self) -> usize {
-        (self.coarse as usize - 1).div_ceil(CUT_EVERY)
+        (self.coarse as usize - 1).div_ceil(SPAN)
     }
 
     /// Floats of this scenario's table.
@@ -116,16 +115,16 @@ impl Header {
     }
 }
 
-/// The span skip's table (`scan`): per span of [`CUT_EVERY`] scan steps, from scan point
-/// k CUT_EVERY to the next (or to the last), the largest distance of each t_j over the span's
+/// The span skip's table (`scan`): per span of [`SPAN`] scan steps, from scan point
+/// k SPAN to the next (or to the last), the largest distance of each t_j over the span's
 /// fine points from the chord between t_j at its ends (linear in the fine index), in f64 from
 /// the f32 table, rounded up. `fine`: the scenario's table from its first float.
 fn span_deviations(fine: &[f32], points: usize, stride: usize) -> Vec<f32> {
     let coarse = (points - 1) / stride + 1;
     let at = |f: usize, j: usize| (fine[6 * f + 2 * j] as f64, fine[6 * f + 2 * j + 1] as f64);
-    let mut out = Vec::with_capacity(3 * (coarse - 1).div_ceil(CUT_EVERY));
-    for a in (0..coarse - 1).step_by(CUT_EVERY) {
-        let (fa, fb) = (stride * a, (stride * (a + CUT_EVERY)).min(points - 1));
+    let mut out = Vec::with_capacity(3 * (coarse - 1).div_ceil(SPAN));
+    for a in (0..coarse - 1).step_by(SPAN) {
+        let (fa, fb) = (stride * a, (stride * (a + SPAN)).min(points - 1));
         for j in 0..3 {
             let (ta, tb) = (at(fa, j), at(fb, j));
             let mut dev = 0.0f64;
@@ -757,6 +756,11 @@ fn gain_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
 /// Scan points between two tests of the band cut.
 pub const CUT_EVERY: usize = 4;
 
+/// Scan steps per span of the span skip (`scan`): a multiple of [`CUT_EVERY`], so that the cut is
+/// tested at every span's end. Measured on the paper's loop: spans of 4 read about as many scan
+/// points as spans of 8 but test twice as many spans.
+pub const SPAN: usize = 8;
+
 /// The band cut's margin on its bound of |L| and on |W|^2: covers the f32 rounding of W and of
 /// the bound (relative 1e-6) and the refinement's quadratic, which dips between fine points by
 /// far less than 6 % of |W|^2 on a grid that resolves |W|.
@@ -866,7 +870,7 @@ fn half_turns(w: &Winding, turns: i32) -> i32 {
 ///
 /// The span skip (`skip`, Ms alone): most of the band is far from the Ms peak (|L| >> 1 below
 /// the crossover, where the integrator acts over decades of the log grid), yet the band cut
-/// only ends the band. Per span of CUT_EVERY scan steps the host's table holds D_j, the largest
+/// only ends the band. Per span of SPAN scan steps the host's table holds D_j, the largest
 /// distance of t_j's fine points from the chord between its ends; W then stays within
 /// E = |kp| D0 + |ki| D1 + |kd| D2 of its own chord on every fine point of the span. A first
 /// pass over the span ends gives Q, the least |W|^2 on them, which the deepest point cannot
@@ -937,7 +941,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
         vq = q1;
         let mut c = 0;
         while c < nc - 1 {
-            c = (c + CUT_EVERY).min(nc - 1);
+            c = (c + SPAN).min(nc - 1);
             let tc = &t[6 * s * c..6 * s * c + 6];
             for l in 0..LANES {
                 let re = kp[l].mul_add(tc[0], ki[l].mul_add(tc[2], kd[l].mul_add(tc[4], 1.0)));
@@ -975,10 +979,10 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
     while c < nc {
         // A span starts at c - 1: step over it if every lane still scanning may.
         let mut over = false;
-        if skip && (c - 1) % CUT_EVERY == 0 {
-            let e = (c - 1 + CUT_EVERY).min(nc - 1);
+        if skip && (c - 1) % SPAN == 0 {
+            let e = (c - 1 + SPAN).min(nc - 1);
             if e > c {
-                let d = &dev[3 * ((c - 1) / CUT_EVERY)..][..3];
+                let d = &dev[3 * ((c - 1) / SPAN)..][..3];
                 let m = &bound[3 * (c - 1)..][..3];
                 let te = &t[6 * s * e..6 * s * e + 6];
                 let mut all = true;
