@@ -80,7 +80,7 @@ pub const BATCH_DECADES: f64 = 4.0;
 pub struct Header {
     /// First float of this scenario's table: 6 floats (t0, t1, t2 as re, im) per fine point,
     /// then 3 per scan point (the band cut's bounds of |t0|, |t1|, |t2| from there on), then 3
-    /// per span of [`SPAN`] scan steps (the span skip's deviations, [`span_deviations`]).
+    /// per span of [`SPAN`] scan steps (the span skip's deviations, `span_deviations`).
     pub offset: u32,
     /// Fine points: stride (coarse - 1) + 1.
     pub points: u32,

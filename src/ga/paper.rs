@@ -141,8 +141,8 @@ fn rank(costs: &[f32], s: &mut Scratch) {
 /// population (best first) and returns the index of the best individual.
 ///
 /// A radix sort of integer keys gives the ranks (ascending fitness, equal fitness in index
-/// order: MATLAB's stable sort; see [`rank`]); the leftover slots go to the largest remainders, found by a
-/// selection: the set of the `left` largest (remainder, rank) keys is the last `left` of
+/// order: MATLAB's stable sort; see `rank`); the leftover slots go to the largest remainders,
+/// found by a selection: the set of the `left` largest (remainder, rank) keys is the last `left` of
 /// MATLAB's stable ascending sort of the remainders, and only the set matters.
 pub fn reproduce(costs: &[f32], s: &mut Scratch) -> usize {
     let n = costs.len();
