@@ -588,40 +588,22 @@ fn f32_batch_ms_matches_f64_on_random_stable_gains() {
     }
 }
 
-/// The span skip steps over parts of the band that cannot hold the Ms peak: on stable gains and
-/// on the whole box (mostly unstable, some far from stable), the same stability verdicts and
-/// half turns as the scan over every point, and the same refined Ms but where a different second
-/// minimum is refined (then within the refinement's accuracy).
-#[test]
-fn span_skip_leaves_ms_and_stability_as_they_are() {
-    let set = stable_set();
-    let sc = super::util::paper_scenario();
-    let on = MarginBatch::new(std::slice::from_ref(&sc)).unwrap();
+/// One gain of each individual, in f32.
+fn gains(g: &[Gains], f: fn(&Gains) -> f64) -> impl Iterator<Item = f32> + '_ {
+    g.iter().map(move |x| f(x) as f32)
+}
+
+/// The span skip's batch against the same tables scanned at every point, on `sc`: the same
+/// stability verdicts and half turns, and the same refined Ms but where a different second
+/// minimum is refined (then within the refinement's accuracy). Returns the batch's results.
+fn same_with_and_without_skip(sc: &Scenario, [kp, kd, ki]: [&[f32]; 3]) -> Vec<MarginOut> {
+    let on = MarginBatch::new(std::slice::from_ref(sc)).unwrap();
     let off = on.clone().with_span_skip(false);
     assert!(on.flags() != off.flags());
-    let all = box_gains(4_000, 23);
-    let kp: Vec<f32> = set
-        .kp
-        .iter()
-        .copied()
-        .chain(all.iter().map(|g| g.kp as f32))
-        .collect();
-    let kd: Vec<f32> = set
-        .kd
-        .iter()
-        .copied()
-        .chain(all.iter().map(|g| g.kd as f32))
-        .collect();
-    let ki: Vec<f32> = set
-        .ki
-        .iter()
-        .copied()
-        .chain(all.iter().map(|g| g.ki as f32))
-        .collect();
     let mut a = vec![MarginOut::zeroed(); kp.len()];
     let mut b = a.clone();
-    on.evaluate(&kp, &kd, &ki, &mut a).unwrap();
-    off.evaluate(&kp, &kd, &ki, &mut b).unwrap();
+    on.evaluate(kp, kd, ki, &mut a).unwrap();
+    off.evaluate(kp, kd, ki, &mut b).unwrap();
     let mut differ = 0;
     for (i, (x, y)) in a.iter().zip(&b).enumerate() {
         assert_eq!((x.stable, x.half_turns), (y.stable, y.half_turns), "{i}");
@@ -631,6 +613,90 @@ fn span_skip_leaves_ms_and_stability_as_they_are() {
         }
     }
     assert!(differ * 1000 <= kp.len(), "{differ} of {}", kp.len());
+    a
+}
+
+/// The span skip steps over parts of the band that cannot hold the Ms peak: on stable gains and
+/// on the whole box of the paper's loop (mostly unstable, some far from stable), and on a loop
+/// whose delay is 20 samples (the delay's spiral then fills most of the band), where the verdicts
+/// are also the closed-loop eigenvalues' and the shader agrees with the CPU twin.
+#[test]
+fn span_skip_leaves_ms_and_stability_as_they_are() {
+    let set = stable_set();
+    let all = box_gains(4_000, 23);
+    let kp: Vec<f32> = set
+        .kp
+        .iter()
+        .copied()
+        .chain(gains(&all, |g| g.kp))
+        .collect();
+    let kd: Vec<f32> = set
+        .kd
+        .iter()
+        .copied()
+        .chain(gains(&all, |g| g.kd))
+        .collect();
+    let ki: Vec<f32> = set
+        .ki
+        .iter()
+        .copied()
+        .chain(gains(&all, |g| g.ki))
+        .collect();
+    same_with_and_without_skip(&super::util::paper_scenario(), [&kp, &kd, &ki]);
+
+    let long = scenario(
+        &Plant::paper().with_delay(2.0),
+        0.1,
+        DelayMode::Exact,
+        Controller::default(),
+    );
+    let small: Vec<Gains> = box_gains(4_000, 29)
+        .into_iter()
+        .map(|g| Gains::new(g.kp * 0.03, g.kd * 0.5, g.ki * 0.05))
+        .collect();
+    let (kp, kd, ki): (Vec<f32>, Vec<f32>, Vec<f32>) = (
+        gains(&small, |g| g.kp).collect(),
+        gains(&small, |g| g.kd).collect(),
+        gains(&small, |g| g.ki).collect(),
+    );
+    let cpu = same_with_and_without_skip(&long, [&kp, &kd, &ki]);
+    let stable = cpu.iter().filter(|o| o.stable == 1).count();
+    assert!(stable > 400 && stable < 3_600, "{stable} stable of 4000");
+    // The verdicts are the closed-loop eigenvalues' (gains at f32, as the batch reads them).
+    let eig: Vec<f64> = small
+        .par_iter()
+        .map(|g| {
+            let g = Gains::new(g.kp as f32 as f64, g.kd as f32 as f64, g.ki as f32 as f64);
+            robust::spectral_radius(&long, g)
+        })
+        .collect();
+    for ((o, rho), g) in cpu.iter().zip(&eig).zip(&small) {
+        if (rho - 1.0).abs() > 1e-9 {
+            assert_eq!(
+                o.stable == 1,
+                *rho < 1.0,
+                "{g:?}: radius {rho}, batch {o:?}"
+            );
+        }
+    }
+    if let Some(ctx) = gpu() {
+        let batch = MarginBatch::new(std::slice::from_ref(&long)).unwrap();
+        let mut out = vec![MarginOut::zeroed(); kp.len()];
+        GpuMargins::new(ctx, &batch)
+            .unwrap()
+            .evaluate(&kp, &kd, &ki, &mut out)
+            .unwrap();
+        for (g, c) in out.iter().zip(&cpu) {
+            assert_eq!(
+                (g.stable, g.half_turns),
+                (c.stable, c.half_turns),
+                "{g:?} vs {c:?}"
+            );
+            if c.ms < 1e3 {
+                assert!(rel(g.ms as f64, c.ms as f64) < 1e-4, "{g:?} vs {c:?}");
+            }
+        }
+    }
 }
 
 #[test]
