@@ -34,8 +34,8 @@ struct Params {
     // Gains are laid out kp[0..stride], kd[stride..2 stride], ki[2 stride..3 stride].
     stride: u32,
     n_scenarios: u32,
-    // Which figures (FLAG_MS, FLAG_PM, FLAG_GM) and the ranking's shortcuts (FLAG_LEAN): the
-    // CPU twin's `MarginBatch::flags`.
+    // Which figures (FLAG_MS, FLAG_PM, FLAG_GM), the ranking's shortcuts (FLAG_LEAN) and the
+    // span skip (FLAG_SKIP): the CPU twin's `MarginBatch::flags`.
     flags: u32,
 }
 

@@ -36,7 +36,7 @@
 //! polynomial atan2 that runs across the lanes; and a batch made [`MarginBatch::for_ranking`]
 //! computes only the figures the constraints read, refining them only for stable individuals
 //! (an unstable one is infeasible whatever they are), and stops an individual's scan as soon as
-//! the cut finds it unstable. On the paper's `tune --ms-max 1.4` the margins take 0.59 of the
+//! the cut finds it unstable. On the paper's `tune --ms-max 1.4` the margins take 0.6 of the
 //! instructions they took before the span skip and the lane-wide refinement (PERFORMANCE.md).
 //!
 //! Why this grid ([`BATCH_DU`], [`BATCH_STRIDE`], [`BATCH_DECADES`]): on 10 000 random stable
@@ -532,9 +532,21 @@ fn arg(w: (f32, f32)) -> f32 {
 /// W = 1 + L at fine point `i` (the shader's `w_at`).
 #[inline(always)]
 fn w_at(t: &[f32], i: usize, kp: f32, kd: f32, ki: f32) -> (f32, f32) {
-    let b = 6 * i;
-    let re = kp.mul_add(t[b], ki.mul_add(t[b + 2], kd.mul_add(t[b + 4], 1.0)));
-    let im = kp.mul_add(t[b + 1], ki.mul_add(t[b + 3], kd * t[b + 5]));
+    w_row(row(t, i), kp, kd, ki)
+}
+
+/// Fine point `i`'s row of the table: t0, t1, t2 as (re, im). Taken once for all lanes, so that
+/// its bounds are checked once.
+#[inline(always)]
+fn row(t: &[f32], i: usize) -> &[f32; 6] {
+    t[6 * i..6 * i + 6].try_into().expect("a row is 6 floats")
+}
+
+/// W = 1 + L from a fine point's row ([`row`]).
+#[inline(always)]
+fn w_row(r: &[f32; 6], kp: f32, kd: f32, ki: f32) -> (f32, f32) {
+    let re = kp.mul_add(r[0], ki.mul_add(r[2], kd.mul_add(r[4], 1.0)));
+    let im = kp.mul_add(r[1], ki.mul_add(r[3], kd * r[5]));
     (re, im)
 }
 
@@ -942,11 +954,9 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
         let mut c = 0;
         while c < nc - 1 {
             c = (c + SPAN).min(nc - 1);
-            let tc = &t[6 * s * c..6 * s * c + 6];
+            let tc = row(t, s * c);
             for l in 0..LANES {
-                let re = kp[l].mul_add(tc[0], ki[l].mul_add(tc[2], kd[l].mul_add(tc[4], 1.0)));
-                let im = kp[l].mul_add(tc[1], ki[l].mul_add(tc[3], kd[l] * tc[5]));
-                vq[l] = vq[l].min(re.mul_add(re, im * im));
+                vq[l] = vq[l].min(norm2(w_row(tc, kp[l], kd[l], ki[l])));
             }
         }
         for l in 0..LANES {
@@ -984,15 +994,14 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
             if e > c {
                 let d = &dev[3 * ((c - 1) / SPAN)..][..3];
                 let m = &bound[3 * (c - 1)..][..3];
-                let te = &t[6 * s * e..6 * s * e + 6];
+                let te = row(t, s * e);
                 let mut all = true;
                 for l in 0..LANES {
-                    let re = kp[l].mul_add(te[0], ki[l].mul_add(te[2], kd[l].mul_add(te[4], 1.0)));
-                    let im = kp[l].mul_add(te[1], ki[l].mul_add(te[3], kd[l] * te[5]));
+                    let we = w_row(te, kp[l], kd[l], ki[l]);
                     let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
                     let b = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
                     let r = CUT_MARGIN.mul_add(dv, SPAN_ROUNDING.mul_add(1.0 + b, reach[l]));
-                    all &= clear((pr[l], pi[l]), (re, im), r) | (dead[l] != 0.0);
+                    all &= clear((pr[l], pi[l]), we, r) | (dead[l] != 0.0);
                 }
                 if all {
                     c = e;
@@ -1000,12 +1009,11 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
                 }
             }
         }
-        let tc = &t[6 * s * c..6 * s * c + 6];
+        let tc = row(t, s * c);
         let mut any_wide = false;
         let mut wide = [false; LANES];
         for l in 0..LANES {
-            let re = kp[l].mul_add(tc[0], ki[l].mul_add(tc[2], kd[l].mul_add(tc[4], 1.0)));
-            let im = kp[l].mul_add(tc[1], ki[l].mul_add(tc[3], kd[l] * tc[5]));
+            let (re, im) = w_row(tc, kp[l], kd[l], ki[l]);
             if MS {
                 let q = re.mul_add(re, im * im) + dead[l];
                 let m = insert_minimum((v1[l], i1[l], v2[l], i2[l]), q2[l], q1[l], q, at);
@@ -1221,11 +1229,10 @@ fn refine(h: &Header, t: &[f32], c: usize, g: [&[f32; LANES]; 3]) -> [f32; LANES
     let (mut pv_re, mut pv_im) = (z, z);
     let mut capture = [false; LANES];
     for j in lo..=hi {
-        let tj = &t[6 * j..6 * j + 6];
+        let tj = row(t, j);
         for l in 0..LANES {
-            let re = kp[l].mul_add(tj[0], ki[l].mul_add(tj[2], kd[l].mul_add(tj[4], 1.0)));
-            let im = kp[l].mul_add(tj[1], ki[l].mul_add(tj[3], kd[l] * tj[5]));
-            let q = re.mul_add(re, im * im);
+            let (re, im) = w_row(tj, kp[l], kd[l], ki[l]);
+            let q = norm2((re, im));
             wa_re[l] = pick(capture[l], re, wa_re[l]);
             wa_im[l] = pick(capture[l], im, wa_im[l]);
             let lower = q < q0[l];
