@@ -26,7 +26,7 @@ use ibl_gpu::sim::sim64;
 use ibl_gpu::sim::stability as robust;
 use serde_json::Value;
 
-use super::util::{gpu, paper_scenario, rel, run_cli};
+use super::util::{gpu, paper_scenario, rel, run_cli, soa};
 
 /// Random gains of the paper's box (kp [0, 20], kd [0, 1], ki [0, 1]), rounded to f32.
 fn box_gains(n: usize, seed: u64) -> Vec<Gains> {
@@ -72,14 +72,6 @@ fn stable() -> &'static Stable {
             gains,
         }
     })
-}
-
-fn soa(gains: &[Gains]) -> [Vec<f32>; 3] {
-    [
-        gains.iter().map(|g| g.kp as f32).collect(),
-        gains.iter().map(|g| g.kd as f32).collect(),
-        gains.iter().map(|g| g.ki as f32).collect(),
-    ]
 }
 
 /// Stated accuracy of the batch's classical margins against the f64 analysis on these 4 000

@@ -24,7 +24,7 @@ use ibl_gpu::plant::model::Plant;
 use ibl_gpu::sim::scenario::{Scenario, Setpoint};
 use ibl_gpu::sim::stability as robust;
 
-use super::util::{rel, run_cli};
+use super::util::{rel, run_cli, soa};
 
 type C = Complex<f64>;
 
@@ -403,12 +403,7 @@ fn box_gains(n: usize, seed: u64) -> Vec<Gains> {
 fn stability_agrees(sc: &Scenario, gains: &[Gains]) -> (usize, usize) {
     let a = Analysis::sampled(sc, None).unwrap();
     let batch = MarginBatch::new(std::slice::from_ref(sc)).unwrap();
-    let f32_gains = |f: fn(&Gains) -> f64| gains.iter().map(|g| f(g) as f32).collect::<Vec<_>>();
-    let (kp, kd, ki) = (
-        f32_gains(|g| g.kp),
-        f32_gains(|g| g.kd),
-        f32_gains(|g| g.ki),
-    );
+    let [kp, kd, ki] = soa(gains);
     let mut out = vec![MarginOut::zeroed(); gains.len()];
     batch.evaluate(&kp, &kd, &ki, &mut out).unwrap();
     let results: Vec<(bool, bool, bool, f64)> = gains
@@ -588,11 +583,6 @@ fn f32_batch_ms_matches_f64_on_random_stable_gains() {
     }
 }
 
-/// One gain of each individual, in f32.
-fn gains(g: &[Gains], f: fn(&Gains) -> f64) -> impl Iterator<Item = f32> + '_ {
-    g.iter().map(move |x| f(x) as f32)
-}
-
 /// The span skip's batch against the same tables scanned at every point, on `sc`: the same
 /// stability verdicts and half turns, and the same refined Ms but where a different second
 /// minimum is refined (then within the refinement's accuracy). Returns the batch's results.
@@ -622,26 +612,13 @@ fn same_with_and_without_skip(sc: &Scenario, [kp, kd, ki]: [&[f32]; 3]) -> Vec<M
 /// are also the closed-loop eigenvalues' and the shader agrees with the CPU twin.
 #[test]
 fn span_skip_leaves_ms_and_stability_as_they_are() {
-    let set = stable_set();
-    let all = box_gains(4_000, 23);
-    let kp: Vec<f32> = set
-        .kp
+    let mixed: Vec<Gains> = stable_set()
+        .gains
         .iter()
         .copied()
-        .chain(gains(&all, |g| g.kp))
+        .chain(box_gains(4_000, 23))
         .collect();
-    let kd: Vec<f32> = set
-        .kd
-        .iter()
-        .copied()
-        .chain(gains(&all, |g| g.kd))
-        .collect();
-    let ki: Vec<f32> = set
-        .ki
-        .iter()
-        .copied()
-        .chain(gains(&all, |g| g.ki))
-        .collect();
+    let [kp, kd, ki] = soa(&mixed);
     same_with_and_without_skip(&super::util::paper_scenario(), [&kp, &kd, &ki]);
 
     let long = scenario(
@@ -654,11 +631,7 @@ fn span_skip_leaves_ms_and_stability_as_they_are() {
         .into_iter()
         .map(|g| Gains::new(g.kp * 0.03, g.kd * 0.5, g.ki * 0.05))
         .collect();
-    let (kp, kd, ki): (Vec<f32>, Vec<f32>, Vec<f32>) = (
-        gains(&small, |g| g.kp).collect(),
-        gains(&small, |g| g.kd).collect(),
-        gains(&small, |g| g.ki).collect(),
-    );
+    let [kp, kd, ki] = soa(&small);
     let cpu = same_with_and_without_skip(&long, [&kp, &kd, &ki]);
     let stable = cpu.iter().filter(|o| o.stable == 1).count();
     assert!(stable > 400 && stable < 3_600, "{stable} stable of 4000");

@@ -49,6 +49,33 @@ fn check(module: &naga::Module, wgsl: &str, size: usize, rust: &[(&str, usize)])
     }
 }
 
+/// The literal value of the WGSL `const name`.
+fn literal(m: &naga::Module, name: &str) -> naga::Literal {
+    let (_, c) = m
+        .constants
+        .iter()
+        .find(|(_, c)| c.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("no const {name}"));
+    match m.global_expressions[c.init] {
+        naga::Expression::Literal(l) => l,
+        ref e => panic!("{name} is {e:?}"),
+    }
+}
+
+fn u32_const(m: &naga::Module, name: &str) -> u32 {
+    match literal(m, name) {
+        naga::Literal::U32(v) => v,
+        l => panic!("{name} is {l:?}"),
+    }
+}
+
+fn f32_const(m: &naga::Module, name: &str) -> f32 {
+    match literal(m, name) {
+        naga::Literal::F32(v) => v,
+        l => panic!("{name} is {l:?}"),
+    }
+}
+
 #[test]
 fn every_shader_parses_and_validates() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
@@ -188,17 +215,7 @@ fn shared_constants_agree() {
     use ibl_gpu::eval::gpu::evaluator::{SHORT_RING, WORKGROUP};
     use ibl_gpu::sim::layout;
     let m = parse(SHADER, "evaluate.wgsl");
-    let value = |name: &str| -> u32 {
-        let (_, c) = m
-            .constants
-            .iter()
-            .find(|(_, c)| c.name.as_deref() == Some(name))
-            .unwrap_or_else(|| panic!("no const {name}"));
-        match m.global_expressions[c.init] {
-            naga::Expression::Literal(naga::Literal::U32(v)) => v,
-            ref e => panic!("{name} is {e:?}"),
-        }
-    };
+    let value = |name: &str| u32_const(&m, name);
     assert_eq!(value("FLAG_LIU"), layout::FLAG_LIU);
     assert_eq!(value("FLAG_LEAN"), layout::FLAG_LEAN);
     assert_eq!(value("FLAG_CASCADE"), layout::FLAG_CASCADE);
@@ -307,17 +324,7 @@ fn ga_structs_and_codes_match_rust() {
             ("key_lo", offset_of!(Q, key_lo)),
         ],
     );
-    let value = |name: &str| -> u32 {
-        let (_, c) = m
-            .constants
-            .iter()
-            .find(|(_, c)| c.name.as_deref() == Some(name))
-            .unwrap_or_else(|| panic!("no const {name}"));
-        match m.global_expressions[c.init] {
-            naga::Expression::Literal(naga::Literal::U32(v)) => v,
-            ref e => panic!("{name} is {e:?}"),
-        }
-    };
+    let value = |name: &str| u32_const(&m, name);
     for (name, v) in [
         ("GA_SBX", layout::GA_SBX),
         ("GA_POLYNOMIAL", layout::GA_POLYNOMIAL),
@@ -342,4 +349,74 @@ fn ga_structs_and_codes_match_rust() {
     )
     .unwrap();
     assert_eq!(on_disk, gpu::SHADER);
+}
+
+/// shaders/margins.wgsl: its structs have the Rust layouts of `freq::batch` and `freq::gpu`, and
+/// its flags, scan constants and workgroup size are the CPU twin's.
+#[test]
+fn margin_structs_and_constants_match_rust() {
+    use ibl_gpu::freq::batch::{self, Header, MarginOut};
+    use ibl_gpu::freq::gpu::{self, Params};
+    let m = parse(gpu::SHADER, "margins.wgsl");
+    check(
+        &m,
+        "Header",
+        size_of::<Header>(),
+        &[
+            ("offset", offset_of!(Header, offset)),
+            ("points", offset_of!(Header, points)),
+            ("stride", offset_of!(Header, stride)),
+            ("coarse", offset_of!(Header, coarse)),
+            ("integrators", offset_of!(Header, integrators)),
+            ("unstable", offset_of!(Header, unstable)),
+            ("g1", offset_of!(Header, g1)),
+            ("ts", offset_of!(Header, ts)),
+            ("e1_re", offset_of!(Header, e1_re)),
+            ("e1_im", offset_of!(Header, e1_im)),
+            ("tail", offset_of!(Header, tail)),
+            ("pad", offset_of!(Header, _pad)),
+        ],
+    );
+    check(
+        &m,
+        "MarginOut",
+        size_of::<MarginOut>(),
+        &[
+            ("ms", offset_of!(MarginOut, ms)),
+            ("stable", offset_of!(MarginOut, stable)),
+            ("half_turns", offset_of!(MarginOut, half_turns)),
+            ("expected", offset_of!(MarginOut, expected)),
+            ("pm_deg", offset_of!(MarginOut, pm_deg)),
+            ("gm", offset_of!(MarginOut, gm)),
+        ],
+    );
+    check(
+        &m,
+        "Params",
+        size_of::<Params>(),
+        &[
+            ("count", offset_of!(Params, count)),
+            ("stride", offset_of!(Params, stride)),
+            ("n_scenarios", offset_of!(Params, n_scenarios)),
+            ("flags", offset_of!(Params, flags)),
+        ],
+    );
+    for (name, v) in [
+        ("FLAG_MS", batch::FLAG_MS),
+        ("FLAG_PM", batch::FLAG_PM),
+        ("FLAG_GM", batch::FLAG_GM),
+        ("FLAG_LEAN", batch::FLAG_LEAN),
+        ("FLAG_SKIP", batch::FLAG_SKIP),
+        ("CUT_EVERY", batch::CUT_EVERY as u32),
+        ("SPAN", batch::SPAN as u32),
+    ] {
+        assert_eq!(u32_const(&m, name), v, "{name}");
+    }
+    assert_eq!(f32_const(&m, "CUT_MARGIN"), batch::CUT_MARGIN);
+    assert_eq!(f32_const(&m, "SPAN_ROUNDING"), batch::SPAN_ROUNDING);
+    assert!(
+        m.entry_points
+            .iter()
+            .all(|e| e.workgroup_size[0] == gpu::WORKGROUP)
+    );
 }

@@ -3,7 +3,7 @@
 
 use std::sync::OnceLock;
 
-use ibl_gpu::control::controller::Controller;
+use ibl_gpu::control::controller::{Controller, Gains};
 use ibl_gpu::control::objective::Objective;
 use ibl_gpu::eval::gpu::{AdapterQuery, GpuContext};
 use ibl_gpu::plant::discretise::DelayMode;
@@ -71,4 +71,13 @@ pub fn run_cli(args: &[&str]) -> (i32, String, String) {
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
+}
+
+/// kp, kd, ki of each individual, in f32 (the layout of the batch evaluators).
+pub fn soa(gains: &[Gains]) -> [Vec<f32>; 3] {
+    [
+        gains.iter().map(|g| g.kp as f32).collect(),
+        gains.iter().map(|g| g.kd as f32).collect(),
+        gains.iter().map(|g| g.ki as f32).collect(),
+    ]
 }
