@@ -53,15 +53,21 @@ pub const MAX_VIOLATION: f32 = 1.0e6;
 /// pays at least 1000 (the paper's J is about 12 at its optimum), an Ms 1 % above the limit 10.
 pub const PENALTY: f64 = 1000.0;
 
-/// How far an individual's f32 margins are from the limits: 0 when it meets them; otherwise
-/// the sum of the relative excesses (Ms / ms_max - 1, (pm_min - PM) / pm_min, and for the gain
-/// margin (ln gm_min - |ln GM|) / ln gm_min), plus 1 when the closed loop is unstable (a small
-/// grid Ms does not make a loop stable). NaN figures count as the worst.
+/// How far an individual's f32 margins are from the limits: 0 when it meets them; 1 when the
+/// closed loop is unstable, whatever its figures; otherwise the sum of the relative excesses
+/// (Ms / ms_max - 1, (pm_min - PM) / pm_min, and for the gain margin
+/// (ln gm_min - |ln GM|) / ln gm_min). NaN figures count as the worst.
+///
+/// Why an unstable loop's figures are not read: they measure nothing a limit means (at kp = 20
+/// the paper's loop has a grid Ms near 1.1), and ranking unstable loops by them favoured the
+/// box's high-gain corner: with them, about 6 % of the population of `tune --ms-max 1.4` was
+/// stable in generations 1 to 30 and 90 % only from generation 38; without them, 90 % from
+/// generation 9 and all but a few from generation 13.
 pub fn violation(c: &Constraints, o: &MarginOut) -> f32 {
-    let mut v = 0.0f32;
     if o.stable != 1 {
-        v += 1.0;
+        return 1.0;
     }
+    let mut v = 0.0f32;
     let excess = |x: f32| {
         if x > 0.0 {
             x
@@ -87,10 +93,9 @@ pub fn violation(c: &Constraints, o: &MarginOut) -> f32 {
 /// What the modern GA adds to an unstable individual's violation: ln(1 + J) / ln(1 + f32::MAX),
 /// in [0, 1] (1 for a non-finite or negative J).
 ///
-/// Why: every unstable loop whose grid Ms is within the limit has a violation of exactly 1, so
-/// without it the tournaments among them are coin tosses and most of the population drifts
-/// through the box's unstable high-gain region (measured: 94 % of the final population of
-/// `tune --ms-max 1.4` had kp > 3). Over a finite horizon an unstable loop's cost grows with how
+/// Why: every unstable loop has a violation of exactly 1, so without it the tournaments among
+/// them are coin tosses and most of the population drifts through the box's unstable high-gain
+/// region (measured: 94 % of the final population of `tune --ms-max 1.4` had kp > 3). Over a finite horizon an unstable loop's cost grows with how
 /// fast it diverges, so ranking them by it leads the search back towards stability; the
 /// logarithm keeps costs from 10 to 1e30 apart in an f32 key.
 pub fn divergence(j: f32) -> f32 {

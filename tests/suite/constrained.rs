@@ -328,6 +328,29 @@ fn feasibility_first_keys_order_feasible_by_cost_then_infeasible_by_violation() 
     assert_eq!(p(12.5, 0.0), 12.5);
     assert_eq!(p(12.5, 0.01), 12.5 + 10.0);
     assert!(p(12.5, 1.0) > p(12.5, 0.5) && p(12.5, 1.0).is_finite());
+    // An unstable loop's violation is 1 whatever its figures (a grid Ms under the limit, far
+    // above it, or none); a stable one's is the relative excess.
+    let c = Constraints {
+        ms_max: Some(1.4),
+        pm_min: Some(60.0),
+        gm_min: None,
+    };
+    let out = |ms: f32, stable: u32, pm_deg: f32| MarginOut {
+        ms,
+        stable,
+        pm_deg,
+        ..MarginOut::NON_FINITE
+    };
+    for (ms, pm) in [(1.08, 70.0), (40.0, -30.0), (f32::NAN, f32::INFINITY)] {
+        assert_eq!(
+            constrained::violation(&c, &out(ms, 0, pm)),
+            1.0,
+            "{ms} {pm}"
+        );
+    }
+    let v = constrained::violation(&c, &out(1.54, 1, 45.0));
+    assert!((v - (0.1 + 0.25)).abs() < 1e-6, "{v}");
+    assert_eq!(constrained::violation(&c, &out(1.3, 1, 65.0)), 0.0);
 }
 
 /// The best f64 cost over the paper's box of the gains that are stable and meet `feasible` (an
