@@ -802,64 +802,70 @@ fn clear(a: (f32, f32), b: (f32, f32), r: f32) -> bool {
     margin > 0.0
 }
 
-/// The Nyquist count's start, before the scan: H = (z - 1)^m (1 + L) at the first grid point
-/// relative to H(1)'s sign, and the arg of W at both ends of the band. What the count needs
-/// besides the scan's crossings.
+/// The Nyquist count's start for every lane, before the scan: H = (z - 1)^m (1 + L) at the first
+/// grid point relative to H(1)'s sign, and the arg of W at both ends of the band. What the count
+/// needs besides the scan's crossings. The shader's start of `scenario`, operation for
+/// operation, across the lanes (lane by lane it was a tenth of the batch's instructions).
 struct Winding {
     /// arg H_1 + arg W_end - arg W_1.
-    base: f32,
+    base: [f32; LANES],
     /// m (pi - theta_1) / 2.
-    tail: f32,
-    expected: i32,
+    tail: [f32; LANES],
+    /// m + P, the half turns of a stable loop.
+    expected: [i32; LANES],
     /// H(1) is finite and nonzero.
-    valid: bool,
-}
-
-impl Winding {
-    const NONE: Winding = Winding {
-        base: 0.0,
-        tail: 0.0,
-        expected: 0,
-        valid: false,
-    };
+    valid: [bool; LANES],
 }
 
 #[inline(always)]
-fn winding(h: &Header, t: &[f32], g: [f32; 3]) -> Winding {
-    let [kp, kd, ki] = g;
-    let w1 = w_at(t, 0, kp, kd, ki);
-    let last = w_at(t, h.points as usize - 1, kp, kd, ki);
-    let m = h.integrators + u32::from(ki != 0.0);
-    let h1 = if ki != 0.0 {
-        ki * h.ts * h.g1
-    } else if h.integrators == 0 {
-        kp.mul_add(h.g1, 1.0)
-    } else {
-        kp * h.g1
+fn winding(h: &Header, t: &[f32], kp: [f32; LANES], kd: [f32; LANES], ki: [f32; LANES]) -> Winding {
+    let (r1, re) = (row(t, 0), row(t, h.points as usize - 1));
+    let mut out = Winding {
+        base: [0.0; LANES],
+        tail: [0.0; LANES],
+        expected: [0; LANES],
+        valid: [false; LANES],
     };
-    let mut hv = w1;
+    let mut m = [0.0f32; LANES];
+    let mut h1 = [0.0f32; LANES];
+    let mut hv = [(0.0f32, 0.0f32); LANES];
+    for l in 0..LANES {
+        let integral = ki[l] != 0.0;
+        m[l] = h.integrators as f32 + if integral { 1.0 } else { 0.0 };
+        let plain = if h.integrators == 0 {
+            kp[l].mul_add(h.g1, 1.0)
+        } else {
+            kp[l] * h.g1
+        };
+        h1[l] = pick(integral, ki[l] * h.ts * h.g1, plain);
+        hv[l] = w_row(r1, kp[l], kd[l], ki[l]);
+    }
     for k in 0..=h.integrators {
-        let z = (
-            hv.0 * h.e1_re - hv.1 * h.e1_im,
-            hv.0.mul_add(h.e1_im, hv.1 * h.e1_re),
-        );
-        hv = if k < m { z } else { hv };
+        for l in 0..LANES {
+            let (a, b) = hv[l];
+            let z = (a * h.e1_re - b * h.e1_im, a.mul_add(h.e1_im, b * h.e1_re));
+            let turn = (k as f32) < m[l];
+            hv[l] = (pick(turn, z.0, a), pick(turn, z.1, b));
+        }
     }
-    let sign = if h1 > 0.0 { 1.0 } else { -1.0 };
-    let first = arg((sign * hv.0, sign * hv.1));
-    Winding {
-        base: first + (arg(last) - arg(w1)),
-        tail: m as f32 * h.tail,
-        expected: (m + h.unstable) as i32,
-        valid: !(h1 == 0.0 || h1.is_nan()),
+    for l in 0..LANES {
+        let w1 = w_row(r1, kp[l], kd[l], ki[l]);
+        let last = w_row(re, kp[l], kd[l], ki[l]);
+        let sign = if h1[l] > 0.0 { 1.0 } else { -1.0 };
+        let first = arg((sign * hv[l].0, sign * hv[l].1));
+        out.base[l] = first + (arg(last) - arg(w1));
+        out.tail[l] = m[l] * h.tail;
+        out.expected[l] = m[l] as i32 + h.unstable as i32;
+        out.valid[l] = !(h1[l] == 0.0 || h1[l].is_nan());
     }
+    out
 }
 
 /// The half turns of H over the band, from the winding's start and the scan's crossings.
 #[inline(always)]
-fn half_turns(w: &Winding, turns: i32) -> i32 {
+fn half_turns(base: f32, tail: f32, turns: i32) -> i32 {
     let pi = std::f32::consts::PI;
-    ((w.base + 2.0 * pi * turns as f32 + w.tail) / pi).round() as i32
+    ((base + 2.0 * pi * turns as f32 + tail) / pi).round() as i32
 }
 
 /// The scan over the grid's scan points for `LANES` individuals: the deepest local minima of
@@ -916,24 +922,17 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
     let dev = &t[6 * nf + 3 * nc..];
     // Plain loops, not closures: a closure is not compiled for the vector target of `block`
     // (its mul_add became a libm call).
-    let mut wind = [Winding::NONE; LANES];
+    let wind = winding(h, t, kp, kd, ki);
     let mut abs = [[0.0f32; LANES]; 3];
-    // The same as arrays of numbers, for the cut's test across the lanes.
-    let (mut base, mut tail, mut expect, mut invalid) = (
-        [0.0f32; LANES],
-        [0.0f32; LANES],
-        [0.0f32; LANES],
-        [0u32; LANES],
-    );
+    // The count's start as numbers, for the cut's test across the lanes.
+    let (base, tail) = (wind.base, wind.tail);
+    let (mut expect, mut invalid) = ([0.0f32; LANES], [0u32; LANES]);
     for l in 0..LANES {
-        wind[l] = winding(h, t, [kp[l], kd[l], ki[l]]);
         abs[0][l] = kp[l].abs();
         abs[1][l] = ki[l].abs();
         abs[2][l] = kd[l].abs();
-        base[l] = wind[l].base;
-        tail[l] = wind[l].tail;
-        expect[l] = wind[l].expected as f32;
-        invalid[l] = u32::from(!wind[l].valid);
+        expect[l] = wind.expected[l] as f32;
+        invalid[l] = u32::from(!wind.valid[l]);
     }
     let mut pr = [0.0f32; LANES];
     let mut pi = [0.0f32; LANES];
@@ -1108,12 +1107,16 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
     let mut half = [0i32; LANES];
     let mut expected = [0i32; LANES];
     for l in 0..LANES {
-        let w = &wind[l];
         // Without a second local minimum, refine the first twice (same result).
         i2[l] = if v2[l] < f32::INFINITY { i2[l] } else { i1[l] };
-        half[l] = if w.valid { half_turns(w, turns[l]) } else { 0 };
-        expected[l] = w.expected;
-        stable[l] = u32::from(w.valid & (half[l] == w.expected));
+        let valid = wind.valid[l];
+        half[l] = if valid {
+            half_turns(base[l], tail[l], turns[l])
+        } else {
+            0
+        };
+        expected[l] = wind.expected[l];
+        stable[l] = u32::from(valid & (half[l] == wind.expected[l]));
     }
     Scan {
         first: i1,
