@@ -193,10 +193,11 @@ pub struct MarginBatch {
 }
 
 /// The figures a constrained ranking reads ([`MarginBatch::for_ranking`]): an unstable
-/// individual is infeasible whatever its figures, which then only order it among the
-/// infeasible, so it keeps the scan's (its Ms over the scan points, a lower bound of the
-/// refined one; its chords' linear phase margin and gain-margin key); a stable one gets the
-/// refined figures asked for. A figure not asked for is NaN (Ms) or +inf (PM, GM).
+/// individual is infeasible whatever its figures, which the ranking does not read
+/// (`constrained::violation`), so it keeps the scan's unrefined ones (its Ms over the scan
+/// points, a lower bound of the refined one; its chords' linear phase margin and gain-margin
+/// key); a stable one gets the refined figures asked for. A figure not asked for is NaN (Ms)
+/// or +inf (PM, GM).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Needs {
     pub ms: bool,
