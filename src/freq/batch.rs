@@ -383,7 +383,8 @@ impl MarginBatch {
         self.headers.iter().map(|h| h.points as usize).sum()
     }
 
-    /// Every individual's worst Ms and stability verdict, on all cores.
+    /// Every individual's worst Ms and stability verdict, on all cores, in blocks of
+    /// [`WIDE_LANES`] individuals where the CPU has AVX-512, else of [`LANES`].
     pub fn evaluate(
         &self,
         kp: &[f32],
@@ -391,13 +392,31 @@ impl MarginBatch {
         ki: &[f32],
         out: &mut [MarginOut],
     ) -> Result<()> {
+        if wide_lanes() {
+            self.evaluate_in_blocks::<WIDE_LANES>(kp, kd, ki, out)
+        } else {
+            self.evaluate_in_blocks::<LANES>(kp, kd, ki, out)
+        }
+    }
+
+    /// [`MarginBatch::evaluate`] in blocks of `N` individuals side by side, whatever the CPU
+    /// (for tests and benches: a block's lanes share the span skip's and the cut's stops, so
+    /// `N` can change which second local minimum is refined, and nothing else).
+    pub fn evaluate_in_blocks<const N: usize>(
+        &self,
+        kp: &[f32],
+        kd: &[f32],
+        ki: &[f32],
+        out: &mut [MarginOut],
+    ) -> Result<()> {
         same_lengths(kp, kd, ki, out)?;
-        const CHUNK: usize = 16 * LANES;
-        out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
-            for (b, ob) in o.chunks_mut(LANES).enumerate() {
-                let base = c * CHUNK + b * LANES;
+        let flags = self.flags();
+        let chunk = CHUNK.div_ceil(N) * N;
+        out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
+            for (b, ob) in o.chunks_mut(N).enumerate() {
+                let base = c * chunk + b * N;
                 let lane = |v: &[f32]| std::array::from_fn(|l| v[base + l.min(ob.len() - 1)]);
-                let r = self.lanes(&lane(kp), &lane(kd), &lane(ki));
+                let r = self.block::<N>(flags, &lane(kp), &lane(kd), &lane(ki));
                 ob.copy_from_slice(&r[..ob.len()]);
             }
         });
@@ -421,18 +440,32 @@ impl MarginBatch {
                 "an index is outside the population",
             ));
         }
-        let results: Vec<MarginOut> = idx
-            .par_chunks(LANES)
-            .flat_map_iter(|ix| {
-                let lane = |v: &[f32]| std::array::from_fn(|l| v[ix[l.min(ix.len() - 1)] as usize]);
-                let r = self.lanes(&lane(kp), &lane(kd), &lane(ki));
-                r.into_iter().take(ix.len())
-            })
-            .collect();
+        let results = if wide_lanes() {
+            self.subset_in_blocks::<WIDE_LANES>(kp, kd, ki, idx)
+        } else {
+            self.subset_in_blocks::<LANES>(kp, kd, ki, idx)
+        };
         for (&i, r) in idx.iter().zip(results) {
             out[i as usize] = r;
         }
         Ok(())
+    }
+
+    fn subset_in_blocks<const N: usize>(
+        &self,
+        kp: &[f32],
+        kd: &[f32],
+        ki: &[f32],
+        idx: &[u32],
+    ) -> Vec<MarginOut> {
+        let flags = self.flags();
+        idx.par_chunks(N)
+            .flat_map_iter(|ix| {
+                let lane = |v: &[f32]| std::array::from_fn(|l| v[ix[l.min(ix.len() - 1)] as usize]);
+                let r = self.block::<N>(flags, &lane(kp), &lane(kd), &lane(ki));
+                r.into_iter().take(ix.len())
+            })
+            .collect()
     }
 
     /// One individual over every scenario, every figure (classical ones where the batch is
@@ -443,31 +476,27 @@ impl MarginBatch {
         } else {
             FLAG_MS
         });
-        self.block(flags, &[kp; LANES], &[kd; LANES], &[ki; LANES])[0]
+        self.block::<LANES>(flags, &[kp; LANES], &[kd; LANES], &[ki; LANES])[0]
     }
 
-    fn lanes(&self, kp: &[f32; LANES], kd: &[f32; LANES], ki: &[f32; LANES]) -> [MarginOut; LANES] {
-        self.block(self.flags(), kp, kd, ki)
-    }
-
-    fn block(
+    fn block<const N: usize>(
         &self,
         flags: u32,
-        kp: &[f32; LANES],
-        kd: &[f32; LANES],
-        ki: &[f32; LANES],
-    ) -> [MarginOut; LANES] {
+        kp: &[f32; N],
+        kd: &[f32; N],
+        ki: &[f32; N],
+    ) -> [MarginOut; N] {
         let (h, t, g) = (&self.headers[..], &self.table[..], [kp, kd, ki]);
         let (lean, skip) = (flags & FLAG_LEAN != 0, flags & FLAG_SKIP != 0);
         match flags & (FLAG_MS | FLAG_PM | FLAG_GM) {
-            0 => block::<false, false, false>(h, t, g, lean, false),
-            FLAG_MS => block::<true, false, false>(h, t, g, lean, skip),
-            FLAG_PM => block::<false, true, false>(h, t, g, lean, false),
-            FLAG_GM => block::<false, false, true>(h, t, g, lean, false),
-            f if f == FLAG_MS | FLAG_PM => block::<true, true, false>(h, t, g, lean, false),
-            f if f == FLAG_MS | FLAG_GM => block::<true, false, true>(h, t, g, lean, false),
-            f if f == FLAG_PM | FLAG_GM => block::<false, true, true>(h, t, g, lean, false),
-            _ => block::<true, true, true>(h, t, g, lean, false),
+            0 => block::<false, false, false, N>(h, t, g, lean, false),
+            FLAG_MS => block::<true, false, false, N>(h, t, g, lean, skip),
+            FLAG_PM => block::<false, true, false, N>(h, t, g, lean, false),
+            FLAG_GM => block::<false, false, true, N>(h, t, g, lean, false),
+            f if f == FLAG_MS | FLAG_PM => block::<true, true, false, N>(h, t, g, lean, false),
+            f if f == FLAG_MS | FLAG_GM => block::<true, false, true, N>(h, t, g, lean, false),
+            f if f == FLAG_PM | FLAG_GM => block::<false, true, true, N>(h, t, g, lean, false),
+            _ => block::<true, true, true, N>(h, t, g, lean, false),
         }
     }
 }
@@ -489,6 +518,29 @@ fn same_lengths(kp: &[f32], kd: &[f32], ki: &[f32], out: &[MarginOut]) -> Result
 /// stack and ran 20 % slower); the shader runs one individual per invocation with the same
 /// operations.
 pub const LANES: usize = 8;
+
+/// Individuals side by side where the CPU has AVX-512, whose 32 registers of 16 f32 hold the
+/// scan's state of 16 as AVX2's 16 registers hold that of 8 ([`wide_lanes`]).
+pub const WIDE_LANES: usize = 16;
+
+/// Individuals a rayon task evaluates: a few blocks, so that the tasks outnumber the cores.
+const CHUNK: usize = 128;
+
+/// Whether blocks of [`WIDE_LANES`] run in vector registers here: the AVX-512 subset that
+/// `block`'s widest version is built for.
+fn wide_lanes() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx512dq")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
 
 /// atan(a) = a P(a^2) on [0, 1], a least-squares fit equioscillating to 1.7e-6 rad (in f32).
 const ATAN: [f32; 6] = [
@@ -608,24 +660,24 @@ fn insert_minimum(
 /// What the scan leaves per individual: the two deepest local minima of |W|^2 on the scan
 /// points before the individual's cut (a sharp peak of |S| can be sampled below a broad one;
 /// both are refined), the stability verdict, and the worst crossing chords.
-struct Scan {
-    first: [u32; LANES],
-    second: [u32; LANES],
+struct Scan<const N: usize> {
+    first: [u32; N],
+    second: [u32; N],
     /// The deepest |W|^2 on the scan points (the scan's Ms of an individual not refined), with
     /// the span skip's Q.
-    v_first: [f32; LANES],
-    stable: [u32; LANES],
-    half_turns: [i32; LANES],
-    expected: [i32; LANES],
+    v_first: [f32; N],
+    stable: [u32; N],
+    half_turns: [i32; N],
+    expected: [i32; N],
     /// W at pi/Ts.
-    last_re: [f32; LANES],
-    last_im: [f32; LANES],
+    last_re: [f32; N],
+    last_im: [f32; N],
     /// With the classical margins: the scan chord (ending at scan point `pm_chord`, 0: none)
     /// with the worst gain crossover and its key, and the same for the phase crossovers.
-    pm_chord: [u32; LANES],
-    gm_chord: [u32; LANES],
-    pm_key: [f32; LANES],
-    gm_key: [f32; LANES],
+    pm_chord: [u32; N],
+    gm_chord: [u32; N],
+    pm_key: [f32; N],
+    gm_key: [f32; N],
 }
 
 /// The worst-phase-margin key of a gain crossover at W = 1 + L with |L| = 1: there
@@ -807,30 +859,36 @@ fn clear(a: (f32, f32), b: (f32, f32), r: f32) -> bool {
 /// grid point relative to H(1)'s sign, and the arg of W at both ends of the band. What the count
 /// needs besides the scan's crossings. The shader's start of `scenario`, operation for
 /// operation, across the lanes (lane by lane it was a tenth of the batch's instructions).
-struct Winding {
+struct Winding<const N: usize> {
     /// arg H_1 + arg W_end - arg W_1.
-    base: [f32; LANES],
+    base: [f32; N],
     /// m (pi - theta_1) / 2.
-    tail: [f32; LANES],
+    tail: [f32; N],
     /// m + P, the half turns of a stable loop.
-    expected: [i32; LANES],
+    expected: [i32; N],
     /// H(1) is finite and nonzero.
-    valid: [bool; LANES],
+    valid: [bool; N],
 }
 
 #[inline(always)]
-fn winding(h: &Header, t: &[f32], kp: [f32; LANES], kd: [f32; LANES], ki: [f32; LANES]) -> Winding {
+fn winding<const N: usize>(
+    h: &Header,
+    t: &[f32],
+    kp: [f32; N],
+    kd: [f32; N],
+    ki: [f32; N],
+) -> Winding<N> {
     let (r1, re) = (row(t, 0), row(t, h.points as usize - 1));
     let mut out = Winding {
-        base: [0.0; LANES],
-        tail: [0.0; LANES],
-        expected: [0; LANES],
-        valid: [false; LANES],
+        base: [0.0; N],
+        tail: [0.0; N],
+        expected: [0; N],
+        valid: [false; N],
     };
-    let mut m = [0.0f32; LANES];
-    let mut h1 = [0.0f32; LANES];
-    let mut hv = [(0.0f32, 0.0f32); LANES];
-    for l in 0..LANES {
+    let mut m = [0.0f32; N];
+    let mut h1 = [0.0f32; N];
+    let mut hv = [(0.0f32, 0.0f32); N];
+    for l in 0..N {
         let integral = ki[l] != 0.0;
         m[l] = h.integrators as f32 + if integral { 1.0 } else { 0.0 };
         let plain = if h.integrators == 0 {
@@ -842,14 +900,14 @@ fn winding(h: &Header, t: &[f32], kp: [f32; LANES], kd: [f32; LANES], ki: [f32; 
         hv[l] = w_row(r1, kp[l], kd[l], ki[l]);
     }
     for k in 0..=h.integrators {
-        for l in 0..LANES {
+        for l in 0..N {
             let (a, b) = hv[l];
             let z = (a * h.e1_re - b * h.e1_im, a.mul_add(h.e1_im, b * h.e1_re));
             let turn = (k as f32) < m[l];
             hv[l] = (pick(turn, z.0, a), pick(turn, z.1, b));
         }
     }
-    for l in 0..LANES {
+    for l in 0..N {
         let w1 = w_row(r1, kp[l], kd[l], ki[l]);
         let last = w_row(re, kp[l], kd[l], ki[l]);
         let sign = if h1[l] > 0.0 { 1.0 } else { -1.0 };
@@ -869,7 +927,7 @@ fn half_turns(base: f32, tail: f32, turns: i32) -> i32 {
     ((base + 2.0 * pi * turns as f32 + tail) / pi).round() as i32
 }
 
-/// The scan over the grid's scan points for `LANES` individuals: the deepest local minima of
+/// The scan over the grid's scan points for `N` individuals: the deepest local minima of
 /// |W|^2 and the signed crossings of the negative real axis by the chords; a chord that turns
 /// by pi/4 or more is replaced by the fine chords under it (`freq::nyquist` halves such
 /// intervals instead).
@@ -907,13 +965,13 @@ fn half_turns(base: f32, tail: f32, turns: i32) -> i32 {
 /// feeds +inf to its minima and gain-margin keys, so that it ends as the shader's invocation
 /// does.
 #[inline(always)]
-fn scan<const MS: bool, const PM: bool, const GM: bool>(
+fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     h: &Header,
     t: &[f32],
-    g: [&[f32; LANES]; 3],
+    g: [&[f32; N]; 3],
     lean: bool,
     skip: bool,
-) -> Scan {
+) -> Scan<N> {
     // By value: the gains stay in registers instead of being read through the references.
     let (kp, kd, ki) = (*g[0], *g[1], *g[2]);
     let s = h.stride as usize;
@@ -924,64 +982,64 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
     // Plain loops, not closures: a closure is not compiled for the vector target of `block`
     // (its mul_add became a libm call).
     let wind = winding(h, t, kp, kd, ki);
-    let mut abs = [[0.0f32; LANES]; 3];
+    let mut abs = [[0.0f32; N]; 3];
     // The count's start as numbers, for the cut's test across the lanes.
     let (base, tail) = (wind.base, wind.tail);
-    let (mut expect, mut invalid) = ([0.0f32; LANES], [0u32; LANES]);
-    for l in 0..LANES {
+    let (mut expect, mut invalid) = ([0.0f32; N], [0u32; N]);
+    for l in 0..N {
         abs[0][l] = kp[l].abs();
         abs[1][l] = ki[l].abs();
         abs[2][l] = kd[l].abs();
         expect[l] = wind.expected[l] as f32;
         invalid[l] = u32::from(!wind.valid[l]);
     }
-    let mut pr = [0.0f32; LANES];
-    let mut pi = [0.0f32; LANES];
+    let mut pr = [0.0f32; N];
+    let mut pi = [0.0f32; N];
     // |W|^2 at the previous two scan points, and the two deepest local minima (value, index).
-    let mut q1 = [0.0f32; LANES];
-    let mut q2 = [f32::INFINITY; LANES];
-    for l in 0..LANES {
+    let mut q1 = [0.0f32; N];
+    let mut q2 = [f32::INFINITY; N];
+    for l in 0..N {
         let w = w_at(t, 0, kp[l], kd[l], ki[l]);
         pr[l] = w.0;
         pi[l] = w.1;
         q1[l] = norm2(w);
     }
     // The span skip's first pass: Q (+inf without the skip) and sqrt(CUT_MARGIN Q) per lane.
-    let mut vq = [f32::INFINITY; LANES];
-    let mut reach = [0.0f32; LANES];
+    let mut vq = [f32::INFINITY; N];
+    let mut reach = [0.0f32; N];
     if skip {
         vq = q1;
         let mut c = 0;
         while c < nc - 1 {
             c = (c + SPAN).min(nc - 1);
             let tc = row(t, s * c);
-            for l in 0..LANES {
+            for l in 0..N {
                 vq[l] = vq[l].min(norm2(w_row(tc, kp[l], kd[l], ki[l])));
             }
         }
-        for l in 0..LANES {
+        for l in 0..N {
             reach[l] = (CUT_MARGIN * vq[l]).sqrt();
         }
     }
-    let mut v1 = [f32::INFINITY; LANES];
-    let mut v2 = [f32::INFINITY; LANES];
-    let mut i1 = [0u32; LANES];
-    let mut i2 = [0u32; LANES];
-    let mut turns = [0i32; LANES];
+    let mut v1 = [f32::INFINITY; N];
+    let mut v2 = [f32::INFINITY; N];
+    let mut i1 = [0u32; N];
+    let mut i2 = [0u32; N];
+    let mut turns = [0i32; N];
     // The classical margins: |L|^2 - 1 at the previous scan point, the worst keys so far and
     // their chords.
-    let mut pl = [0.0f32; LANES];
-    let mut pk = [f32::INFINITY; LANES];
-    let mut gk = [f32::INFINITY; LANES];
-    let mut pc = [0u32; LANES];
-    let mut gc = [0u32; LANES];
+    let mut pl = [0.0f32; N];
+    let mut pk = [f32::INFINITY; N];
+    let mut gk = [f32::INFINITY; N];
+    let mut pc = [0u32; N];
+    let mut gc = [0u32; N];
     if PM {
-        for l in 0..LANES {
+        for l in 0..N {
             pl[l] = l2m1((pr[l], pi[l]));
         }
     }
     // 0 for a lane still scanning, +inf once cut: added to what enters its minima and keys.
-    let mut dead = [0.0f32; LANES];
+    let mut dead = [0.0f32; N];
     let mut end = nc;
     // The scan point in q1 (the one whose neighbours are known once the next is read).
     let mut at = 0u32;
@@ -996,7 +1054,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
                 let m = &bound[3 * (c - 1)..][..3];
                 let te = row(t, s * e);
                 let mut all = true;
-                for l in 0..LANES {
+                for l in 0..N {
                     let we = w_row(te, kp[l], kd[l], ki[l]);
                     let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
                     let b = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
@@ -1011,8 +1069,8 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
         }
         let tc = row(t, s * c);
         let mut any_wide = false;
-        let mut wide = [false; LANES];
-        for l in 0..LANES {
+        let mut wide = [false; N];
+        for l in 0..N {
             let (re, im) = w_row(tc, kp[l], kd[l], ki[l]);
             if MS {
                 let q = re.mul_add(re, im * im) + dead[l];
@@ -1048,7 +1106,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
         at = c as u32;
         if any_wide {
             // Rare (W turning fast near 0): the fine chords under the wide one, lane by lane.
-            for l in 0..LANES {
+            for l in 0..N {
                 if wide[l] {
                     let mut f = w_at(t, s * (c - 1), kp[l], kd[l], ki[l]);
                     for j in 1..=s {
@@ -1062,7 +1120,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
         if c % CUT_EVERY == 0 {
             let m = &bound[3 * c..3 * c + 3];
             let mut live = 0u32;
-            for l in 0..LANES {
+            for l in 0..N {
                 let bl =
                     CUT_MARGIN * abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
                 let d = 1.0 - bl;
@@ -1087,13 +1145,13 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
         c += 1;
     }
     if end < nc {
-        for l in 0..LANES {
+        for l in 0..N {
             (pr[l], pi[l]) = w_at(t, nf - 1, kp[l], kd[l], ki[l]);
         }
     }
     // The last scan point is a minimum if below its neighbour (beyond it, |W|^2 = inf).
     if MS {
-        for l in 0..LANES {
+        for l in 0..N {
             let m = insert_minimum(
                 (v1[l], i1[l], v2[l], i2[l]),
                 q2[l],
@@ -1104,10 +1162,10 @@ fn scan<const MS: bool, const PM: bool, const GM: bool>(
             (v1[l], i1[l], v2[l], i2[l]) = m;
         }
     }
-    let mut stable = [0u32; LANES];
-    let mut half = [0i32; LANES];
-    let mut expected = [0i32; LANES];
-    for l in 0..LANES {
+    let mut stable = [0u32; N];
+    let mut half = [0i32; N];
+    let mut expected = [0i32; N];
+    for l in 0..N {
         // Without a second local minimum, refine the first twice (same result).
         i2[l] = if v2[l] < f32::INFINITY { i2[l] } else { i1[l] };
         let valid = wind.valid[l];
@@ -1219,7 +1277,7 @@ fn pick(c: bool, a: f32, b: f32) -> f32 {
 /// in vector registers: the lanes of a block that share `c` (most, in a population gathered
 /// near its optimum) cost one pass, where one pass per lane was a third of the batch's time.
 #[inline(always)]
-fn refine(h: &Header, t: &[f32], c: usize, g: [&[f32; LANES]; 3]) -> [f32; LANES] {
+fn refine<const N: usize>(h: &Header, t: &[f32], c: usize, g: [&[f32; N]; 3]) -> [f32; N] {
     let (kp, kd, ki) = (*g[0], *g[1], *g[2]);
     let s = h.stride as usize;
     let nf = h.points as usize;
@@ -1227,14 +1285,14 @@ fn refine(h: &Header, t: &[f32], c: usize, g: [&[f32; LANES]; 3]) -> [f32; LANES
     let hi = (s * c + s).min(nf - 1);
     // W at the fine minimum (w0) and before (wb) and after (wa) it; wa and wb are only read
     // where the minimum is inside the window, so that the loop has set them.
-    let z = [0.0f32; LANES];
-    let (mut q0, mut inside) = ([f32::INFINITY; LANES], [false; LANES]);
+    let z = [0.0f32; N];
+    let (mut q0, mut inside) = ([f32::INFINITY; N], [false; N]);
     let (mut wb_re, mut wb_im, mut w0_re, mut w0_im, mut wa_re, mut wa_im) = (z, z, z, z, z, z);
     let (mut pv_re, mut pv_im) = (z, z);
-    let mut capture = [false; LANES];
+    let mut capture = [false; N];
     for j in lo..=hi {
         let tj = row(t, j);
-        for l in 0..LANES {
+        for l in 0..N {
             let (re, im) = w_row(tj, kp[l], kd[l], ki[l]);
             let q = norm2((re, im));
             wa_re[l] = pick(capture[l], re, wa_re[l]);
@@ -1252,7 +1310,7 @@ fn refine(h: &Header, t: &[f32], c: usize, g: [&[f32; LANES]; 3]) -> [f32; LANES
         }
     }
     let mut out = q0;
-    for l in 0..LANES {
+    for l in 0..N {
         let (wa, wb, w0) = (
             (wa_re[l], wa_im[l]),
             (wb_re[l], wb_im[l]),
@@ -1291,7 +1349,7 @@ fn refine(h: &Header, t: &[f32], c: usize, g: [&[f32; LANES]; 3]) -> [f32; LANES
     out
 }
 
-/// `LANES` individuals over every scenario: the worst figures, stable when stable on all.
+/// `N` individuals over every scenario: the worst figures, stable when stable on all.
 /// `MS`, `PM`, `GM`: which figures; `lean`: an unstable individual keeps the scan's figures
 /// (its Ms over the scan points, its chords' linear PM and gain-margin key) unrefined.
 #[multiversion::multiversion(targets(
@@ -1299,13 +1357,13 @@ fn refine(h: &Header, t: &[f32], c: usize, g: [&[f32; LANES]; 3]) -> [f32; LANES
     "x86_64+avx2+fma",
     "aarch64+neon"
 ))]
-fn block<const MS: bool, const PM: bool, const GM: bool>(
+fn block<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     headers: &[Header],
     table: &[f32],
-    g: [&[f32; LANES]; 3],
+    g: [&[f32; N]; 3],
     lean: bool,
     skip: bool,
-) -> [MarginOut; LANES] {
+) -> [MarginOut; N] {
     let mut out = [MarginOut {
         ms: 0.0,
         stable: 1,
@@ -1313,16 +1371,16 @@ fn block<const MS: bool, const PM: bool, const GM: bool>(
         expected: 0,
         pm_deg: f32::INFINITY,
         gm: f32::INFINITY,
-    }; LANES];
+    }; N];
     for h in headers {
         let t = &table[h.offset as usize..h.offset as usize + h.floats()];
-        let sc = scan::<MS, PM, GM>(h, t, g, lean, skip);
+        let sc = scan::<MS, PM, GM, N>(h, t, g, lean, skip);
         // Each lane's refined |W|^2: one pass over the lanes per distinct scan point to refine
         // (a lane's first and second minima, the second where it differs).
         let mut q_peak = sc.v_first;
         if MS {
-            let mut todo = [[u32::MAX; 2]; LANES];
-            for l in 0..LANES {
+            let mut todo = [[u32::MAX; 2]; N];
+            for l in 0..N {
                 if sc.stable[l] == 1 || !lean {
                     q_peak[l] = f32::INFINITY;
                     todo[l][0] = sc.first[l];
@@ -1335,7 +1393,7 @@ fn block<const MS: bool, const PM: bool, const GM: bool>(
             }
             while let Some(&c) = todo.iter().flatten().find(|&&c| c != u32::MAX) {
                 let r = refine(h, t, c as usize, g);
-                for l in 0..LANES {
+                for l in 0..N {
                     for k in &mut todo[l] {
                         if *k == c {
                             q_peak[l] = q_peak[l].min(r[l]);

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use ibl_gpu::control::controller::{Controller, Gains, LoopOrder};
 use ibl_gpu::control::objective::Objective;
 use ibl_gpu::eval::gpu::{AdapterQuery, GpuContext};
-use ibl_gpu::freq::batch::{MarginBatch, MarginOut};
+use ibl_gpu::freq::batch::{MarginBatch, MarginOut, Needs};
 use ibl_gpu::freq::gpu::GpuMargins;
 use ibl_gpu::freq::{Analysis, LoopModel, Margins};
 use ibl_gpu::plant::discretise::DelayMode;
@@ -606,18 +606,19 @@ fn same_with_and_without_skip(sc: &Scenario, [kp, kd, ki]: [&[f32]; 3]) -> Vec<M
     a
 }
 
+/// The stable set, then 4 000 gains drawn over the paper's box (mostly unstable).
+fn stable_and_box_gains(seed: u64) -> Vec<Gains> {
+    let set = stable_set().gains.iter().copied();
+    set.chain(box_gains(4_000, seed)).collect()
+}
+
 /// The span skip steps over parts of the band that cannot hold the Ms peak: on stable gains and
 /// on the whole box of the paper's loop (mostly unstable, some far from stable), and on a loop
 /// whose delay is 20 samples (the delay's spiral then fills most of the band), where the verdicts
 /// are also the closed-loop eigenvalues' and the shader agrees with the CPU twin.
 #[test]
 fn span_skip_leaves_ms_and_stability_as_they_are() {
-    let mixed: Vec<Gains> = stable_set()
-        .gains
-        .iter()
-        .copied()
-        .chain(box_gains(4_000, 23))
-        .collect();
+    let mixed = stable_and_box_gains(23);
     let [kp, kd, ki] = soa(&mixed);
     same_with_and_without_skip(&super::util::paper_scenario(), [&kp, &kd, &ki]);
 
@@ -669,6 +670,53 @@ fn span_skip_leaves_ms_and_stability_as_they_are() {
                 assert!(rel(g.ms as f64, c.ms as f64) < 1e-4, "{g:?} vs {c:?}");
             }
         }
+    }
+}
+
+/// Blocks of 8 (AVX2) and of 16 (AVX-512) individuals side by side give the same verdicts and
+/// the same figures: with the classical margins bit for bit (nothing is shared across a block
+/// but when it stops), with Ms alone bit for bit but where a block's span skip leads to another
+/// second minimum (at most 1 in 1000, within 1e-5), as with the skip on and off.
+#[test]
+fn blocks_of_8_and_16_lanes_agree() {
+    let mixed = stable_and_box_gains(41);
+    let [kp, kd, ki] = soa(&mixed);
+    let sc = super::util::paper_scenario();
+    let plain = MarginBatch::new(std::slice::from_ref(&sc)).unwrap();
+    let batches = [
+        plain.clone(),
+        plain.clone().with_classical(true),
+        plain.clone().for_ranking(Needs {
+            ms: true,
+            ..Needs::default()
+        }),
+    ];
+    for (k, batch) in batches.iter().enumerate() {
+        let mut a = vec![MarginOut::zeroed(); kp.len()];
+        let mut b = a.clone();
+        batch
+            .evaluate_in_blocks::<8>(&kp, &kd, &ki, &mut a)
+            .unwrap();
+        batch
+            .evaluate_in_blocks::<16>(&kp, &kd, &ki, &mut b)
+            .unwrap();
+        let mut differ = 0;
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            let what = format!("batch {k}, {i} {:?}: {x:?} vs {y:?}", mixed[i]);
+            assert_eq!((x.stable, x.half_turns), (y.stable, y.half_turns), "{what}");
+            assert_eq!(x.pm_deg.to_bits(), y.pm_deg.to_bits(), "{what}");
+            assert_eq!(x.gm.to_bits(), y.gm.to_bits(), "{what}");
+            if x.ms.to_bits() != y.ms.to_bits() {
+                differ += 1;
+                assert!(batch.span_skip && !batch.classical, "{what}");
+                assert!(rel(x.ms as f64, y.ms as f64) < 1e-5, "{what}");
+            }
+        }
+        assert!(
+            differ * 1000 <= kp.len(),
+            "batch {k}: {differ} of {}",
+            kp.len()
+        );
     }
 }
 
