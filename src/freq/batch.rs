@@ -520,7 +520,7 @@ fn same_lengths(kp: &[f32], kd: &[f32], ki: &[f32], out: &[MarginOut]) -> Result
 pub const LANES: usize = 8;
 
 /// Individuals side by side where the CPU has AVX-512, whose 32 registers of 16 f32 hold the
-/// scan's state of 16 as AVX2's 16 registers hold that of 8 ([`wide_lanes`]).
+/// scan's state of 16 as AVX2's 16 registers hold that of 8 (`wide_lanes`).
 pub const WIDE_LANES: usize = 16;
 
 /// Individuals a rayon task evaluates: a few blocks, so that the tasks outnumber the cores.
