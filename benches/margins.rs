@@ -45,6 +45,14 @@ fn bench(c: &mut Criterion) {
         g.bench_function(BenchmarkId::new("cpu_ms", n), |b| {
             b.iter(|| batch.evaluate(&pop.kp, &pop.kd, &pop.ki, &mut out).unwrap())
         });
+        // Blocks of 8 whatever the CPU: beside `cpu_ms`, what blocks of 16 give on AVX-512.
+        g.bench_function(BenchmarkId::new("cpu_ms_8_lanes", n), |b| {
+            b.iter(|| {
+                batch
+                    .evaluate_in_blocks::<8>(&pop.kp, &pop.kd, &pop.ki, &mut out)
+                    .unwrap()
+            })
+        });
         g.bench_function(BenchmarkId::new("cpu_ms_pm_gm", n), |b| {
             b.iter(|| {
                 classical
