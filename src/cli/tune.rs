@@ -225,11 +225,18 @@ fn put_outputs(
     let h = &report.history;
     let gens: Vec<f64> = (1..=h.best.len()).map(|g| g as f64).collect();
     let nf: Vec<f64> = h.non_finite.iter().map(|&v| v as f64).collect();
-    out.put_csv(
-        &dir.join("history.csv"),
-        &["generation", "best", "mean", "best_so_far", "non_finite"],
-        &[&gens, &h.best, &h.mean, &h.best_so_far, &nf],
-    )?;
+    // Under constraints the history is of the feasible individuals' J, with their count.
+    let feasible = report.constrained.as_ref().map(|c| {
+        let n = &c.feasible_per_generation;
+        n.iter().map(|&v| v as f64).collect::<Vec<f64>>()
+    });
+    let mut names = vec!["generation", "best", "mean", "best_so_far", "non_finite"];
+    let mut cols: Vec<&[f64]> = vec![&gens, &h.best, &h.mean, &h.best_so_far, &nf];
+    if let Some(f) = &feasible {
+        names.push("feasible");
+        cols.push(f);
+    }
+    out.put_csv(&dir.join("history.csv"), &names, &cols)?;
     let p = &outcome.population;
     let col = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
     out.put_csv(
@@ -263,6 +270,14 @@ fn put_outputs(
     out.put(&dir.join("gains.toml"), gains_file(report).into_bytes())?;
     // Fig. 11: the best J per generation. The mean spans decades, so it goes below as log10.
     let log_mean: Vec<f64> = h.mean.iter().map(|m| m.log10()).collect();
+    let labels = if feasible.is_some() {
+        (
+            "best feasible of generation (f32)",
+            "mean of the feasible costs",
+        )
+    } else {
+        ("best of generation (f32)", "mean of the finite costs")
+    };
     out.put_plot(
         &dir.join(format!("convergence.{}", image.ext())),
         &[
@@ -273,14 +288,14 @@ fn put_outputs(
                 ),
                 x_label: "generation".into(),
                 y_label: "J".into(),
-                series: vec![Series::new("best of generation (f32)", &gens, &h.best, 0)],
+                series: vec![Series::new(labels.0, &gens, &h.best, 0)],
                 log_y: false,
             },
             Panel {
                 title: "Population mean".into(),
                 x_label: "generation".into(),
                 y_label: "log10 mean J".into(),
-                series: vec![Series::new("mean of the finite costs", &gens, &log_mean, 1)],
+                series: vec![Series::new(labels.1, &gens, &log_mean, 1)],
                 log_y: false,
             },
         ],

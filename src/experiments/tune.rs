@@ -20,7 +20,7 @@ use crate::eval::select::DeviceInfo;
 use crate::experiments::simulate::{Details, details};
 use crate::experiments::track::GaitComparison;
 use crate::experiments::{EvaluatorFactory, StudyObserver, tune_on_constrained};
-use crate::freq::constrained::{ConstrainedEvaluator, Ranking};
+use crate::freq::constrained::{ConstrainedEvaluator, FeasibleHistory, Ranking};
 use crate::freq::constraints::Constraints;
 use crate::freq::summary::{Analyses, LoopMargins};
 use crate::ga::{Bounds, GaConfig, GaKind, History, Observer, Outcome, StopReason};
@@ -55,6 +55,9 @@ pub struct TuneReport {
     pub best: Scored,
     /// The re-scored candidates, best f64 first.
     pub rescored: Vec<Scored>,
+    /// The GA's history. Under constraints it is of the feasible individuals' J (best, mean,
+    /// best so far; +inf and NaN where none was feasible), not of the ranking's keys, and
+    /// `constrained.feasible_per_generation` counts them.
     pub history: History,
     pub generations: usize,
     pub evaluations: u64,
@@ -97,6 +100,8 @@ pub struct ConstrainedOutcome {
     pub margins: LoopMargins,
     /// Re-scored candidates that meet the constraints in f64.
     pub feasible_candidates: usize,
+    /// Individuals of each generation that meet the constraints on the f32 batch.
+    pub feasible_per_generation: Vec<usize>,
     /// Why the margins moved from the GPU to the CPU mid-run, if they did.
     pub fallback: Option<String>,
 }
@@ -226,11 +231,35 @@ pub fn tune_constrained(
         gm_f32: finite(f32m.gm),
         margins,
         feasible_candidates,
+        feasible_per_generation: ev.history.feasible.clone(),
         fallback: ev.fallback.clone(),
     };
+    let history = feasible_history(&out.history, &ev.history);
     let name = ev.name();
     drop(ev);
-    Ok((report(sorted, &out, name, ga, bounds, Some(outcome))?, out))
+    let mut rep = report(sorted, &out, name, ga, bounds, Some(outcome))?;
+    rep.history = history;
+    Ok((rep, out))
+}
+
+/// The history of a constrained run in costs: the feasible individuals' best and mean J per
+/// generation and the best so far, where the GA's `keys` history holds the ranking's keys (about
+/// 1e30 for an infeasible individual); the count of non-finite costs stays the GA's.
+fn feasible_history(keys: &History, feasible: &FeasibleHistory) -> History {
+    let mut so_far = f64::INFINITY;
+    History {
+        best: feasible.best_j.clone(),
+        mean: feasible.mean_j.clone(),
+        best_so_far: feasible
+            .best_j
+            .iter()
+            .map(|&b| {
+                so_far = so_far.min(b);
+                so_far
+            })
+            .collect(),
+        non_finite: keys.non_finite.clone(),
+    }
 }
 
 fn report(

@@ -121,6 +121,19 @@ pub fn key(ranking: Ranking, j: f32, v: f32) -> f32 {
     }
 }
 
+/// What the keys of a run hide, one entry per evaluated population: how many individuals met
+/// the limits on the f32 batch, and the best and mean cost J among them. A key of an infeasible
+/// individual is about 1e30 (or J plus a penalty), so the GA's own history of keys shows
+/// neither the cost nor the feasible share.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FeasibleHistory {
+    pub feasible: Vec<usize>,
+    /// The least J of the feasible individuals (+inf where none was feasible).
+    pub best_j: Vec<f64>,
+    /// The mean of their finite J (NaN where none was feasible).
+    pub mean_j: Vec<f64>,
+}
+
 /// Where the margins are computed.
 enum Engine {
     Cpu,
@@ -135,6 +148,8 @@ pub struct ConstrainedEvaluator<'a> {
     constraints: Constraints,
     ranking: Ranking,
     margins: Vec<MarginOut>,
+    /// Each evaluated population's feasible share and cost.
+    pub history: FeasibleHistory,
     /// Time spent on the margins.
     pub margin_time: Duration,
     /// Why the margins moved from the GPU to the CPU batch mid-run.
@@ -179,6 +194,7 @@ impl<'a> ConstrainedEvaluator<'a> {
             constraints,
             ranking,
             margins: Vec::new(),
+            history: FeasibleHistory::default(),
             margin_time: Duration::ZERO,
             fallback: None,
         })
@@ -234,13 +250,29 @@ impl BatchEvaluator for ConstrainedEvaluator<'_> {
         self.inner.evaluate(pop, out)?;
         let t = Instant::now();
         self.evaluate_margins(pop)?;
+        let (mut feasible, mut finite, mut best, mut sum) = (0, 0, f64::INFINITY, 0.0);
         for (o, m) in out.iter_mut().zip(&self.margins) {
             let mut v = violation(&self.constraints, m);
+            if v == 0.0 {
+                feasible += 1;
+                if o.is_finite() {
+                    finite += 1;
+                    best = best.min(*o as f64);
+                    sum += *o as f64;
+                }
+            }
             if self.ranking == Ranking::FeasibleFirst && m.stable != 1 {
                 v += divergence(*o);
             }
             *o = key(self.ranking, *o, v);
         }
+        self.history.feasible.push(feasible);
+        self.history.best_j.push(best);
+        self.history.mean_j.push(if finite > 0 {
+            sum / finite as f64
+        } else {
+            f64::NAN
+        });
         self.margin_time += t.elapsed();
         Ok(())
     }
