@@ -134,6 +134,68 @@ pub struct FeasibleHistory {
     pub mean_j: Vec<f64>,
 }
 
+/// One population's feasible individuals: how many, and their best J and sum of finite J.
+#[derive(Debug, Clone, Copy)]
+struct Tally {
+    feasible: usize,
+    finite: usize,
+    best: f32,
+    sum: f64,
+}
+
+impl Default for Tally {
+    fn default() -> Self {
+        Tally {
+            feasible: 0,
+            finite: 0,
+            best: f32::INFINITY,
+            sum: 0.0,
+        }
+    }
+}
+
+impl Tally {
+    fn add(&mut self, j: f32) {
+        self.feasible += 1;
+        if j.is_finite() {
+            self.finite += 1;
+            self.best = self.best.min(j);
+            self.sum += j as f64;
+        }
+    }
+
+    /// From [`Ranking::FeasibleFirst`] keys: the feasible ones are those up to FEASIBLE_CAP.
+    /// Eight partial tallies over the indices mod 8, so that the pass runs in vector registers.
+    fn of_feasible_keys(keys: &[f32]) -> Tally {
+        let (mut n, mut best, mut sum) = ([0u32; 8], [f32::INFINITY; 8], [0.0f64; 8]);
+        let chunks = keys.chunks_exact(8);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for l in 0..8 {
+                // Selects, not branches or f32::min (keys are never NaN).
+                let ok = c[l] <= FEASIBLE_CAP;
+                let j = if ok { c[l] } else { 0.0 };
+                n[l] += u32::from(ok);
+                let m = if ok { j } else { f32::INFINITY };
+                best[l] = if m < best[l] { m } else { best[l] };
+                sum[l] += j as f64;
+            }
+        }
+        let mut t = Tally::default();
+        for &k in rest.iter().filter(|&&k| k <= FEASIBLE_CAP) {
+            t.add(k);
+        }
+        let feasible = t.feasible + n.iter().map(|&c| c as usize).sum::<usize>();
+        Tally {
+            feasible,
+            // A key up to the cap is finite.
+            finite: feasible,
+            best: best.iter().fold(t.best, |a, &b| a.min(b)),
+            sum: t.sum + sum.iter().sum::<f64>(),
+        }
+    }
+}
+
 /// Where the margins are computed.
 enum Engine {
     Cpu,
@@ -250,26 +312,27 @@ impl BatchEvaluator for ConstrainedEvaluator<'_> {
         self.inner.evaluate(pop, out)?;
         let t = Instant::now();
         self.evaluate_margins(pop)?;
-        let (mut feasible, mut finite, mut best, mut sum) = (0, 0, f64::INFINITY, 0.0);
+        let penalty = self.ranking == Ranking::Penalty;
+        let mut tally = Tally::default();
         for (o, m) in out.iter_mut().zip(&self.margins) {
             let mut v = violation(&self.constraints, m);
-            if v == 0.0 {
-                feasible += 1;
-                if o.is_finite() {
-                    finite += 1;
-                    best = best.min(*o as f64);
-                    sum += *o as f64;
-                }
+            if penalty && v == 0.0 {
+                tally.add(*o);
             }
             if self.ranking == Ranking::FeasibleFirst && m.stable != 1 {
                 v += divergence(*o);
             }
             *o = key(self.ranking, *o, v);
         }
-        self.history.feasible.push(feasible);
-        self.history.best_j.push(best);
-        self.history.mean_j.push(if finite > 0 {
-            sum / finite as f64
+        if !penalty {
+            // A feasible individual's key is its J (below FEASIBLE_CAP for any stable loop), an
+            // infeasible one's far above: the keys alone tell, in a pass that runs across lanes.
+            tally = Tally::of_feasible_keys(out);
+        }
+        self.history.feasible.push(tally.feasible);
+        self.history.best_j.push(tally.best as f64);
+        self.history.mean_j.push(if tally.finite > 0 {
+            tally.sum / tally.finite as f64
         } else {
             f64::NAN
         });

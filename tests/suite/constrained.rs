@@ -513,59 +513,69 @@ fn tune_under_an_ms_limit_is_feasible_in_f64_and_as_good_as_a_dense_search() {
 }
 
 /// A constrained run's history is of costs, not of the ranking's keys (about 1e30 for an
-/// infeasible individual): per generation the feasible individuals' count, best and mean J. The
-/// best so far is the engine's best key, found independently from the keys (feasible first, so
-/// the least feasible J ever seen), and it is among the re-scored candidates.
+/// infeasible individual, or J plus a penalty): per generation the feasible individuals' count,
+/// best and mean J, on both GAs. Under feasibility first, the best so far is also the engine's
+/// best key, found independently from the keys (the least feasible J ever seen), and it is
+/// among the re-scored candidates.
 #[test]
 fn constrained_history_holds_the_feasible_costs_and_their_count() {
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("run");
-    let d = dir.display().to_string();
-    let v = tune_json(&[
-        "--ms-max",
-        "1.4",
-        "--pop",
-        "512",
-        "--generations",
-        "40",
-        "--out",
-        &d,
-    ]);
-    let nums = |x: &Value| -> Vec<f64> {
-        let a = x.as_array().unwrap();
-        a.iter()
-            .map(|e| e.as_f64().unwrap_or(f64::INFINITY))
-            .collect()
-    };
-    let h = &v["history"];
-    let (best, so_far) = (nums(&h["best"]), nums(&h["best_so_far"]));
-    let counts = nums(&v["constrained"]["feasible_per_generation"]);
-    assert_eq!(best.len(), 40);
-    assert_eq!(counts.len(), 40);
-    let mut low = f64::INFINITY;
-    for (g, ((&b, &s), &n)) in best.iter().zip(&so_far).zip(&counts).enumerate() {
-        assert!(n <= 512.0, "{g}: {n}");
-        // A cost where some individual is feasible, none where none is.
-        assert_eq!(b.is_finite(), n > 0.0, "{g}: best {b}, {n} feasible");
-        assert!(!b.is_finite() || (0.0..1e3).contains(&b), "{g}: {b}");
-        low = low.min(b);
-        assert_eq!(s, low, "{g}");
+    for (ga, pop) in [("modern", 512usize), ("paper", 64)] {
+        let dir = tmp.path().join(ga);
+        let d = dir.display().to_string();
+        let p = pop.to_string();
+        let v = tune_json(&[
+            "--ms-max",
+            "1.4",
+            "--ga",
+            ga,
+            "--pop",
+            &p,
+            "--generations",
+            "40",
+            "--out",
+            &d,
+        ]);
+        let nums = |x: &Value| -> Vec<f64> {
+            let a = x.as_array().unwrap();
+            a.iter()
+                .map(|e| e.as_f64().unwrap_or(f64::INFINITY))
+                .collect()
+        };
+        let h = &v["history"];
+        let (best, so_far) = (nums(&h["best"]), nums(&h["best_so_far"]));
+        let mean = nums(&h["mean"]);
+        let counts = nums(&v["constrained"]["feasible_per_generation"]);
+        assert_eq!(best.len(), 40);
+        assert_eq!(counts.len(), 40);
+        let mut low = f64::INFINITY;
+        for (g, ((&b, &s), &n)) in best.iter().zip(&so_far).zip(&counts).enumerate() {
+            assert!(n <= pop as f64, "{ga} {g}: {n}");
+            // A cost where some individual is feasible, none where none is.
+            assert_eq!(b.is_finite(), n > 0.0, "{ga} {g}: best {b}, {n} feasible");
+            assert!(!b.is_finite() || (0.0..1e3).contains(&b), "{ga} {g}: {b}");
+            assert!(!b.is_finite() || (b..1e3).contains(&mean[g]), "{ga} {g}");
+            low = low.min(b);
+            assert_eq!(s, low, "{ga} {g}");
+        }
+        assert!(counts[39] > pop as f64 / 4.0, "{ga}: {counts:?}");
+        if ga == "modern" {
+            let ever = so_far[39];
+            let j32: Vec<f64> = v["rescored"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| r["j_f32"].as_f64().unwrap())
+                .collect();
+            assert!(j32.contains(&ever), "{ever} among {j32:?}");
+        }
+        let csv = std::fs::read_to_string(dir.join("history.csv")).unwrap();
+        assert!(
+            csv.starts_with("generation,best,mean,best_so_far,non_finite,feasible\n"),
+            "{csv}"
+        );
+        assert_eq!(csv.lines().count(), 41);
     }
-    assert!(counts[39] > 256.0, "{counts:?}");
-    let ever = so_far[39];
-    let j32: Vec<f64> = v["rescored"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["j_f32"].as_f64().unwrap())
-        .collect();
-    assert!(j32.contains(&ever), "{ever} among {j32:?}");
-    let csv = std::fs::read_to_string(dir.join("history.csv")).unwrap();
-    assert!(
-        csv.starts_with("generation,best,mean,best_so_far,non_finite,feasible\n"),
-        "{csv}"
-    );
-    assert_eq!(csv.lines().count(), 41);
 }
 
 #[test]
