@@ -239,11 +239,31 @@ fn put_outputs(
     out.put_csv(&dir.join("history.csv"), &names, &cols)?;
     let p = &outcome.population;
     let col = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
-    out.put_csv(
-        &dir.join("population.csv"),
-        &["kp", "kd", "ki", "j_f32"],
-        &[&col(&p.kp), &col(&p.kd), &col(&p.ki), &col(&outcome.costs)],
-    )?;
+    let genes = [col(&p.kp), col(&p.kd), col(&p.ki)];
+    match &report.constrained {
+        // The GA ranked keys: the costs beside them, and the verdicts.
+        Some(c) => {
+            let f = &c.final_population;
+            let ok: Vec<f64> = f.feasible.iter().map(|&b| f64::from(u8::from(b))).collect();
+            out.put_csv(
+                &dir.join("population.csv"),
+                &["kp", "kd", "ki", "j_f32", "key", "feasible"],
+                &[
+                    &genes[0],
+                    &genes[1],
+                    &genes[2],
+                    &col(&f.j_f32),
+                    &col(&outcome.costs),
+                    &ok,
+                ],
+            )?
+        }
+        None => out.put_csv(
+            &dir.join("population.csv"),
+            &["kp", "kd", "ki", "j_f32"],
+            &[&genes[0], &genes[1], &genes[2], &col(&outcome.costs)],
+        )?,
+    }
     let r = &report.rescored;
     let pick = |f: fn(&tune::Scored) -> f64| r.iter().map(f).collect::<Vec<f64>>();
     out.put_csv(

@@ -102,8 +102,20 @@ pub struct ConstrainedOutcome {
     pub feasible_candidates: usize,
     /// Individuals of each generation that meet the constraints on the f32 batch.
     pub feasible_per_generation: Vec<usize>,
+    /// The final population's costs J and verdicts (the outcome's costs are the keys it was
+    /// ranked by), for `population.csv`.
+    #[serde(skip)]
+    pub final_population: FinalPopulation,
     /// Why the margins moved from the GPU to the CPU mid-run, if they did.
     pub fallback: Option<String>,
+}
+
+/// A constrained run's final population in costs: per individual its f32 J and whether it
+/// meets the constraints on the f32 batch.
+#[derive(Debug, Clone, Default)]
+pub struct FinalPopulation {
+    pub j_f32: Vec<f32>,
+    pub feasible: Vec<bool>,
 }
 
 /// The ranking a GA kind needs (`freq::constrained`).
@@ -232,6 +244,10 @@ pub fn tune_constrained(
         margins,
         feasible_candidates,
         feasible_per_generation: ev.history.feasible.clone(),
+        final_population: FinalPopulation {
+            j_f32: ev.costs().to_vec(),
+            feasible: ev.feasible(),
+        },
         fallback: ev.fallback.clone(),
     };
     let history = feasible_history(&out.history, &ev.history);

@@ -210,6 +210,8 @@ pub struct ConstrainedEvaluator<'a> {
     constraints: Constraints,
     ranking: Ranking,
     margins: Vec<MarginOut>,
+    /// The last population's costs J, before the keys.
+    costs: Vec<f32>,
     /// Each evaluated population's feasible share and cost.
     pub history: FeasibleHistory,
     /// Time spent on the margins.
@@ -256,6 +258,7 @@ impl<'a> ConstrainedEvaluator<'a> {
             constraints,
             ranking,
             margins: Vec::new(),
+            costs: Vec::new(),
             history: FeasibleHistory::default(),
             margin_time: Duration::ZERO,
             fallback: None,
@@ -265,6 +268,21 @@ impl<'a> ConstrainedEvaluator<'a> {
     /// The last population's margins.
     pub fn margins(&self) -> &[MarginOut] {
         &self.margins
+    }
+
+    /// The last population's costs J (the inner evaluator's), before the constraints made them
+    /// keys.
+    pub fn costs(&self) -> &[f32] {
+        &self.costs
+    }
+
+    /// Whether each individual of the last population meets the constraints on the f32 batch.
+    pub fn feasible(&self) -> Vec<bool> {
+        let c = &self.constraints;
+        self.margins
+            .iter()
+            .map(|m| violation(c, m) == 0.0)
+            .collect()
     }
 
     pub fn batch(&self) -> &MarginBatch {
@@ -312,6 +330,8 @@ impl BatchEvaluator for ConstrainedEvaluator<'_> {
         self.inner.evaluate(pop, out)?;
         let t = Instant::now();
         self.evaluate_margins(pop)?;
+        self.costs.clear();
+        self.costs.extend_from_slice(out);
         let penalty = self.ranking == Ranking::Penalty;
         let mut tally = Tally::default();
         for (o, m) in out.iter_mut().zip(&self.margins) {

@@ -575,6 +575,28 @@ fn constrained_history_holds_the_feasible_costs_and_their_count() {
             "{csv}"
         );
         assert_eq!(csv.lines().count(), 41);
+        // The final population in costs, with the keys it was ranked by and the verdicts: as
+        // many feasible as the last generation counted, each keyed by its J under feasibility
+        // first and under the penalty alike, the others above it (above every feasible key under
+        // feasibility first).
+        let pop_csv = std::fs::read_to_string(dir.join("population.csv")).unwrap();
+        let mut lines = pop_csv.lines();
+        assert_eq!(lines.next(), Some("kp,kd,ki,j_f32,key,feasible"));
+        let rows: Vec<Vec<f64>> = lines
+            .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+            .collect();
+        assert_eq!(rows.len(), pop);
+        let ok = rows.iter().filter(|r| r[5] == 1.0).count();
+        assert_eq!(ok as f64, counts[39], "{ga}");
+        for r in &rows {
+            if r[5] == 1.0 {
+                assert_eq!(r[4], r[3], "{ga} {r:?}");
+            } else if ga == "modern" {
+                assert!(r[4] >= 1e30, "{ga} {r:?}");
+            } else {
+                assert!(r[4] >= r[3], "{ga} {r:?}");
+            }
+        }
     }
 }
 
