@@ -125,7 +125,7 @@ pub fn key(ranking: Ranking, j: f32, v: f32) -> f32 {
 /// the limits on the f32 batch, and the best and mean cost J among them. A key of an infeasible
 /// individual is about 1e30 (or J plus a penalty), so the GA's own history of keys shows
 /// neither the cost nor the feasible share.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default)]
 pub struct FeasibleHistory {
     pub feasible: Vec<usize>,
     /// The least J of the feasible individuals (+inf where none was feasible).
