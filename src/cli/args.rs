@@ -425,7 +425,14 @@ impl StudyObserver for Progress {
             s.generation as u64,
             s.max_generations as u64,
             s.elapsed,
-            || format!("best J {:.5}", s.best_so_far),
+            || {
+                // +inf: a constrained run with no feasible individual yet.
+                if s.best_so_far.is_finite() {
+                    format!("best J {:.5}", s.best_so_far)
+                } else {
+                    "best J: none feasible yet".to_string()
+                }
+            },
         );
     }
 

@@ -266,17 +266,25 @@ fn put_outputs(
     }
     let r = &report.rescored;
     let pick = |f: fn(&tune::Scored) -> f64| r.iter().map(f).collect::<Vec<f64>>();
-    out.put_csv(
-        &dir.join("rescored.csv"),
-        &["kp", "kd", "ki", "j_f32", "j"],
-        &[
-            &pick(|s| s.kp),
-            &pick(|s| s.kd),
-            &pick(|s| s.ki),
-            &pick(|s| s.j_f32),
-            &pick(|s| s.j),
-        ],
-    )?;
+    let (kp, kd, ki, j32, j) = (
+        pick(|s| s.kp),
+        pick(|s| s.kd),
+        pick(|s| s.ki),
+        pick(|s| s.j_f32),
+        pick(|s| s.j),
+    );
+    let mut names = vec!["kp", "kd", "ki", "j_f32", "j"];
+    let mut cols: Vec<&[f64]> = vec![&kp, &kd, &ki, &j32, &j];
+    // Under constraints: the key the GA ranked each by, and the f64 verdict.
+    let (key, ok) = (
+        pick(|s| s.key.unwrap_or(f64::NAN)),
+        pick(|s| s.feasible.map_or(f64::NAN, |f| f64::from(u8::from(f)))),
+    );
+    if report.constrained.is_some() {
+        names.extend(["key", "feasible"]);
+        cols.extend([&key[..], &ok[..]]);
+    }
+    out.put_csv(&dir.join("rescored.csv"), &names, &cols)?;
     let tr = &ev.trace;
     out.put_csv(
         &dir.join("step.csv"),

@@ -260,6 +260,14 @@ pub trait BatchEvaluator: Send {
     fn gpu(&mut self) -> Option<&mut crate::eval::gpu::GpuEvaluator> {
         None
     }
+    /// The last population's best and mean cost as a reader should see them, where
+    /// [`evaluate`](BatchEvaluator::evaluate) hands the GA ranking keys rather than costs (under
+    /// robustness constraints: the feasible individuals' J, +inf and NaN where none is
+    /// feasible). None: the values it hands over are the costs. The run's history and its
+    /// progress show these; the GA still ranks by the keys.
+    fn reported(&self) -> Option<(f64, f64)> {
+        None
+    }
 }
 
 thread_local! {

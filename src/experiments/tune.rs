@@ -15,12 +15,12 @@ use crate::control::controller::Gains;
 use crate::control::objective::{PaperTerms, Sums};
 use crate::control::stepinfo::StepInfo;
 use crate::error::{Error, Result};
-use crate::eval::batch::{self, BatchEvaluator, Problem};
+use crate::eval::batch::{self, BatchEvaluator, Population, Problem};
 use crate::eval::select::DeviceInfo;
 use crate::experiments::simulate::{Details, details};
 use crate::experiments::track::GaitComparison;
 use crate::experiments::{EvaluatorFactory, StudyObserver, tune_on_constrained};
-use crate::freq::constrained::{ConstrainedEvaluator, FeasibleHistory, Ranking};
+use crate::freq::constrained::{ConstrainedEvaluator, Ranking};
 use crate::freq::constraints::Constraints;
 use crate::freq::summary::{Analyses, LoopMargins};
 use crate::ga::{Bounds, GaConfig, GaKind, History, Observer, Outcome, StopReason};
@@ -35,8 +35,12 @@ pub struct Scored {
     pub ki: f64,
     /// The f64 cost (the truth).
     pub j: f64,
-    /// The cost the GA saw (under constraints: the ranking key, see `freq::constrained`).
+    /// The f32 cost the GA's evaluator computed.
     pub j_f32: f64,
+    /// Under constraints: the key the GA ranked it by (`freq::constrained`; a feasible
+    /// individual's is its `j_f32`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub key: Option<f64>,
     /// Under constraints: whether it meets them in f64.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub feasible: Option<bool>,
@@ -153,6 +157,7 @@ pub fn rescore(problem: &Problem, cands: &[(Gains, f64)]) -> Vec<Scored> {
             ki: g.ki,
             j,
             j_f32: j32,
+            key: None,
             feasible: None,
         })
         .collect();
@@ -202,7 +207,21 @@ pub fn tune_constrained(
     let mut ev = ConstrainedEvaluator::new(evaluator, problem, *constraints, ranking)?;
     let out = ga.run(bounds, &mut ev, observer)?;
     let analyses = Analyses::new(&problem.scenarios)?;
-    let mut rescored = rescore(problem, &candidates(&out, ga.rescore));
+    // The candidates come with their keys; their f32 costs come from the GA's evaluator.
+    let keyed = candidates(&out, ga.rescore);
+    let gains: Vec<Gains> = keyed.iter().map(|c| c.0).collect();
+    let mut j32 = vec![0.0f32; gains.len()];
+    ev.costs_of(&Population::from_gains(&gains), &mut j32)?;
+    let with_j: Vec<(Gains, f64)> = gains
+        .iter()
+        .zip(&j32)
+        .map(|(&g, &j)| (g, j as f64))
+        .collect();
+    let mut rescored = rescore(problem, &with_j);
+    for s in &mut rescored {
+        // Candidates are distinct gains, so the gains find each one's key.
+        s.key = keyed.iter().find(|c| c.0 == s.gains()).map(|c| c.1);
+    }
     let checks: Vec<_> = rescored
         .par_iter()
         .map(|s| analyses.check(constraints, s.gains()))
@@ -220,7 +239,8 @@ pub fn tune_constrained(
                 .then(rescored[a].j.total_cmp(&rescored[b].j))
         });
     } else {
-        order.sort_by(|&a, &b| rescored[a].j_f32.total_cmp(&rescored[b].j_f32));
+        let key = |i: usize| rescored[i].key.unwrap_or(f64::INFINITY);
+        order.sort_by(|&a, &b| key(a).total_cmp(&key(b)));
     }
     let winner = order[0];
     let (verdict, margins) = checks[winner].clone();
@@ -250,32 +270,10 @@ pub fn tune_constrained(
         },
         fallback: ev.fallback.clone(),
     };
-    let history = feasible_history(&out.history, &ev.history);
     let name = ev.name();
     drop(ev);
-    let mut rep = report(sorted, &out, name, ga, bounds, Some(outcome))?;
-    rep.history = history;
+    let rep = report(sorted, &out, name, ga, bounds, Some(outcome))?;
     Ok((rep, out))
-}
-
-/// The history of a constrained run in costs: the feasible individuals' best and mean J per
-/// generation and the best so far, where the GA's `keys` history holds the ranking's keys (about
-/// 1e30 for an infeasible individual); the count of non-finite costs stays the GA's.
-fn feasible_history(keys: &History, feasible: &FeasibleHistory) -> History {
-    let mut so_far = f64::INFINITY;
-    History {
-        best: feasible.best_j.clone(),
-        mean: feasible.mean_j.clone(),
-        best_so_far: feasible
-            .best_j
-            .iter()
-            .map(|&b| {
-                so_far = so_far.min(b);
-                so_far
-            })
-            .collect(),
-        non_finite: keys.non_finite.clone(),
-    }
 }
 
 fn report(

@@ -285,6 +285,12 @@ impl<'a> ConstrainedEvaluator<'a> {
             .collect()
     }
 
+    /// The costs J of `pop` on the wrapped evaluator, without margins or keys (the f32 cost of
+    /// an individual that may have left the population, such as the best ever).
+    pub fn costs_of(&mut self, pop: &Population, out: &mut [f32]) -> Result<()> {
+        self.inner.evaluate(pop, out)
+    }
+
     pub fn batch(&self) -> &MarginBatch {
         &self.batch
     }
@@ -358,5 +364,10 @@ impl BatchEvaluator for ConstrainedEvaluator<'_> {
         });
         self.margin_time += t.elapsed();
         Ok(())
+    }
+
+    fn reported(&self) -> Option<(f64, f64)> {
+        let h = &self.history;
+        Some((*h.best_j.last()?, *h.mean_j.last()?))
     }
 }

@@ -75,6 +75,7 @@ pub fn run(
     let mut evaluating = Duration::ZERO;
     let mut evaluations = 0u64;
     let mut best = (f64::INFINITY, Gains::new(f64::NAN, f64::NAN, f64::NAN));
+    let mut shown_so_far = f64::INFINITY;
     let mut since_best = 0usize;
     let ctx0 = Context {
         bounds: &b32,
@@ -117,17 +118,20 @@ pub fn run(
         } else {
             f64::NAN
         };
-        history.best.push(gen_best);
-        history.mean.push(mean);
-        history.best_so_far.push(best.0);
+        // What the history and the progress show: the costs, where the evaluator ranks by keys.
+        let (shown_best, shown_mean) = evaluator.reported().unwrap_or((gen_best, mean));
+        shown_so_far = shown_so_far.min(shown_best);
+        history.best.push(shown_best);
+        history.mean.push(shown_mean);
+        history.best_so_far.push(shown_so_far);
         history.non_finite.push(n - finite);
         let elapsed = start.elapsed();
         observer.observe(&GenerationStats {
             generation: g,
             max_generations: stop.generations,
-            best: gen_best,
-            mean,
-            best_so_far: best.0,
+            best: shown_best,
+            mean: shown_mean,
+            best_so_far: shown_so_far,
             evaluations,
             elapsed,
         });

@@ -8,12 +8,15 @@ use super::stopping::StopReason;
 use crate::control::controller::Gains;
 use crate::eval::batch::Population;
 
-/// Per-generation record of a run (f32 costs, as the evaluator returned them).
+/// Per-generation record of a run (f32 costs, as the evaluator returned them; where it ranks by
+/// keys, the costs it reports instead: see `BatchEvaluator::reported`).
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct History {
-    /// Best cost of each evaluated population.
+    /// Best cost of each evaluated population (under constraints: of its feasible individuals,
+    /// +inf where none is).
     pub best: Vec<f64>,
-    /// Mean of the finite costs of each population (NaN if none was finite).
+    /// Mean of the finite costs of each population (NaN if none was finite; under constraints,
+    /// of the feasible individuals).
     pub mean: Vec<f64>,
     /// Best cost seen up to and including each generation.
     pub best_so_far: Vec<f64>,

@@ -559,16 +559,27 @@ fn constrained_history_holds_the_feasible_costs_and_their_count() {
             assert_eq!(s, low, "{ga} {g}");
         }
         assert!(counts[39] > pop as f64 / 4.0, "{ga}: {counts:?}");
+        // The re-scored candidates hold their f32 cost beside the key they were ranked by: a
+        // feasible one's key is its cost (both GAs), an infeasible one's above it.
+        let cands = v["rescored"].as_array().unwrap();
+        let j32: Vec<f64> = cands.iter().map(|r| r["j_f32"].as_f64().unwrap()).collect();
+        for (r, &j) in cands.iter().zip(&j32) {
+            let key = r["key"].as_f64().unwrap();
+            assert!(j < 1e3 && key >= j, "{ga}: {r}");
+            if ga == "modern" {
+                assert!(key == j || key >= 1e30, "{ga}: {r}");
+            }
+        }
         if ga == "modern" {
             let ever = so_far[39];
-            let j32: Vec<f64> = v["rescored"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|r| r["j_f32"].as_f64().unwrap())
-                .collect();
             assert!(j32.contains(&ever), "{ever} among {j32:?}");
         }
+        let rescored_csv = std::fs::read_to_string(dir.join("rescored.csv")).unwrap();
+        assert!(
+            rescored_csv.starts_with("kp,kd,ki,j_f32,j,key,feasible\n"),
+            "{rescored_csv}"
+        );
+        assert_eq!(rescored_csv.lines().count(), cands.len() + 1);
         let csv = std::fs::read_to_string(dir.join("history.csv")).unwrap();
         assert!(
             csv.starts_with("generation,best,mean,best_so_far,non_finite,feasible\n"),
@@ -920,4 +931,54 @@ fn bad_limits_are_one_line_and_exit_2() {
         "20",
     ]);
     assert_eq!(v["constrained"]["constraints"]["ms_max"], 1.5);
+}
+
+/// What a constrained run's observer (the progress bar) sees is the history's costs, not the
+/// ranking's keys: the same best, mean and best so far per generation, none of them a key of an
+/// infeasible individual (about 1e30 for the modern GA, J plus a penalty for the paper GA).
+#[test]
+fn a_constrained_runs_observer_sees_the_feasible_costs_of_its_history() {
+    use ibl_gpu::experiments::tune;
+    use ibl_gpu::ga::{GaConfig, GaKind, GenerationStats};
+    let problem = Problem::single(paper_scenario());
+    let lim = Constraints {
+        ms_max: Some(1.4),
+        ..Constraints::default()
+    };
+    for (kind, pop) in [(GaKind::Modern, 256), (GaKind::Paper, 32)] {
+        let ga = GaConfig {
+            kind,
+            pop,
+            generations: 25,
+            ..GaConfig::default()
+        };
+        let mut seen: Vec<GenerationStats> = Vec::new();
+        let mut cpu = CpuEvaluator::new(&problem);
+        let (rep, _) = tune::tune_constrained(
+            &problem,
+            &mut cpu,
+            &ga,
+            &Bounds::PAPER,
+            &lim,
+            &mut |s: &GenerationStats| seen.push(*s),
+        )
+        .unwrap();
+        let h = &rep.history;
+        assert_eq!(seen.len(), h.best.len(), "{kind:?}");
+        let same = |a: f64, b: f64| a == b || (a.is_nan() && b.is_nan());
+        for (g, s) in seen.iter().enumerate() {
+            assert!(same(s.best, h.best[g]), "{kind:?} {g}: {s:?}");
+            assert!(same(s.mean, h.mean[g]), "{kind:?} {g}: {s:?}");
+            assert_eq!(s.best_so_far, h.best_so_far[g], "{kind:?} {g}");
+            assert!(
+                s.best_so_far == f64::INFINITY || s.best_so_far < 1e3,
+                "{s:?}"
+            );
+        }
+        let counts = &rep.constrained.as_ref().unwrap().feasible_per_generation;
+        assert!(
+            counts[24] > 0 && seen[24].best_so_far < 1e3,
+            "{kind:?}: {counts:?}"
+        );
+    }
 }
