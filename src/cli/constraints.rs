@@ -77,6 +77,13 @@ pub fn print_constrained(c: &ibl_gpu::experiments::tune::ConstrainedOutcome) {
     for v in &c.violations {
         println!("  {v}");
     }
+    if let Some(last) = c.feasible_per_generation.last() {
+        let n = c.final_population.feasible.len();
+        println!(
+            "  feasible: {last} of {n} in the last generation (f32 batch), {} re-scored candidates (f64)",
+            c.feasible_candidates
+        );
+    }
     if c.feasible_candidates == 0 {
         println!("  no re-scored candidate meets the limits in f64");
     }

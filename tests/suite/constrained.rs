@@ -524,7 +524,7 @@ fn constrained_history_holds_the_feasible_costs_and_their_count() {
         let dir = tmp.path().join(ga);
         let d = dir.display().to_string();
         let p = pop.to_string();
-        let v = tune_json(&[
+        let run = [
             "--ms-max",
             "1.4",
             "--ga",
@@ -533,9 +533,8 @@ fn constrained_history_holds_the_feasible_costs_and_their_count() {
             &p,
             "--generations",
             "40",
-            "--out",
-            &d,
-        ]);
+        ];
+        let v = tune_json(&[&run[..], &["--out", &d]].concat());
         let nums = |x: &Value| -> Vec<f64> {
             let a = x.as_array().unwrap();
             a.iter()
@@ -559,6 +558,11 @@ fn constrained_history_holds_the_feasible_costs_and_their_count() {
             assert_eq!(s, low, "{ga} {g}");
         }
         assert!(counts[39] > pop as f64 / 4.0, "{ga}: {counts:?}");
+        // The summary states the last generation's count, the same run without --json.
+        let (code, text, err) = run_cli(&[&["tune", "--device", "cpu", "-q"], &run[..]].concat());
+        assert_eq!(code, 0, "{err}");
+        let line = format!("feasible: {} of {pop} in the last generation", counts[39]);
+        assert!(text.contains(&line), "{line} in {text}");
         // The re-scored candidates hold their f32 cost beside the key they were ranked by: a
         // feasible one's key is its cost (both GAs), an infeasible one's above it.
         let cands = v["rescored"].as_array().unwrap();
