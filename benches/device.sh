@@ -2,12 +2,12 @@
 # The device run for a machine with a GPU and no Rust toolchain: a prebuilt release binary
 # (`cargo build --release` elsewhere, copied along with the Vulkan loader, libvulkan1, and the
 # vendor's ICD) checks the adapter against the CPU kernel, then times GA runs and tune beside the
-# CPU. Everything goes into one results file; the whole run is meant to take under 8 minutes.
+# CPU. Everything goes into one results file; the whole run is meant to take under 9 minutes.
 #
 #   benches/device.sh [BINARY] [RESULTS]     # default: ./ibl-gpu or target/release/ibl-gpu,
 #                                            # results-<host>-<UTC time>.txt
 #
-# Each step has its own time limit (`timeout`; 470 s in all), so a hung driver costs one step,
+# Each step has its own time limit (`timeout`; 510 s in all), so a hung driver costs one step,
 # not the run.
 set -u
 BIN=${1:-}
@@ -66,5 +66,7 @@ for pop in 4096 65536; do
 done
 # The paper's GA bred on the device (its passes: sort, apportionment, crossover, mutation).
 step 15 "tune --ga paper --pop 65536 --device gpu" tune --ga paper --pop 65536 --device gpu --json
+# What the Ms limit costs: each size plain and under it, alternated, margins in the shader.
+step 40 "bench --ms-max 1.4" bench --device gpu --sizes 4096,65536 --ms-max 1.4 --repeat 3 --json
 echo "# total $(( $(date +%s) - start )) s" >>"$OUT"
 echo "wrote $OUT" >&2

@@ -3,7 +3,10 @@
 //! share of the GA loop (the loop less the evaluator), the GPU-to-host read-backs a run waited
 //! on, and the best J reached (f64). With `--plants M` the problem is robust
 //! tuning's: every individual on M plants drawn around the paper's model, reduced by
-//! a robust statistic, pop x M closed loops per generation.
+//! a robust statistic, pop x M closed loops per generation. With a robustness limit
+//! (`--ms-max`, `--pm-min`, `--gm-min`) every size also runs under it, alternated with the plain
+//! run on the same evaluator, and the constrained row gives its median wall time over the plain
+//! one's: what the limit costs, measured in one process.
 
 use std::time::Instant;
 
@@ -23,6 +26,8 @@ use ibl_gpu::plant::uncertainty::Uncertainty;
 use ibl_gpu::setup;
 
 use super::args::DeviceArgs;
+use super::constraints::{ConstraintArgs, describe};
+use ibl_gpu::freq::constraints::Constraints;
 
 #[derive(Debug, Args)]
 pub struct BenchArgs {
@@ -61,6 +66,9 @@ pub struct BenchArgs {
     /// (lavapipe included)
     #[command(flatten)]
     pub device: DeviceArgs,
+    /// With a limit, each size runs plain and under it, alternated
+    #[command(flatten)]
+    pub constraints: ConstraintArgs,
     /// Print one JSON object instead of the table
     #[arg(long)]
     pub json: bool,
@@ -97,6 +105,18 @@ struct Row {
     ga_on_device: bool,
     horizon: usize,
     best_j: f64,
+    /// The robustness limits of a constrained row (none: the plain run).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    constraints: Option<String>,
+    /// Of a constrained row: its median wall time over the plain row's (same size and device,
+    /// runs alternated), the time in the margins of its fastest run, and whether its winner
+    /// meets the limits in f64.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    wall_ratio: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    margin_s: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    feasible: Option<bool>,
 }
 
 fn config(ga: Option<GaKind>, pop: usize, generations: usize, seed: u64) -> GaConfig {
@@ -121,51 +141,71 @@ fn bench_device(
     kind: &str,
     ev: &mut dyn BatchEvaluator,
     problem: &ibl_gpu::eval::batch::Problem,
+    limits: &Constraints,
     rows: &mut Vec<Row>,
 ) -> Result<()> {
     let bounds = Bounds::PAPER;
+    // The plain run, then (with limits) the constrained one: alternated, so that both see the
+    // same state of the machine.
+    let mut variants = vec![Constraints::default()];
+    if !limits.is_empty() {
+        variants.push(*limits);
+    }
     for &pop in &a.sizes {
         let cfg = config(a.ga, pop, a.generations, a.seed);
         cfg.validate()?;
         let on_device = cfg.on_device(ev);
-        // One untimed run: first-touch allocations, GPU buffer growth, thread pool start.
-        tune::tune(problem, ev, &cfg, &bounds, &mut ())?;
-        let mut walls = Vec::new();
-        let mut fastest: Option<(f64, tune::TuneReport)> = None;
-        let mut read_backs = 0;
+        // One untimed run each: first-touch allocations, GPU buffer growth, thread pool start.
+        for c in &variants {
+            tune::tune_constrained(problem, ev, &cfg, &bounds, c, &mut ())?;
+        }
+        let mut walls = vec![Vec::new(); variants.len()];
+        let mut fastest: Vec<Option<(f64, tune::TuneReport, u64)>> = vec![None; variants.len()];
         for _ in 0..a.repeat.max(1) {
-            let before = ev.read_backs();
-            let t = Instant::now();
-            let (r, _) = tune::tune(problem, ev, &cfg, &bounds, &mut ())?;
-            let w = t.elapsed().as_secs_f64();
-            walls.push(w);
-            if fastest.as_ref().is_none_or(|f| w < f.0) {
-                fastest = Some((w, r));
-                read_backs = ev.read_backs() - before;
+            for (v, c) in variants.iter().enumerate() {
+                let before = ev.read_backs();
+                let t = Instant::now();
+                let (r, _) = tune::tune_constrained(problem, ev, &cfg, &bounds, c, &mut ())?;
+                let w = t.elapsed().as_secs_f64();
+                walls[v].push(w);
+                if fastest[v].as_ref().is_none_or(|f| w < f.0) {
+                    fastest[v] = Some((w, r, ev.read_backs() - before));
+                }
             }
         }
-        walls.sort_by(f64::total_cmp);
-        let (wall, r) = fastest.expect("at least one run");
-        rows.push(Row {
-            device: kind.into(),
-            evaluator: r.evaluator.clone(),
-            ga: cfg.kind,
-            pop,
-            generations: r.generations,
-            wall_s: wall,
-            wall_median_s: walls[walls.len() / 2],
-            evaluations: r.evaluations,
-            evaluations_per_s: r.evaluations as f64 / wall,
-            closed_loops_per_s: (r.evaluations * problem.scenarios.len() as u64) as f64 / wall,
-            loop_s: r.elapsed_s,
-            ga_s: r.elapsed_s - r.evaluate_s,
-            ga_share: (r.elapsed_s - r.evaluate_s) / r.elapsed_s,
-            evaluate_s: r.evaluate_s,
-            read_backs,
-            ga_on_device: on_device,
-            horizon: a.horizon,
-            best_j: r.best.j,
-        });
+        for w in &mut walls {
+            w.sort_by(f64::total_cmp);
+        }
+        let median = |v: usize| walls[v][walls[v].len() / 2];
+        for (v, (c, best)) in variants.iter().zip(fastest).enumerate() {
+            let (wall, r, read_backs) = best.expect("at least one run");
+            let constrained = r.constrained.as_ref();
+            rows.push(Row {
+                device: kind.into(),
+                evaluator: r.evaluator.clone(),
+                ga: cfg.kind,
+                pop,
+                generations: r.generations,
+                wall_s: wall,
+                wall_median_s: median(v),
+                evaluations: r.evaluations,
+                evaluations_per_s: r.evaluations as f64 / wall,
+                closed_loops_per_s: (r.evaluations * problem.scenarios.len() as u64) as f64 / wall,
+                loop_s: r.elapsed_s,
+                ga_s: r.elapsed_s - r.evaluate_s,
+                ga_share: (r.elapsed_s - r.evaluate_s) / r.elapsed_s,
+                evaluate_s: r.evaluate_s,
+                read_backs,
+                // A constrained run ranks through the margins on the host.
+                ga_on_device: on_device && c.is_empty(),
+                horizon: a.horizon,
+                best_j: r.best.j,
+                constraints: (!c.is_empty()).then(|| describe(c)),
+                wall_ratio: (v > 0).then(|| median(v) / median(0)),
+                margin_s: constrained.map(|k| k.margin_s),
+                feasible: constrained.map(|k| k.feasible),
+            });
+        }
     }
     Ok(())
 }
@@ -194,6 +234,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             a.horizon
         )
     };
+    let limits = a.constraints.resolve(&settings)?;
     let mut rows = Vec::new();
     let mut devices: Vec<DeviceInfo> = Vec::new();
     {
@@ -203,13 +244,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
         }
         .evaluators()
         .open(&problem)?;
-        bench_device(&a, "cpu", ev.as_mut(), &problem, &mut rows)?;
+        bench_device(&a, "cpu", ev.as_mut(), &problem, &limits, &mut rows)?;
         devices.push(info);
     }
     if a.device.device != DeviceChoice::Cpu {
         let (mut ev, info) = a.device.evaluators().open(&problem)?;
         if info.kind == "gpu" {
-            bench_device(&a, "gpu", ev.as_mut(), &problem, &mut rows)?;
+            bench_device(&a, "gpu", ev.as_mut(), &problem, &limits, &mut rows)?;
             devices.push(info);
         }
     }
@@ -234,7 +275,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         rayon::current_num_threads()
     );
     println!(
-        "{:<5} {:<10} {:>7} {:>11} {:>11} {:>12} {:>12} {:>10} {:>10} {:>7} {:>6} {:>10}",
+        "{:<5} {:<10} {:>7} {:>11} {:>11} {:>12} {:>12} {:>10} {:>10} {:>7} {:>6} {:>10}  limits",
         "dev",
         "ga",
         "pop",
@@ -250,7 +291,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     );
     for r in &rows {
         println!(
-            "{:<5} {:<10} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>12.3e} {:>10.3} {:>10.3} {:>7.1} {:>6} {:>10.4}",
+            "{:<5} {:<10} {:>7} {:>11.3} {:>11.3} {:>12.3e} {:>12.3e} {:>10.3} {:>10.3} {:>7.1} {:>6} {:>10.4}  {}",
             r.device,
             if r.ga_on_device {
                 format!("{}@dev", r.ga.name())
@@ -266,7 +307,18 @@ pub fn run(a: BenchArgs) -> Result<()> {
             1e3 * r.ga_s,
             100.0 * r.ga_share,
             r.read_backs,
-            r.best_j
+            r.best_j,
+            match (&r.constraints, r.wall_ratio) {
+                (Some(c), Some(x)) => format!(
+                    "{c}: {x:.2}x the plain median{}",
+                    if r.feasible == Some(false) {
+                        ", winner infeasible in f64"
+                    } else {
+                        ""
+                    }
+                ),
+                _ => "-".to_string(),
+            }
         );
     }
     for d in &devices {

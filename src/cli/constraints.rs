@@ -48,9 +48,8 @@ impl ConstraintArgs {
     }
 }
 
-/// What a constrained run prints about its winner.
-pub fn print_constrained(c: &ibl_gpu::experiments::tune::ConstrainedOutcome) {
-    let k = &c.constraints;
+/// The limits as a user would write them ("Ms <= 1.4, PM >= 60 deg").
+pub fn describe(k: &Constraints) -> String {
     let mut limits = Vec::new();
     if let Some(v) = k.ms_max {
         limits.push(format!("Ms <= {v}"));
@@ -61,9 +60,14 @@ pub fn print_constrained(c: &ibl_gpu::experiments::tune::ConstrainedOutcome) {
     if let Some(v) = k.gm_min {
         limits.push(format!("GM >= {v}"));
     }
+    limits.join(", ")
+}
+
+/// What a constrained run prints about its winner.
+pub fn print_constrained(c: &ibl_gpu::experiments::tune::ConstrainedOutcome) {
     println!(
         "constraints {} ({:?} ranking; margins on the {}, {:.3} s): f64 check {}{}",
-        limits.join(", "),
+        describe(&c.constraints),
         c.ranking,
         c.margin_device,
         c.margin_s,

@@ -408,3 +408,42 @@ fn bench_reports_each_size() {
         assert_eq!(r["device"], "cpu");
     }
 }
+
+/// `bench` with a robustness limit runs every size plain and under the limit on the same
+/// evaluator, and the constrained row states its median wall time over the plain row's, the
+/// time its margins took and whether its winner meets the limit in f64.
+#[test]
+fn bench_under_a_limit_sets_the_constrained_run_beside_the_plain_one() {
+    let v = json(&[
+        "bench",
+        "--sizes",
+        "256",
+        "--generations",
+        "10",
+        "--repeat",
+        "3",
+        "--device",
+        "cpu",
+        "--ms-max",
+        "1.4",
+        "--json",
+    ]);
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    let (plain, limited) = (&rows[0], &rows[1]);
+    assert!(plain.get("constraints").is_none() && plain.get("wall_ratio").is_none());
+    assert_eq!(limited["constraints"], "Ms <= 1.4");
+    assert_eq!(limited["feasible"], true);
+    assert_eq!(limited["pop"], 256);
+    let f = |r: &Value, k: &str| r[k].as_f64().unwrap();
+    assert_eq!(
+        f(limited, "wall_ratio"),
+        f(limited, "wall_median_s") / f(plain, "wall_median_s")
+    );
+    let m = f(limited, "margin_s");
+    assert!(m > 0.0 && m < f(limited, "evaluate_s"), "{limited}");
+    // A bad limit is refused before anything runs.
+    let (code, out, err) = run_cli(&["bench", "--device", "cpu", "--ms-max", "1"]);
+    assert_eq!(code, 2, "{out}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
