@@ -5,7 +5,7 @@ use serde_json::Value;
 
 /// The version of the JSON reports' layout (docs/reports.md); raised when a field a reader may
 /// depend on moves or changes meaning.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// The command line of this process, as given.
 pub fn command_line() -> Vec<String> {

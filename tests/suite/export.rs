@@ -436,7 +436,7 @@ fn export_writes_c_tf_and_json_through_the_binary() {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert!(v["transfer"]["c_r"]["z"]["num"].is_array());
-    assert_eq!(v["schema_version"], 1);
+    assert_eq!(v["schema_version"], 2);
     let (code, text, _) = super::util::run_cli(&["export", "--format", "tf"]);
     assert_eq!(code, 0);
     assert!(text.contains("C = tf(["), "{text}");

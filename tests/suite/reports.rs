@@ -58,7 +58,7 @@ fn a_tune_report_reruns_its_winner_exactly() {
     let report_path = out.join("report.json");
     let report: Value =
         serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap();
-    assert_eq!(report["schema_version"], 1);
+    assert_eq!(report["schema_version"], 2);
     assert!(report["command_line"].as_array().unwrap().len() > 3);
     let j = report["best"]["j"].as_f64().unwrap();
     let r = p(&report_path);
