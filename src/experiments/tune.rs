@@ -263,7 +263,7 @@ pub fn tune_constrained(
         gm_f32: finite(f32m.gm),
         margins,
         feasible_candidates,
-        feasible_per_generation: ev.history.feasible.clone(),
+        feasible_per_generation: ev.feasible_per_generation.clone(),
         final_population: FinalPopulation {
             j_f32: ev.costs().to_vec(),
             feasible: ev.feasible(),

@@ -121,19 +121,6 @@ pub fn key(ranking: Ranking, j: f32, v: f32) -> f32 {
     }
 }
 
-/// What the keys of a run hide, one entry per evaluated population: how many individuals met
-/// the limits on the f32 batch, and the best and mean cost J among them. A key of an infeasible
-/// individual is about 1e30 (or J plus a penalty), so the GA's own history of keys shows
-/// neither the cost nor the feasible share.
-#[derive(Debug, Clone, Default)]
-pub struct FeasibleHistory {
-    pub feasible: Vec<usize>,
-    /// The least J of the feasible individuals (+inf where none was feasible).
-    pub best_j: Vec<f64>,
-    /// The mean of their finite J (NaN where none was feasible).
-    pub mean_j: Vec<f64>,
-}
-
 /// One population's feasible individuals: how many, and their best J and sum of finite J.
 #[derive(Debug, Clone, Copy)]
 struct Tally {
@@ -212,8 +199,12 @@ pub struct ConstrainedEvaluator<'a> {
     margins: Vec<MarginOut>,
     /// The last population's costs J, before the keys.
     costs: Vec<f32>,
-    /// Each evaluated population's feasible share and cost.
-    pub history: FeasibleHistory,
+    /// How many individuals of each evaluated population met the limits on the f32 batch: what
+    /// the keys hide (an infeasible individual's is about 1e30, or J plus a penalty).
+    pub feasible_per_generation: Vec<usize>,
+    /// The last population's best and mean J of its feasible individuals
+    /// ([`BatchEvaluator::reported`]; the run's history records them).
+    last_costs: Option<(f64, f64)>,
     /// Time spent on the margins.
     pub margin_time: Duration,
     /// Why the margins moved from the GPU to the CPU batch mid-run.
@@ -259,7 +250,8 @@ impl<'a> ConstrainedEvaluator<'a> {
             ranking,
             margins: Vec::new(),
             costs: Vec::new(),
-            history: FeasibleHistory::default(),
+            feasible_per_generation: Vec::new(),
+            last_costs: None,
             margin_time: Duration::ZERO,
             fallback: None,
         })
@@ -355,19 +347,18 @@ impl BatchEvaluator for ConstrainedEvaluator<'_> {
             // infeasible one's far above: the keys alone tell, in a pass that runs across lanes.
             tally = Tally::of_feasible_keys(out);
         }
-        self.history.feasible.push(tally.feasible);
-        self.history.best_j.push(tally.best as f64);
-        self.history.mean_j.push(if tally.finite > 0 {
+        self.feasible_per_generation.push(tally.feasible);
+        let mean = if tally.finite > 0 {
             tally.sum / tally.finite as f64
         } else {
             f64::NAN
-        });
+        };
+        self.last_costs = Some((tally.best as f64, mean));
         self.margin_time += t.elapsed();
         Ok(())
     }
 
     fn reported(&self) -> Option<(f64, f64)> {
-        let h = &self.history;
-        Some((*h.best_j.last()?, *h.mean_j.last()?))
+        self.last_costs
     }
 }
