@@ -87,21 +87,6 @@ fn wide(a: vec2<f32>, b: vec2<f32>) -> bool {
     return fma(a.x, b.x, a.y * b.y) <= abs(cross2(a, b));
 }
 
-// Whether the chord a -> b keeps a distance of more than r from 0 (src/freq/batch.rs `clear`).
-fn clear(a: vec2<f32>, b: vec2<f32>, r: f32) -> bool {
-    let d = b - a;
-    let along = fma(a.x, d.x, a.y * d.y);
-    let nn = norm2(d);
-    let inside = along < 0.0 && -along < nn;
-    let x = cross2(a, b);
-    let rr = r * r;
-    var margin = min(norm2(a), norm2(b)) - rr;
-    if (inside) {
-        margin = fma(x, x, -(rr * nn));
-    }
-    return margin > 0.0;
-}
-
 // Point i with |W|^2 = v between neighbours `before` and `after`: if a local minimum, it enters
 // the two deepest so far.
 struct Minima {
@@ -393,20 +378,20 @@ const CUT_MARGIN: f32 = 1.0625;
 const SPAN_ROUNDING: f32 = 4e-6;
 const SPAN: u32 = 8u;
 
-fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
-    let off = h.offset;
-    let s = h.stride;
-    let nf = h.points;
-    let w1 = w_at(off, 0u, g);
-    let w_end = w_at(off, nf - 1u, g);
-    let f_ms = (params.flags & FLAG_MS) != 0u;
-    let f_pm = (params.flags & FLAG_PM) != 0u;
-    let f_gm = (params.flags & FLAG_GM) != 0u;
-    let lean = (params.flags & FLAG_LEAN) != 0u;
-    let skip = (params.flags & FLAG_SKIP) != 0u;
+// The Nyquist count's start (src/freq/nyquist.rs): H = (z - 1)^m W at the first grid point,
+// relative to H(1)'s sign, and arg W at both ends (w1, w_end).
+struct Start {
+    // arg H_1 + arg W_end - arg W_1.
+    base: f32,
+    // m (pi - theta_1) / 2.
+    tail: f32,
+    // m + P, the half turns of a stable loop.
+    expected: i32,
+    // H(1) is finite and nonzero.
+    valid: bool,
+}
 
-    // The Nyquist count's start (src/freq/nyquist.rs): H = (z - 1)^m W at the first grid point,
-    // relative to H(1)'s sign, and arg W at both ends.
+fn count_start(h: Header, g: vec3<f32>, w1: vec2<f32>, w_end: vec2<f32>) -> Start {
     var m = h.integrators;
     if (g.z != 0.0) {
         m += 1u;
@@ -428,29 +413,32 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let sign = select(-1.0, 1.0, h1 > 0.0);
     let base = arg(sign * hv) + (arg(w_end) - arg(w1));
     let tail = f32(m) * h.tail;
+    return Start(base, tail, expected, valid);
+}
+
+fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
+    let off = h.offset;
+    let s = h.stride;
+    let nf = h.points;
+    let w1 = w_at(off, 0u, g);
+    let w_end = w_at(off, nf - 1u, g);
+    let f_ms = (params.flags & FLAG_MS) != 0u;
+    let f_pm = (params.flags & FLAG_PM) != 0u;
+    let f_gm = (params.flags & FLAG_GM) != 0u;
+    let lean = (params.flags & FLAG_LEAN) != 0u;
+
+    let st = count_start(h, g, w1, w_end);
+    let expected = st.expected;
+    let valid = st.valid;
+    let base = st.base;
+    let tail = st.tail;
 
     // The scan: the two deepest local minima of |W|^2 and the signed crossings; wide chords
-    // split into the fine ones; spans stepped over (the span skip, Ms alone); stopped by the
-    // band cut (src/freq/batch.rs `scan`).
+    // split into the fine ones; stopped by the band cut (src/freq/batch.rs `scan`). Ms alone
+    // runs `scenario_spans` instead.
     var mins = Minima(BIG, 0u, BIG, 0u);
     var q2 = BIG;
     var q1 = norm2(w1);
-    // The span skip's first pass: Q, the least |W|^2 on the span ends, and sqrt(CUT_MARGIN Q).
-    var vq = BIG;
-    var reach = 0.0;
-    if (skip) {
-        vq = q1;
-        var e = 0u;
-        loop {
-            if (e >= h.coarse - 1u) {
-                break;
-            }
-            e = min(e + SPAN, h.coarse - 1u);
-            vq = min(vq, norm2(w_at(off, s * e, g)));
-        }
-        reach = sqrt(CUT_MARGIN * vq);
-    }
-    let spans = off + 6u * nf + 3u * h.coarse;
     // The scan point in q1.
     var at = 0u;
     var prev = w1;
@@ -463,21 +451,6 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let ag = abs(g);
     var end = h.coarse;
     for (var c = 1u; c < h.coarse; c++) {
-        var over = false;
-        if (skip && (c - 1u) % SPAN == 0u) {
-            let e = min(c - 1u + SPAN, h.coarse - 1u);
-            if (e > c) {
-                let md = spans + 3u * ((c - 1u) / SPAN);
-                let mb = off + 6u * nf + 3u * (c - 1u);
-                let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
-                let b = fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
-                let r = fma(CUT_MARGIN, dv, fma(SPAN_ROUNDING, 1.0 + b, reach));
-                if (clear(prev, w_at(off, s * e, g), r)) {
-                    c = e;
-                    over = true;
-                }
-            }
-        }
         let w = w_at(off, s * c, g);
         if (f_pm) {
             let lb = l2m1(w);
@@ -502,22 +475,13 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
             q1 = q;
         }
         at = c;
-        if (!over && wide(prev, w)) {
-            var a = prev;
-            for (var j = 1u; j <= s; j++) {
-                let b = w_at(off, s * (c - 1u) + j, g);
-                turns += crossing(a, b, cross2(a, b));
-                a = b;
-            }
-        } else {
-            turns += crossing(prev, w, cross2(prev, w));
-        }
+        turns += chord_crossings(off, s, c, prev, w, g);
         prev = w;
         if (c % CUT_EVERY == 0u) {
             let mb = off + 6u * nf + 3u * c;
             let bl = CUT_MARGIN * fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
             let d = 1.0 - bl;
-            let deepest = min(min(mins.v1, q1), vq);
+            let deepest = min(mins.v1, q1);
             var done = (!f_ms || d * d > CUT_MARGIN * deepest) && (!f_gm || bl * gk < 1.0);
             if (lean) {
                 let x = (base + 2.0 * PI * f32(turns) + tail) / PI;
@@ -545,7 +509,7 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     let refined = stable || !lean;
     var ms = 0.0;
     if (f_ms) {
-        var q_peak = min(mins.v1, vq);
+        var q_peak = mins.v1;
         if (refined) {
             q_peak = refine(h, mins.i1, g);
             if (second != mins.i1) {
@@ -571,6 +535,186 @@ fn scenario(h: Header, g: vec3<f32>) -> MarginOut {
     return MarginOut(ms, select(0u, 1u, stable), half_turns, expected, pm, gm);
 }
 
+// The crossings of the scan chord from `prev` to `w` (ending at scan point c): of the fine chords
+// under it where it turns by pi/4 or more.
+fn chord_crossings(off: u32, s: u32, c: u32, prev: vec2<f32>, w: vec2<f32>, g: vec3<f32>) -> i32 {
+    if (!wide(prev, w)) {
+        return crossing(prev, w, cross2(prev, w));
+    }
+    var turns = 0;
+    var a = prev;
+    for (var j = 1u; j <= s; j++) {
+        let b = w_at(off, s * (c - 1u) + j, g);
+        turns += crossing(a, b, cross2(a, b));
+        a = b;
+    }
+    return turns;
+}
+
+// Whether the chord a -> b keeps a distance of more than r1, and of more than r2, from 0
+// (src/freq/batch.rs `clear2`).
+fn clear2(a: vec2<f32>, b: vec2<f32>, r1: f32, r2: f32) -> vec2<bool> {
+    let d = b - a;
+    let along = fma(a.x, d.x, a.y * d.y);
+    let nn = norm2(d);
+    let inside = along < 0.0 && -along < nn;
+    let x = cross2(a, b);
+    let ends = min(norm2(a), norm2(b));
+    let rr1 = r1 * r1;
+    let rr2 = r2 * r2;
+    var m1 = ends - rr1;
+    var m2 = ends - rr2;
+    if (inside) {
+        m1 = fma(x, x, -(rr1 * nn));
+        m2 = fma(x, x, -(rr2 * nn));
+    }
+    return vec2<bool>(m1 > 0.0, m2 > 0.0);
+}
+
+// The scan points an invocation has taken for Ms (`scenario_spans`), as a sequence: the two
+// deepest local minima (value, scan point), the last two values and the scan point of the last
+// (src/freq/batch.rs `Runs`). BIG: no point (yet).
+struct Runs {
+    v1: f32,
+    i1: u32,
+    v2: f32,
+    i2: u32,
+    q2: f32,
+    q1: f32,
+    at: u32,
+}
+
+// The last value enters the two deepest minima if it is a local minimum.
+fn settle(r: Runs, is_min: bool) -> Runs {
+    var o = r;
+    if (is_min && r.q1 < r.v1) {
+        o.v2 = r.v1;
+        o.i2 = r.i1;
+        o.v1 = r.q1;
+        o.i1 = r.at;
+    } else if (is_min && r.q1 < r.v2) {
+        o.v2 = r.q1;
+        o.i2 = r.at;
+    }
+    return o;
+}
+
+// Takes scan point i with |W|^2 = v (BIG: the end).
+fn put(r: Runs, v: f32, i: u32) -> Runs {
+    var o = settle(r, r.q1 < r.q2 && r.q1 <= v);
+    o.q2 = r.q1;
+    o.q1 = v;
+    o.at = i;
+    return o;
+}
+
+// Starts a run at scan point i (|W|^2 = v): what putting BIG, then v, leaves.
+fn start_run(r: Runs, v: f32, i: u32) -> Runs {
+    var o = settle(r, r.q1 < r.q2);
+    o.q2 = BIG;
+    o.q1 = v;
+    o.at = i;
+    return o;
+}
+
+// Ms alone (FLAG_SKIP): the scan span by span (src/freq/batch.rs `scan_spans`). Per span of SPAN
+// scan steps, W stays within a tube of radius CUT_MARGIN E plus the rounding around its chord:
+// where the tube misses 0 the span counts as its chord; where it also keeps sqrt(CUT_MARGIN Q)
+// from 0 the span cannot hold the Ms peak; else its scan points are read, for the count, for Ms
+// or both. The band cut is tested at every span's end.
+fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
+    let off = h.offset;
+    let s = h.stride;
+    let nf = h.points;
+    let nc = h.coarse;
+    let lean = (params.flags & FLAG_LEAN) != 0u;
+    let w1 = w_at(off, 0u, g);
+    let st = count_start(h, g, w1, w_at(off, nf - 1u, g));
+    // The first pass: Q, the least |W|^2 on the span ends, and sqrt(CUT_MARGIN Q).
+    var vq = norm2(w1);
+    var e = 0u;
+    loop {
+        if (e >= nc - 1u) {
+            break;
+        }
+        e = min(e + SPAN, nc - 1u);
+        vq = min(vq, norm2(w_at(off, s * e, g)));
+    }
+    let reach = sqrt(CUT_MARGIN * vq);
+    let bounds = off + 6u * nf;
+    let spans = bounds + 3u * nc;
+    let ag = abs(g);
+    var runs = Runs(BIG, 0u, BIG, 0u, BIG, BIG, 0u);
+    var turns = 0;
+    var in_run = false;
+    var wa = w1;
+    var a = 0u;
+    loop {
+        if (a >= nc - 1u) {
+            break;
+        }
+        let b = min(a + SPAN, nc - 1u);
+        let md = spans + 3u * (a / SPAN);
+        let mb = bounds + 3u * a;
+        let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
+        let bb = fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
+        let tube = fma(CUT_MARGIN, dv, SPAN_ROUNDING * (1.0 + bb));
+        let wb = w_at(off, s * b, g);
+        let safe = clear2(wa, wb, tube, tube + reach);
+        if (safe.x) {
+            turns += crossing(wa, wb, cross2(wa, wb));
+        }
+        if (!safe.y && !in_run) {
+            runs = start_run(runs, norm2(wa), a);
+        }
+        if (!safe.x || !safe.y) {
+            var prev = wa;
+            for (var c = a + 1u; c <= b; c++) {
+                let w = w_at(off, s * c, g);
+                if (!safe.y) {
+                    runs = put(runs, norm2(w), c);
+                }
+                if (!safe.x) {
+                    turns += chord_crossings(off, s, c, prev, w, g);
+                }
+                prev = w;
+            }
+        }
+        in_run = !safe.y;
+        let me = bounds + 3u * b;
+        let bl = CUT_MARGIN * fma(ag.x, table[me], fma(ag.z, table[me + 1u], ag.y * table[me + 2u]));
+        let d = 1.0 - bl;
+        var stop = d * d > CUT_MARGIN * min(runs.v1, vq);
+        if (lean) {
+            let x = (st.base + 2.0 * PI * f32(turns) + st.tail) / PI;
+            stop = stop || !st.valid || abs(x - f32(st.expected)) > 0.5;
+        }
+        wa = wb;
+        a = b;
+        if (stop && bl < 1.0) {
+            break;
+        }
+    }
+    runs = put(runs, BIG, 0u);
+    var second = runs.i2;
+    if (runs.v2 >= BIG) {
+        second = runs.i1;
+    }
+    var half_turns = 0;
+    if (st.valid) {
+        half_turns = i32(round((st.base + 2.0 * PI * f32(turns) + st.tail) / PI));
+    }
+    let stable = st.valid && half_turns == st.expected;
+    var q_peak = min(runs.v1, vq);
+    if (stable || !lean) {
+        q_peak = refine(h, runs.i1, g);
+        if (second != runs.i1) {
+            q_peak = min(q_peak, refine(h, second, g));
+        }
+    }
+    return MarginOut(1.0 / sqrt(q_peak), select(0u, 1u, stable), half_turns, st.expected, BIG, BIG);
+}
+
 @compute @workgroup_size(64)
 fn margins(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
@@ -584,7 +728,12 @@ fn margins(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     var out = MarginOut(0.0, 1u, 0, 0, BIG, BIG);
     for (var sc = 0u; sc < params.n_scenarios; sc++) {
-        let r = scenario(headers[sc], g);
+        var r: MarginOut;
+        if ((params.flags & FLAG_SKIP) != 0u) {
+            r = scenario_spans(headers[sc], g);
+        } else {
+            r = scenario(headers[sc], g);
+        }
         var ms = r.ms;
         if (not_finite(ms)) {
             ms = infinity();

@@ -28,16 +28,15 @@
 //!
 //! What makes it cheap: the scan stops per individual where the rest of the band cannot change
 //! the result (the band cut, see `scan`: past it |L| < 1, so no crossing, no gain crossover, and
-//! no |W| below what the scan has); where Ms alone is asked for, it steps over spans of the band
-//! that provably hold neither the Ms peak nor a change to the count (the span skip, see `scan`:
-//! near the paper's constrained optimum, spans of 4 cut the scan points read from 100 a block to
-//! 41, and spans of 8 read about as many while testing half as many spans); the refinement runs
-//! across the lanes, once per distinct scan point to refine; the args of the count are a
-//! polynomial atan2 that runs across the lanes; and a batch made [`MarginBatch::for_ranking`]
-//! computes only the figures the constraints read, refining them only for stable individuals
-//! (an unstable one is infeasible whatever they are), and stops an individual's scan as soon as
-//! the cut finds it unstable. On the paper's `tune --ms-max 1.4` the margins take 0.6 of the
-//! instructions they took before the span skip and the lane-wide refinement (PERFORMANCE.md).
+//! no |W| below what the scan has); where Ms alone is asked for, it runs span by span and reads
+//! a span's scan points only where the span may hold the Ms peak or a change to the count (the
+//! span skip, see `scan_spans`: near the paper's constrained optimum about 4 of a block's spans
+//! are read, and in them only the deepest points are tracked unless the count needs them);
+//! the refinement runs across the lanes, once per distinct scan point to refine; the args of the
+//! count are a polynomial atan2 that runs across the lanes; and a batch made
+//! [`MarginBatch::for_ranking`] computes only the figures the constraints read, refining them
+//! only for stable individuals (an unstable one is infeasible whatever they are), and stops an
+//! individual's scan as soon as the cut finds it unstable (PERFORMANCE.md).
 //!
 //! Why this grid ([`BATCH_DU`], [`BATCH_STRIDE`], [`BATCH_DECADES`]): on 10 000 random stable
 //! gains of the paper's box the f32 Ms is within 1e-4 + 3e-5 Ms of the f64 peak refined on the
@@ -115,7 +114,7 @@ impl Header {
     }
 }
 
-/// The span skip's table (`scan`): per span of [`SPAN`] scan steps, from scan point
+/// The span skip's table (`scan_spans`): per span of [`SPAN`] scan steps, from scan point
 /// k SPAN to the next (or to the last), the largest distance of each t_j over the span's
 /// fine points from the chord between t_j at its ends (linear in the fine index), in f64 from
 /// the f32 table, rounded up. `fine`: the scenario's table from its first float.
@@ -400,8 +399,7 @@ impl MarginBatch {
     }
 
     /// [`MarginBatch::evaluate`] in blocks of `N` individuals side by side, whatever the CPU
-    /// (for tests and benches: a block's lanes share the span skip's and the cut's stops, so
-    /// `N` can change which second local minimum is refined, and nothing else).
+    /// (for tests and benches; the results do not depend on `N`).
     pub fn evaluate_in_blocks<const N: usize>(
         &self,
         kp: &[f32],
@@ -617,6 +615,21 @@ fn crossing(a: (f32, f32), b: (f32, f32), cross: f32) -> i32 {
     i32::from(down) - i32::from(up)
 }
 
+/// The crossings of the fine chords under the scan chord ending at scan point `c` (stride `s`),
+/// for one lane's gains `g` = (kp, kd, ki): where the scan chord turns by pi/4 or more.
+#[inline(always)]
+fn fine_crossings(t: &[f32], s: usize, c: usize, g: [f32; 3]) -> i32 {
+    let [kp, kd, ki] = g;
+    let mut turns = 0;
+    let mut f = w_at(t, s * (c - 1), kp, kd, ki);
+    for j in 1..=s {
+        let e = w_at(t, s * (c - 1) + j, kp, kd, ki);
+        turns += crossing(f, e, cross(f, e));
+        f = e;
+    }
+    turns
+}
+
 #[inline(always)]
 fn cross(a: (f32, f32), b: (f32, f32)) -> f32 {
     a.0 * b.1 - a.1 * b.0
@@ -821,9 +834,9 @@ fn gain_crossing_fine(t: &[f32], i: usize, nf: usize, g: [f32; 3]) -> f32 {
 /// Scan points between two tests of the band cut.
 pub const CUT_EVERY: usize = 4;
 
-/// Scan steps per span of the span skip (`scan`): a multiple of [`CUT_EVERY`], so that the cut is
-/// tested at every span's end. Measured on the paper's loop: spans of 4 read about as many scan
-/// points as spans of 8 but test twice as many spans.
+/// Scan steps per span of the span skip (`scan_spans`), which also tests the band cut at every
+/// span's end. Measured on the paper's loop with the point-by-point scan it replaced: spans of 4
+/// read about as many scan points as spans of 8 but test twice as many spans.
 pub const SPAN: usize = 8;
 
 /// The band cut's margin on its bound of |L| and on |W|^2: covers the f32 rounding of W and of
@@ -837,22 +850,24 @@ pub const CUT_MARGIN: f32 = 1.0625;
 /// distance from 0 is rounded in the same way.
 pub const SPAN_ROUNDING: f32 = 4e-6;
 
-/// Whether the chord from `a` to `b` keeps a distance of more than `r` from 0: the distance is
-/// |a x b| / |b - a| where the nearest point is inside the chord, else that of the nearer end.
+/// Whether the chord from `a` to `b` keeps a distance of more than `r1`, and of more than `r2`,
+/// from 0: the distance is |a x b| / |b - a| where the nearest point is inside the chord, else
+/// that of the nearer end.
 #[inline(always)]
-fn clear(a: (f32, f32), b: (f32, f32), r: f32) -> bool {
+fn clear2(a: (f32, f32), b: (f32, f32), r1: f32, r2: f32) -> (bool, bool) {
     let d = (b.0 - a.0, b.1 - a.1);
     let along = a.0.mul_add(d.0, a.1 * d.1);
     let nn = norm2(d);
     let inside = (along < 0.0) & (-along < nn);
     let x = cross(a, b);
-    let rr = r * r;
-    let margin = if inside {
-        x.mul_add(x, -(rr * nn))
+    let ends = norm2(a).min(norm2(b));
+    let (rr1, rr2) = (r1 * r1, r2 * r2);
+    let (m1, m2) = if inside {
+        (x.mul_add(x, -(rr1 * nn)), x.mul_add(x, -(rr2 * nn)))
     } else {
-        norm2(a).min(norm2(b)) - rr
+        (ends - rr1, ends - rr2)
     };
-    margin > 0.0
+    (m1 > 0.0, m2 > 0.0)
 }
 
 /// The Nyquist count's start for every lane, before the scan: H = (z - 1)^m (1 + L) at the first
@@ -945,32 +960,15 @@ fn half_turns(base: f32, tail: f32, turns: i32) -> i32 {
 /// cut. The bound holds on the fine points, which is all the batch reads (the refinement's
 /// quadratic between them is within the margin).
 ///
-/// The span skip (`skip`, Ms alone): most of the band is far from the Ms peak (|L| >> 1 below
-/// the crossover, where the integrator acts over decades of the log grid), yet the band cut
-/// only ends the band. Per span of SPAN scan steps the host's table holds D_j, the largest
-/// distance of t_j's fine points from the chord between its ends; W then stays within
-/// E = |kp| D0 + |ki| D1 + |kd| D2 of its own chord on every fine point of the span. A first
-/// pass over the span ends gives Q, the least |W|^2 on them, which the deepest point cannot
-/// exceed. Where the chord keeps a distance of more than E + sqrt(CUT_MARGIN Q) from 0 (E with
-/// CUT_MARGIN and the rounding of W), no fine point of the span can be the deepest or come
-/// within the refinement's reach of it, and the tube of radius E around the chord, convex and
-/// without 0, holds the chords the scan would count: the span's chord gives the same crossings.
-/// So the scan steps over the span to its end. Q also stands in the band cut's deepest |W|^2
-/// so far and in the Ms of an individual not refined: a point one scan reads and another steps
-/// over is above Q, so these do not depend on which spans were stepped over (the CPU's block
-/// and the shader's invocation agree), and only which second minimum is refined can differ
-/// from the scan without the skip.
-/// On the CPU a block of lanes steps over a span when every lane still scanning may (the
-/// shader's invocation alone); a block stops when all lanes have, and a lane that has stopped
-/// feeds +inf to its minima and gain-margin keys, so that it ends as the shader's invocation
-/// does.
+/// Where Ms alone is asked for, `scan_spans` runs instead (the span skip). On the CPU a block
+/// stops when all its lanes have, and a lane that has stopped feeds +inf to its minima and
+/// gain-margin keys, so that it ends as the shader's invocation does.
 #[inline(always)]
 fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     h: &Header,
     t: &[f32],
     g: [&[f32; N]; 3],
     lean: bool,
-    skip: bool,
 ) -> Scan<N> {
     // By value: the gains stay in registers instead of being read through the references.
     let (kp, kd, ki) = (*g[0], *g[1], *g[2]);
@@ -978,7 +976,6 @@ fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     let nf = h.points as usize;
     let nc = h.coarse as usize;
     let bound = &t[6 * nf..6 * nf + 3 * nc];
-    let dev = &t[6 * nf + 3 * nc..];
     // Plain loops, not closures: a closure is not compiled for the vector target of `block`
     // (its mul_add became a libm call).
     let wind = winding(h, t, kp, kd, ki);
@@ -1004,23 +1001,6 @@ fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
         pi[l] = w.1;
         q1[l] = norm2(w);
     }
-    // The span skip's first pass: Q (+inf without the skip) and sqrt(CUT_MARGIN Q) per lane.
-    let mut vq = [f32::INFINITY; N];
-    let mut reach = [0.0f32; N];
-    if skip {
-        vq = q1;
-        let mut c = 0;
-        while c < nc - 1 {
-            c = (c + SPAN).min(nc - 1);
-            let tc = row(t, s * c);
-            for l in 0..N {
-                vq[l] = vq[l].min(norm2(w_row(tc, kp[l], kd[l], ki[l])));
-            }
-        }
-        for l in 0..N {
-            reach[l] = (CUT_MARGIN * vq[l]).sqrt();
-        }
-    }
     let mut v1 = [f32::INFINITY; N];
     let mut v2 = [f32::INFINITY; N];
     let mut i1 = [0u32; N];
@@ -1045,28 +1025,6 @@ fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     let mut at = 0u32;
     let mut c = 1;
     while c < nc {
-        // A span starts at c - 1: step over it if every lane still scanning may.
-        let mut over = false;
-        if skip && (c - 1) % SPAN == 0 {
-            let e = (c - 1 + SPAN).min(nc - 1);
-            if e > c {
-                let d = &dev[3 * ((c - 1) / SPAN)..][..3];
-                let m = &bound[3 * (c - 1)..][..3];
-                let te = row(t, s * e);
-                let mut all = true;
-                for l in 0..N {
-                    let we = w_row(te, kp[l], kd[l], ki[l]);
-                    let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
-                    let b = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
-                    let r = CUT_MARGIN.mul_add(dv, SPAN_ROUNDING.mul_add(1.0 + b, reach[l]));
-                    all &= clear((pr[l], pi[l]), we, r) | (dead[l] != 0.0);
-                }
-                if all {
-                    c = e;
-                    over = true;
-                }
-            }
-        }
         let tc = row(t, s * c);
         let mut any_wide = false;
         let mut wide = [false; N];
@@ -1081,7 +1039,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
             }
             let a = (pr[l], pi[l]);
             let x = cross(a, (re, im));
-            let is_wide = !over & (a.0.mul_add(re, a.1 * im) <= x.abs()) & (dead[l] == 0.0);
+            let is_wide = (a.0.mul_add(re, a.1 * im) <= x.abs()) & (dead[l] == 0.0);
             let k = crossing(a, (re, im), x);
             turns[l] += if is_wide { 0 } else { k };
             wide[l] = is_wide;
@@ -1108,12 +1066,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
             // Rare (W turning fast near 0): the fine chords under the wide one, lane by lane.
             for l in 0..N {
                 if wide[l] {
-                    let mut f = w_at(t, s * (c - 1), kp[l], kd[l], ki[l]);
-                    for j in 1..=s {
-                        let b = w_at(t, s * (c - 1) + j, kp[l], kd[l], ki[l]);
-                        turns[l] += crossing(f, b, cross(f, b));
-                        f = b;
-                    }
+                    turns[l] += fine_crossings(t, s, c, [kp[l], kd[l], ki[l]]);
                 }
             }
         }
@@ -1124,7 +1077,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
                 let bl =
                     CUT_MARGIN * abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
                 let d = 1.0 - bl;
-                let deepest = v1[l].min(q1[l]).min(vq[l]);
+                let deepest = v1[l].min(q1[l]);
                 let mut done = (!MS || d * d > CUT_MARGIN * deepest) & (!GM || bl * gk[l] < 1.0);
                 if lean {
                     // Unstable already: the half turns (rounded, as `half_turns`) are not the
@@ -1180,7 +1133,7 @@ fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     Scan {
         first: i1,
         second: i2,
-        v_first: std::array::from_fn(|l| v1[l].min(vq[l])),
+        v_first: v1,
         stable,
         half_turns: half,
         expected,
@@ -1190,6 +1143,282 @@ fn scan<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
         gm_chord: gc,
         pm_key: pk,
         gm_key: gk,
+    }
+}
+
+/// One lane per entry: the scan points a lane has taken for Ms (`scan_spans`), as a sequence in
+/// which the two deepest local minima are kept: their values and scan points, the last two
+/// values and the scan point of the last. +inf: no point (yet).
+struct Runs<const N: usize> {
+    v1: [f32; N],
+    i1: [u32; N],
+    v2: [f32; N],
+    i2: [u32; N],
+    q2: [f32; N],
+    q1: [f32; N],
+    at: [u32; N],
+}
+
+impl<const N: usize> Runs<N> {
+    fn new() -> Self {
+        let inf = [f32::INFINITY; N];
+        Runs {
+            v1: inf,
+            i1: [0; N],
+            v2: inf,
+            i2: [0; N],
+            q2: inf,
+            q1: inf,
+            at: [0; N],
+        }
+    }
+
+    /// Lane `l`'s last value enters the two deepest minima if `is_min` (a local minimum).
+    /// Selects of whole values, so that the lanes run in vector registers.
+    #[inline(always)]
+    fn settle(&mut self, l: usize, is_min: bool) {
+        let (q, at) = (self.q1[l], self.at[l]);
+        let lt1 = is_min & (q < self.v1[l]);
+        let lt2 = is_min & !lt1 & (q < self.v2[l]);
+        let (v1, i1) = (self.v1[l], self.i1[l]);
+        self.v2[l] = pick(lt1, v1, pick(lt2, q, self.v2[l]));
+        self.i2[l] = pick_u(lt1, i1, pick_u(lt2, at, self.i2[l]));
+        self.v1[l] = pick(lt1, q, v1);
+        self.i1[l] = pick_u(lt1, at, i1);
+    }
+
+    /// Lane `l` takes scan point `i` with |W|^2 = `v` (+inf: a separator between runs): its last
+    /// value is now known to be a local minimum or not.
+    #[inline(always)]
+    fn put(&mut self, l: usize, v: f32, i: u32) {
+        self.settle(l, (self.q1[l] < self.q2[l]) & (self.q1[l] <= v));
+        self.q2[l] = self.q1[l];
+        self.q1[l] = v;
+        self.at[l] = i;
+    }
+
+    /// Lane `l` starts a run at scan point `i` (|W|^2 = `v`) if `start`: what putting +inf,
+    /// then `v`, leaves.
+    #[inline(always)]
+    fn start(&mut self, l: usize, start: bool, v: f32, i: u32) {
+        self.settle(l, start & (self.q1[l] < self.q2[l]));
+        self.q2[l] = pick(start, f32::INFINITY, self.q2[l]);
+        self.q1[l] = pick(start, v, self.q1[l]);
+        self.at[l] = pick_u(start, i, self.at[l]);
+    }
+}
+
+/// The inner scan points of the span from scan point `a` to `b` for the lanes that need them
+/// (`scan_spans`): lanes not `ms_safe` take them for Ms; with `COUNT`, lanes not `count_safe`
+/// count the crossings of their scan chords, split into the fine ones where they turn fast.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn read_span<const COUNT: bool, const N: usize>(
+    t: &[f32],
+    s: usize,
+    (a, b): (usize, usize),
+    (kp, kd, ki): ([f32; N], [f32; N], [f32; N]),
+    (ms_safe, count_safe): ([bool; N], [bool; N]),
+    (mut pr, mut pi): ([f32; N], [f32; N]),
+    runs: &mut Runs<N>,
+    turns: &mut [i32; N],
+) {
+    // +inf for a lane that does not take the span: it closes the lane's run as the lane's next
+    // start (`Runs::start`) would, and never becomes a minimum.
+    let mut off = [0.0f32; N];
+    for l in 0..N {
+        off[l] = if ms_safe[l] { f32::INFINITY } else { 0.0 };
+    }
+    for c in a + 1..=b {
+        let tc = row(t, s * c);
+        let mut any_wide = false;
+        let mut wide = [false; N];
+        for l in 0..N {
+            let w = w_row(tc, kp[l], kd[l], ki[l]);
+            runs.put(l, norm2(w) + off[l], c as u32);
+            if COUNT {
+                let p = (pr[l], pi[l]);
+                let x = cross(p, w);
+                let own = !count_safe[l];
+                let is_wide = own & (p.0.mul_add(w.0, p.1 * w.1) <= x.abs());
+                let k = crossing(p, w, x);
+                turns[l] += if own & !is_wide { k } else { 0 };
+                wide[l] = is_wide;
+                any_wide |= is_wide;
+                (pr[l], pi[l]) = w;
+            }
+        }
+        if COUNT && any_wide {
+            // Rare (W turning fast near 0): the fine chords under the wide one.
+            for l in 0..N {
+                if wide[l] {
+                    turns[l] += fine_crossings(t, s, c, [kp[l], kd[l], ki[l]]);
+                }
+            }
+        }
+    }
+}
+
+/// The scan where Ms alone is asked for (the span skip), span by span: every lane's result is
+/// its own, whatever the block's other lanes do, and equal to the shader's invocation bit for
+/// bit.
+///
+/// Per span of [`SPAN`] scan steps from scan point a to b, W stays within
+/// E = |kp| D0 + |ki| D1 + |kd| D2 of the chord from W_a to W_b on every fine point of the span
+/// (D_j: the host's span deviations), and the rounding of W adds at most
+/// SPAN_ROUNDING (1 + |kp| M0 + |ki| M1 + |kd| M2). Q, the least |W|^2 on the span ends (a first
+/// pass), bounds the deepest fine point from above. Per lane and span:
+/// - the count: where the chord keeps clear of 0 by CUT_MARGIN E plus the rounding, the tube
+///   around it is convex and misses 0, so every chord under it crosses the negative real axis
+///   as the span's chord does, and the span counts as its chord; else its scan chords count,
+///   split into the fine ones where they turn fast (as in `scan`);
+/// - Ms: where the chord keeps clear by that plus sqrt(CUT_MARGIN Q), no fine point of the span
+///   can be the deepest or come within the refinement's reach of it, and the span adds nothing;
+///   else its scan points enter the lane's sequence, in whose runs of consecutive spans the two
+///   deepest local minima are kept (a run is closed by +inf on both sides).
+///
+/// A block reads a span's inner scan points when some lane needs them, and each lane takes only
+/// what its own tests asked for, so that which lanes share a block changes nothing.
+#[inline(always)]
+fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bool) -> Scan<N> {
+    let (kp, kd, ki) = (*g[0], *g[1], *g[2]);
+    let s = h.stride as usize;
+    let nf = h.points as usize;
+    let nc = h.coarse as usize;
+    let bound = &t[6 * nf..6 * nf + 3 * nc];
+    let dev = &t[6 * nf + 3 * nc..];
+    let wind = winding(h, t, kp, kd, ki);
+    let mut abs = [[0.0f32; N]; 3];
+    for l in 0..N {
+        abs[0][l] = kp[l].abs();
+        abs[1][l] = ki[l].abs();
+        abs[2][l] = kd[l].abs();
+    }
+    // The first pass: Q over the span ends, and sqrt(CUT_MARGIN Q).
+    let r0 = row(t, 0);
+    let (mut ar, mut ai) = ([0.0f32; N], [0.0f32; N]);
+    let mut vq = [0.0f32; N];
+    for l in 0..N {
+        (ar[l], ai[l]) = w_row(r0, kp[l], kd[l], ki[l]);
+        vq[l] = norm2((ar[l], ai[l]));
+    }
+    let mut c = 0;
+    while c < nc - 1 {
+        c = (c + SPAN).min(nc - 1);
+        let tc = row(t, s * c);
+        for l in 0..N {
+            vq[l] = vq[l].min(norm2(w_row(tc, kp[l], kd[l], ki[l])));
+        }
+    }
+    let mut reach = [0.0f32; N];
+    for l in 0..N {
+        reach[l] = (CUT_MARGIN * vq[l]).sqrt();
+    }
+    let mut runs = Runs::<N>::new();
+    let mut turns = [0i32; N];
+    // Whether the lane took the previous span for Ms.
+    let mut in_run = [false; N];
+    // Past the band cut.
+    let mut done = [false; N];
+    let mut a = 0;
+    while a < nc - 1 {
+        let b = (a + SPAN).min(nc - 1);
+        let d = &dev[3 * (a / SPAN)..][..3];
+        let m = &bound[3 * a..][..3];
+        let tb = row(t, s * b);
+        let (mut count_safe, mut ms_safe) = ([true; N], [true; N]);
+        let (mut br, mut bi) = ([0.0f32; N], [0.0f32; N]);
+        let (mut read, mut count) = (false, false);
+        for l in 0..N {
+            let wb = w_row(tb, kp[l], kd[l], ki[l]);
+            let wa = (ar[l], ai[l]);
+            let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
+            let bb = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
+            let tube = CUT_MARGIN.mul_add(dv, SPAN_ROUNDING * (1.0 + bb));
+            let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
+            // A lane past its cut takes nothing more (no chord there crosses).
+            count_safe[l] = cs | done[l];
+            ms_safe[l] = ms | done[l];
+            let k = crossing(wa, wb, cross(wa, wb));
+            turns[l] += if count_safe[l] { k } else { 0 };
+            read |= !ms_safe[l];
+            count |= !count_safe[l];
+            (br[l], bi[l]) = wb;
+        }
+        if read | count {
+            for l in 0..N {
+                let start = !ms_safe[l] & !in_run[l];
+                runs.start(l, start, norm2((ar[l], ai[l])), a as u32);
+            }
+            let gains = (kp, kd, ki);
+            let safe = (ms_safe, count_safe);
+            if count {
+                read_span::<true, N>(t, s, (a, b), gains, safe, (ar, ai), &mut runs, &mut turns);
+            } else {
+                read_span::<false, N>(t, s, (a, b), gains, safe, (ar, ai), &mut runs, &mut turns);
+            }
+        }
+        // The band cut at the span's end (as in `scan`, per lane).
+        let m = &bound[3 * b..][..3];
+        let mut live = false;
+        for l in 0..N {
+            in_run[l] = !ms_safe[l];
+            let bl =
+                CUT_MARGIN * abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
+            let d = 1.0 - bl;
+            let deepest = runs.v1[l].min(vq[l]);
+            let mut stop = d * d > CUT_MARGIN * deepest;
+            if lean {
+                let pi = std::f32::consts::PI;
+                let x = (wind.base[l] + 2.0 * pi * turns[l] as f32 + wind.tail[l]) / pi;
+                stop |= !wind.valid[l] | ((x - wind.expected[l] as f32).abs() > 0.5);
+            }
+            done[l] |= stop & (bl < 1.0);
+            live |= !done[l];
+        }
+        ar = br;
+        ai = bi;
+        a = b;
+        if !live {
+            break;
+        }
+    }
+    // +inf closes the last run.
+    let re = row(t, nf - 1);
+    for l in 0..N {
+        runs.put(l, f32::INFINITY, 0);
+        (ar[l], ai[l]) = w_row(re, kp[l], kd[l], ki[l]);
+    }
+    let mut stable = [0u32; N];
+    let mut half = [0i32; N];
+    let mut second = runs.i2;
+    for l in 0..N {
+        second[l] = if runs.v2[l] < f32::INFINITY {
+            runs.i2[l]
+        } else {
+            runs.i1[l]
+        };
+        let valid = wind.valid[l];
+        half[l] = if valid {
+            half_turns(wind.base[l], wind.tail[l], turns[l])
+        } else {
+            0
+        };
+        stable[l] = u32::from(valid & (half[l] == wind.expected[l]));
+    }
+    Scan {
+        first: runs.i1,
+        second,
+        v_first: std::array::from_fn(|l| runs.v1[l].min(vq[l])),
+        stable,
+        half_turns: half,
+        expected: wind.expected,
+        last_re: ar,
+        last_im: ai,
+        pm_chord: [0; N],
+        gm_chord: [0; N],
+        pm_key: [f32::INFINITY; N],
+        gm_key: [f32::INFINITY; N],
     }
 }
 
@@ -1268,6 +1497,13 @@ fn classical(
 fn pick(c: bool, a: f32, b: f32) -> f32 {
     let m = u32::from(c).wrapping_neg();
     f32::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+}
+
+/// [`pick`] for indices.
+#[inline(always)]
+fn pick_u(c: bool, a: u32, b: u32) -> u32 {
+    let m = u32::from(c).wrapping_neg();
+    (a & m) | (b & !m)
 }
 
 /// The smallest |W|^2 near scan point `c` for every lane: the fine points of the two scan steps
@@ -1374,7 +1610,11 @@ fn block<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     }; N];
     for h in headers {
         let t = &table[h.offset as usize..h.offset as usize + h.floats()];
-        let sc = scan::<MS, PM, GM, N>(h, t, g, lean, skip);
+        let sc = if MS && !PM && !GM && skip {
+            scan_spans::<N>(h, t, g, lean)
+        } else {
+            scan::<MS, PM, GM, N>(h, t, g, lean)
+        };
         // Each lane's refined |W|^2: one pass over the lanes per distinct scan point to refine
         // (a lane's first and second minima, the second where it differs).
         let mut q_peak = sc.v_first;

@@ -674,9 +674,9 @@ fn span_skip_leaves_ms_and_stability_as_they_are() {
 }
 
 /// Blocks of 8 (AVX2) and of 16 (AVX-512) individuals side by side give the same verdicts and
-/// the same figures: with the classical margins bit for bit (nothing is shared across a block
-/// but when it stops), with Ms alone bit for bit but where a block's span skip leads to another
-/// second minimum (at most 1 in 1000, within 1e-5), as with the skip on and off.
+/// the same figures bit for bit (nothing is shared across a block but when it stops, and the
+/// span scan of Ms alone takes for each lane only what its own tests ask for), and so does the
+/// population in reverse order, which puts each individual beside others.
 #[test]
 fn blocks_of_8_and_16_lanes_agree() {
     let mixed = stable_and_box_gains(41);
@@ -700,23 +700,21 @@ fn blocks_of_8_and_16_lanes_agree() {
         batch
             .evaluate_in_blocks::<16>(&kp, &kd, &ki, &mut b)
             .unwrap();
-        let mut differ = 0;
-        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
-            let what = format!("batch {k}, {i} {:?}: {x:?} vs {y:?}", mixed[i]);
-            assert_eq!((x.stable, x.half_turns), (y.stable, y.half_turns), "{what}");
-            assert_eq!(x.pm_deg.to_bits(), y.pm_deg.to_bits(), "{what}");
-            assert_eq!(x.gm.to_bits(), y.gm.to_bits(), "{what}");
-            if x.ms.to_bits() != y.ms.to_bits() {
-                differ += 1;
-                assert!(batch.span_skip && !batch.classical, "{what}");
-                assert!(rel(x.ms as f64, y.ms as f64) < 1e-5, "{what}");
+        let rev = |v: &[f32]| v.iter().rev().copied().collect::<Vec<f32>>();
+        let mut c = a.clone();
+        batch
+            .evaluate_in_blocks::<8>(&rev(&kp), &rev(&kd), &rev(&ki), &mut c)
+            .unwrap();
+        c.reverse();
+        for (i, ((x, y), z)) in a.iter().zip(&b).zip(&c).enumerate() {
+            let what = format!("batch {k}, {i} {:?}: {x:?} vs {y:?}, {z:?}", mixed[i]);
+            for o in [y, z] {
+                assert_eq!((x.stable, x.half_turns), (o.stable, o.half_turns), "{what}");
+                assert_eq!(x.ms.to_bits(), o.ms.to_bits(), "{what}");
+                assert_eq!(x.pm_deg.to_bits(), o.pm_deg.to_bits(), "{what}");
+                assert_eq!(x.gm.to_bits(), o.gm.to_bits(), "{what}");
             }
         }
-        assert!(
-            differ * 1000 <= kp.len(),
-            "batch {k}: {differ} of {}",
-            kp.len()
-        );
     }
 }
 
