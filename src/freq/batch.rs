@@ -409,6 +409,16 @@ impl MarginBatch {
     ) -> Result<()> {
         same_lengths(kp, kd, ki, out)?;
         let flags = self.flags();
+        if flags & FLAG_SKIP != 0 {
+            let lean = flags & FLAG_LEAN != 0;
+            let chunk = GROUPED_CHUNK;
+            out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
+                let r = c * chunk..c * chunk + o.len();
+                let g = [&kp[r.clone()], &kd[r.clone()], &ki[r]];
+                grouped_ms::<N>(&self.headers, &self.table, g, lean, o);
+            });
+            return Ok(());
+        }
         let chunk = CHUNK.div_ceil(N) * N;
         out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
             for (b, ob) in o.chunks_mut(N).enumerate() {
@@ -523,6 +533,11 @@ pub const WIDE_LANES: usize = 16;
 
 /// Individuals a rayon task evaluates: a few blocks, so that the tasks outnumber the cores.
 const CHUNK: usize = 128;
+
+/// Individuals a rayon task evaluates where Ms alone is asked for ([`grouped_ms`]): the more
+/// individuals, the fuller the refinement's passes, while a population of 4096 still makes 16
+/// tasks.
+const GROUPED_CHUNK: usize = 256;
 
 /// Whether blocks of [`WIDE_LANES`] run in vector registers here: the AVX-512 subset that
 /// `block`'s widest version is built for.
@@ -1583,6 +1598,113 @@ fn refine<const N: usize>(h: &Header, t: &[f32], c: usize, g: [&[f32; N]; 3]) ->
         };
     }
     out
+}
+
+/// The gains of `N` individuals, lane `l` from individual `at(l)`.
+#[inline(always)]
+fn lanes<const N: usize>(g: [&[f32]; 3], at: impl Fn(usize) -> usize) -> [[f32; N]; 3] {
+    let mut out = [[0.0f32; N]; 3];
+    for l in 0..N {
+        let i = at(l);
+        for (o, v) in out.iter_mut().zip(g) {
+            o[l] = v[i];
+        }
+    }
+    out
+}
+
+/// Ms alone (the span skip) for the individuals of `g` = (kp, kd, ki), into `out`: as many
+/// [`block`]s of `N` would give, bit for bit, but with the refinements grouped across all of
+/// them. Every block is scanned first; then the scan points to refine, sorted, are refined in
+/// passes of `N` individuals that share the point. A block's own passes served only its lanes
+/// at each distinct point: 2.6 passes a block on the paper's `tune --ms-max 1.4`, where a
+/// lane's result does not depend on the others in its pass (`refine` is lane by lane).
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn grouped_ms<const N: usize>(
+    headers: &[Header],
+    table: &[f32],
+    g: [&[f32]; 3],
+    lean: bool,
+    out: &mut [MarginOut],
+) {
+    let n = out.len();
+    out.fill(MarginOut {
+        ms: 0.0,
+        stable: 1,
+        half_turns: 0,
+        expected: 0,
+        pm_deg: f32::INFINITY,
+        gm: f32::INFINITY,
+    });
+    let mut q_peak = vec![f32::INFINITY; n];
+    // (scan point, individual) to refine, and the same sorted by scan point.
+    let mut todo: Vec<(u32, u32)> = Vec::with_capacity(2 * n);
+    let mut sorted = todo.clone();
+    let mut starts = Vec::new();
+    for h in headers {
+        let t = &table[h.offset as usize..h.offset as usize + h.floats()];
+        todo.clear();
+        for b in (0..n).step_by(N) {
+            let m = (n - b).min(N);
+            let [kp, kd, ki] = lanes::<N>(g, |l| b + l.min(m - 1));
+            let sc = scan_spans::<N>(h, t, [&kp, &kd, &ki], lean);
+            for l in 0..m {
+                let i = b + l;
+                if sc.stable[l] == 1 || !lean {
+                    q_peak[i] = f32::INFINITY;
+                    todo.push((sc.first[l], i as u32));
+                    if sc.second[l] != sc.first[l] {
+                        todo.push((sc.second[l], i as u32));
+                    }
+                } else {
+                    q_peak[i] = sc.v_first[l];
+                }
+                let o = &mut out[i];
+                if o.stable == 1 {
+                    o.half_turns = sc.half_turns[l];
+                    o.expected = sc.expected[l];
+                    o.stable = sc.stable[l];
+                }
+            }
+        }
+        // A counting sort: the scan points are few.
+        starts.clear();
+        starts.resize(h.coarse as usize + 1, 0usize);
+        for &(c, _) in &todo {
+            starts[c as usize + 1] += 1;
+        }
+        for c in 1..starts.len() {
+            starts[c] += starts[c - 1];
+        }
+        sorted.resize(todo.len(), (0, 0));
+        for &e in &todo {
+            let at = &mut starts[e.0 as usize];
+            sorted[*at] = e;
+            *at += 1;
+        }
+        for same in sorted.chunk_by(|x, y| x.0 == y.0) {
+            for part in same.chunks(N) {
+                let [kp, kd, ki] = lanes::<N>(g, |l| part[l.min(part.len() - 1)].1 as usize);
+                let r = refine::<N>(h, t, part[0].0 as usize, [&kp, &kd, &ki]);
+                for (l, &(_, i)) in part.iter().enumerate() {
+                    q_peak[i as usize] = q_peak[i as usize].min(r[l]);
+                }
+            }
+        }
+        for (o, q) in out.iter_mut().zip(&q_peak) {
+            let ms = 1.0 / q.sqrt();
+            o.ms = o.ms.max(if ms.is_finite() { ms } else { f32::INFINITY });
+        }
+    }
+    for (i, o) in out.iter_mut().enumerate() {
+        if !(g[0][i].is_finite() && g[1][i].is_finite() && g[2][i].is_finite()) {
+            *o = MarginOut::NON_FINITE;
+        }
+    }
 }
 
 /// `N` individuals over every scenario: the worst figures, stable when stable on all.

@@ -675,8 +675,9 @@ fn span_skip_leaves_ms_and_stability_as_they_are() {
 
 /// Blocks of 8 (AVX2) and of 16 (AVX-512) individuals side by side give the same verdicts and
 /// the same figures bit for bit (nothing is shared across a block but when it stops, and the
-/// span scan of Ms alone takes for each lane only what its own tests ask for), and so does the
-/// population in reverse order, which puts each individual beside others.
+/// span scan of Ms alone takes for each lane only what its own tests ask for), and so do the
+/// population in reverse order, which puts each individual beside others, and the blocks one by
+/// one, where Ms alone otherwise groups the refinements across blocks.
 #[test]
 fn blocks_of_8_and_16_lanes_agree() {
     let mixed = stable_and_box_gains(41);
@@ -706,9 +707,17 @@ fn blocks_of_8_and_16_lanes_agree() {
             .evaluate_in_blocks::<8>(&rev(&kp), &rev(&kd), &rev(&ki), &mut c)
             .unwrap();
         c.reverse();
-        for (i, ((x, y), z)) in a.iter().zip(&b).zip(&c).enumerate() {
-            let what = format!("batch {k}, {i} {:?}: {x:?} vs {y:?}, {z:?}", mixed[i]);
-            for o in [y, z] {
+        // Block by block (the subset's path), where Ms alone groups the refinements of many
+        // blocks.
+        let mut d = a.clone();
+        let all: Vec<u32> = (0..kp.len() as u32).collect();
+        batch.evaluate_subset(&kp, &kd, &ki, &all, &mut d).unwrap();
+        for (i, (((x, y), z), w)) in a.iter().zip(&b).zip(&c).zip(&d).enumerate() {
+            let what = format!(
+                "batch {k}, {i} {:?}: {x:?} vs {y:?}, {z:?}, {w:?}",
+                mixed[i]
+            );
+            for o in [y, z, w] {
                 assert_eq!((x.stable, x.half_turns), (o.stable, o.half_turns), "{what}");
                 assert_eq!(x.ms.to_bits(), o.ms.to_bits(), "{what}");
                 assert_eq!(x.pm_deg.to_bits(), o.pm_deg.to_bits(), "{what}");
