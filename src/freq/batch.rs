@@ -162,6 +162,35 @@ pub struct MarginOut {
 }
 
 impl MarginOut {
+    /// Where the worst over the scenarios starts: Ms 0, stable, no crossing.
+    const FOLD_START: MarginOut = MarginOut {
+        ms: 0.0,
+        stable: 1,
+        half_turns: 0,
+        expected: 0,
+        pm_deg: f32::INFINITY,
+        gm: f32::INFINITY,
+    };
+
+    /// One more scenario's least |W|^2 `q` into the worst Ms so far (a NaN Ms, none expected
+    /// from finite gains, counts as infinite).
+    #[inline(always)]
+    fn fold_ms(&mut self, q: f32) {
+        let ms = 1.0 / q.sqrt();
+        self.ms = self.ms.max(if ms.is_finite() { ms } else { f32::INFINITY });
+    }
+
+    /// One more scenario's verdict: stable while every scenario is, with the count of the first
+    /// one where it is not.
+    #[inline(always)]
+    fn fold_verdict(&mut self, stable: u32, half_turns: i32, expected: i32) {
+        if self.stable == 1 {
+            self.half_turns = half_turns;
+            self.expected = expected;
+            self.stable = stable;
+        }
+    }
+
     /// What an individual with non-finite gains gets: unstable, every figure infinite.
     pub const NON_FINITE: MarginOut = MarginOut {
         ms: f32::INFINITY,
@@ -423,8 +452,8 @@ impl MarginBatch {
         out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
             for (b, ob) in o.chunks_mut(N).enumerate() {
                 let base = c * chunk + b * N;
-                let lane = |v: &[f32]| std::array::from_fn(|l| v[base + l.min(ob.len() - 1)]);
-                let r = self.block::<N>(flags, &lane(kp), &lane(kd), &lane(ki));
+                let [a, b, c] = lanes::<N>([kp, kd, ki], |l| base + l.min(ob.len() - 1));
+                let r = self.block::<N>(flags, &a, &b, &c);
                 ob.copy_from_slice(&r[..ob.len()]);
             }
         });
@@ -469,8 +498,8 @@ impl MarginBatch {
         let flags = self.flags();
         idx.par_chunks(N)
             .flat_map_iter(|ix| {
-                let lane = |v: &[f32]| std::array::from_fn(|l| v[ix[l.min(ix.len() - 1)] as usize]);
-                let r = self.block::<N>(flags, &lane(kp), &lane(kd), &lane(ki));
+                let [a, b, c] = lanes::<N>([kp, kd, ki], |l| ix[l.min(ix.len() - 1)] as usize);
+                let r = self.block::<N>(flags, &a, &b, &c);
                 r.into_iter().take(ix.len())
             })
             .collect()
@@ -697,7 +726,7 @@ struct Scan<const N: usize> {
     stable: [u32; N],
     half_turns: [i32; N],
     expected: [i32; N],
-    /// W at pi/Ts.
+    /// W at pi/Ts, for the classical margins (`scan` only; `scan_spans` leaves 0).
     last_re: [f32; N],
     last_im: [f32; N],
     /// With the classical margins: the scan chord (ending at scan point `pm_chord`, 0: none)
@@ -1399,10 +1428,8 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
         }
     }
     // +inf closes the last run.
-    let re = row(t, nf - 1);
     for l in 0..N {
         runs.put(l, f32::INFINITY, 0);
-        (ar[l], ai[l]) = w_row(re, kp[l], kd[l], ki[l]);
     }
     let mut stable = [0u32; N];
     let mut half = [0i32; N];
@@ -1428,8 +1455,8 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
         stable,
         half_turns: half,
         expected: wind.expected,
-        last_re: ar,
-        last_im: ai,
+        last_re: [0.0; N],
+        last_im: [0.0; N],
         pm_chord: [0; N],
         gm_chord: [0; N],
         pm_key: [f32::INFINITY; N],
@@ -1632,14 +1659,7 @@ fn grouped_ms<const N: usize>(
     out: &mut [MarginOut],
 ) {
     let n = out.len();
-    out.fill(MarginOut {
-        ms: 0.0,
-        stable: 1,
-        half_turns: 0,
-        expected: 0,
-        pm_deg: f32::INFINITY,
-        gm: f32::INFINITY,
-    });
+    out.fill(MarginOut::FOLD_START);
     let mut q_peak = vec![f32::INFINITY; n];
     // (scan point, individual) to refine, and the same sorted by scan point.
     let mut todo: Vec<(u32, u32)> = Vec::with_capacity(2 * n);
@@ -1663,12 +1683,7 @@ fn grouped_ms<const N: usize>(
                 } else {
                     q_peak[i] = sc.v_first[l];
                 }
-                let o = &mut out[i];
-                if o.stable == 1 {
-                    o.half_turns = sc.half_turns[l];
-                    o.expected = sc.expected[l];
-                    o.stable = sc.stable[l];
-                }
+                out[i].fold_verdict(sc.stable[l], sc.half_turns[l], sc.expected[l]);
             }
         }
         // A counting sort: the scan points are few.
@@ -1695,9 +1710,8 @@ fn grouped_ms<const N: usize>(
                 }
             }
         }
-        for (o, q) in out.iter_mut().zip(&q_peak) {
-            let ms = 1.0 / q.sqrt();
-            o.ms = o.ms.max(if ms.is_finite() { ms } else { f32::INFINITY });
+        for (o, &q) in out.iter_mut().zip(&q_peak) {
+            o.fold_ms(q);
         }
     }
     for (i, o) in out.iter_mut().enumerate() {
@@ -1722,14 +1736,7 @@ fn block<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     lean: bool,
     skip: bool,
 ) -> [MarginOut; N] {
-    let mut out = [MarginOut {
-        ms: 0.0,
-        stable: 1,
-        half_turns: 0,
-        expected: 0,
-        pm_deg: f32::INFINITY,
-        gm: f32::INFINITY,
-    }; N];
+    let mut out = [MarginOut::FOLD_START; N];
     for h in headers {
         let t = &table[h.offset as usize..h.offset as usize + h.floats()];
         let sc = if MS && !PM && !GM && skip {
@@ -1769,11 +1776,8 @@ fn block<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
             let gl = [g[0][l], g[1][l], g[2][l]];
             let refined = sc.stable[l] == 1 || !lean;
             let last = (sc.last_re[l], sc.last_im[l]);
-            if MS {
-                let ms = 1.0 / q_peak[l].sqrt();
-                // A NaN Ms (none is expected from finite gains) counts as infinite.
-                o.ms = o.ms.max(if ms.is_finite() { ms } else { f32::INFINITY });
-            }
+            o.fold_ms(q_peak[l]);
+            o.fold_verdict(sc.stable[l], sc.half_turns[l], sc.expected[l]);
             if PM || GM {
                 let (pm, gm) = if refined {
                     let chords = (sc.pm_chord[l], sc.gm_chord[l]);
@@ -1790,11 +1794,6 @@ fn block<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
                 if gm_key(gm) < gm_key(o.gm) {
                     o.gm = gm;
                 }
-            }
-            if o.stable == 1 {
-                o.half_turns = sc.half_turns[l];
-                o.expected = sc.expected[l];
-                o.stable = sc.stable[l];
             }
         }
     }
