@@ -40,6 +40,16 @@ pub struct Details {
 /// Simulates `g` on `sc`, whose continuous plant is `plant`, and measures the step against the
 /// loop's own final value ([`final_value`]).
 pub fn details(sc: &Scenario, plant: &Plant, g: Gains) -> Result<Details> {
+    details_with(sc, plant, g, None)
+}
+
+/// [`details`], with `g`'s margins on `sc` where the caller has them already.
+pub fn details_with(
+    sc: &Scenario,
+    plant: &Plant,
+    g: Gains,
+    margins: Option<LoopMargins>,
+) -> Result<Details> {
     let ev = sim64::evaluate(sc, g);
     let plant_dc = plant.transfer_function()?.dc_gain();
     let info = step_info(
@@ -48,7 +58,10 @@ pub fn details(sc: &Scenario, plant: &Plant, g: Gains) -> Result<Details> {
         final_value(sc, g, plant_dc),
         StepInfoOptions::default(),
     )?;
-    let margins = summary::summary(std::slice::from_ref(sc), g)?;
+    let margins = match margins {
+        Some(m) => m,
+        None => summary::summary(std::slice::from_ref(sc), g)?,
+    };
     Ok(Details { ev, info, margins })
 }
 

@@ -17,7 +17,7 @@ use crate::control::stepinfo::StepInfo;
 use crate::error::{Error, Result};
 use crate::eval::batch::{self, BatchEvaluator, Population, Problem};
 use crate::eval::select::DeviceInfo;
-use crate::experiments::simulate::{Details, details};
+use crate::experiments::simulate::{Details, details_with};
 use crate::experiments::track::GaitComparison;
 use crate::experiments::{EvaluatorFactory, StudyObserver, tune_on_constrained};
 use crate::freq::constrained::{ConstrainedEvaluator, Ranking};
@@ -222,20 +222,21 @@ pub fn tune_constrained(
         // Candidates are distinct gains, so the gains find each one's key.
         s.key = keyed.iter().find(|c| c.0 == s.gains()).map(|c| c.1);
     }
-    let checks: Vec<_> = rescored
+    // Every candidate's verdict from what the limits read; the winner's full margins after.
+    let feasible: Vec<bool> = rescored
         .par_iter()
-        .map(|s| analyses.check(constraints, s.gains()))
+        .map(|s| analyses.verdict(constraints, s.gains()).feasible)
         .collect();
-    for (s, (v, _)) in rescored.iter_mut().zip(&checks) {
-        s.feasible = Some(v.feasible);
+    for (s, &f) in rescored.iter_mut().zip(&feasible) {
+        s.feasible = Some(f);
     }
-    let feasible_candidates = checks.iter().filter(|c| c.0.feasible).count();
+    let feasible_candidates = feasible.iter().filter(|&&f| f).count();
     // Feasible first, then the f64 cost; with none feasible, the GA's own order.
     let mut order: Vec<usize> = (0..rescored.len()).collect();
     if feasible_candidates > 0 {
         order.sort_by(|&a, &b| {
-            (!checks[a].0.feasible)
-                .cmp(&!checks[b].0.feasible)
+            (!feasible[a])
+                .cmp(&!feasible[b])
                 .then(rescored[a].j.total_cmp(&rescored[b].j))
         });
     } else {
@@ -243,7 +244,7 @@ pub fn tune_constrained(
         order.sort_by(|&a, &b| key(a).total_cmp(&key(b)));
     }
     let winner = order[0];
-    let (verdict, margins) = checks[winner].clone();
+    let (verdict, margins) = analyses.check(constraints, rescored[winner].gains());
     let sorted: Vec<Scored> = order.iter().map(|&i| rescored[i]).collect();
     let g = sorted[0].gains();
     let f32m = ev.batch().individual(g.kp as f32, g.kd as f32, g.ki as f32);
@@ -367,7 +368,12 @@ pub fn run_constrained(
     let (report, outcome, device) =
         tune_on_constrained(problem, ga, bounds, constraints, evaluators, observer)?;
     let best = report.best.gains();
-    let details = details(&problem.scenarios[0], plant, best)?;
+    // A constrained run on one plant has the winner's margins on it from its f64 check.
+    let known = match (&report.constrained, problem.scenarios.len()) {
+        (Some(c), 1) => Some(c.margins.clone()),
+        _ => None,
+    };
+    let details = details_with(&problem.scenarios[0], plant, best, known)?;
     Ok(TuneRun {
         gait: gait.map(|t| GaitComparison::new(t, best)),
         report,

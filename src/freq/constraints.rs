@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::freq::margins::Margins;
+use crate::freq::margins::{GainCrossover, Margins};
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -60,24 +60,37 @@ impl Constraints {
     }
 
     pub fn check(&self, m: &Margins) -> Verdict {
+        self.verdict(m.stable, m.ms, &m.gain_crossovers, m.gain_margin)
+    }
+
+    /// [`Constraints::check`] from the figures the limits read: `ms` is read only with an Ms
+    /// limit, `gain_crossovers` only with a phase-margin limit and the worst gain margin `gm`
+    /// only with a gain-margin limit.
+    pub fn verdict(
+        &self,
+        stable: bool,
+        ms: f64,
+        gain_crossovers: &[GainCrossover],
+        gm: Option<f64>,
+    ) -> Verdict {
         let mut violations = Vec::new();
-        if !m.stable {
+        if !stable {
             violations.push("the closed loop is unstable".to_string());
         }
         if let Some(lim) = self.ms_max
-            && m.ms > lim
+            && ms > lim
         {
-            violations.push(format!("Ms {:.4} > {lim}", m.ms));
+            violations.push(format!("Ms {ms:.4} > {lim}"));
         }
         if let Some(lim) = self.pm_min
-            && let Some(c) = m.gain_crossovers.iter().find(|c| c.phase_margin_deg < lim)
+            && let Some(c) = gain_crossovers.iter().find(|c| c.phase_margin_deg < lim)
         {
             violations.push(format!(
                 "phase margin {:.3} deg < {lim} at {:.4} rad/s",
                 c.phase_margin_deg, c.omega
             ));
         }
-        if let (Some(lim), Some(gm)) = (self.gm_min, m.gain_margin)
+        if let (Some(lim), Some(gm)) = (self.gm_min, gm)
             && gm.ln().abs() < lim.ln()
         {
             violations.push(format!("gain margin {gm:.4} is within a factor {lim} of 1"));

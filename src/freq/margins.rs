@@ -13,6 +13,7 @@ use serde::Serialize;
 
 use crate::control::controller::Gains;
 use crate::error::{Error, Result, positive};
+use crate::freq::constraints::{Constraints, Verdict};
 use crate::freq::grid;
 use crate::freq::nyquist::{self, Nyquist, OpenLoop};
 use crate::freq::response::{C64, Domain, LoopModel};
@@ -94,6 +95,16 @@ pub struct Analysis {
 
 fn gm_db(gm: f64) -> f64 {
     20.0 * gm.log10()
+}
+
+/// The gain margin closest to 1 (least |ln GM|), as MATLAB's `margin` reports it.
+fn worst_gain_margin(all: &[PhaseCrossover]) -> Option<&PhaseCrossover> {
+    all.iter().min_by(|a, b| {
+        a.gain_margin
+            .ln()
+            .abs()
+            .total_cmp(&b.gain_margin.ln().abs())
+    })
 }
 
 impl Analysis {
@@ -204,14 +215,21 @@ impl Analysis {
     /// (Ms, its frequency): the grid peak of |1/(1+L)| refined by Brent's minimiser of |1+L|^2 in
     /// ln w around each grid maximum within a factor 2 of the largest.
     pub fn peak_sensitivity(&self, g: Gains) -> (f64, f64) {
-        let l = self.loop_on_grid(g);
+        self.peak_sensitivity_on(g, &self.loop_on_grid(g))
+    }
+
+    /// [`Analysis::peak_sensitivity`] from L on the grid, `l`.
+    fn peak_sensitivity_on(&self, g: Gains, l: &[C64]) -> (f64, f64) {
         let s: Vec<f64> = l.iter().map(|l| 1.0 / (l + 1.0).norm()).collect();
         self.refine_peak(&s, |w| 1.0 / (self.loop_at(g, w) + 1.0).norm())
     }
 
     /// (Mt, its frequency), as [`Analysis::peak_sensitivity`] for |L/(1+L)|.
     pub fn peak_complementary(&self, g: Gains) -> (f64, f64) {
-        let l = self.loop_on_grid(g);
+        self.peak_complementary_on(g, &self.loop_on_grid(g))
+    }
+
+    fn peak_complementary_on(&self, g: Gains, l: &[C64]) -> (f64, f64) {
         let t: Vec<f64> = l.iter().map(|l| (l / (l + 1.0)).norm()).collect();
         self.refine_peak(&t, |w| {
             let l = self.loop_at(g, w);
@@ -255,19 +273,93 @@ impl Analysis {
     /// The Nyquist criterion on the sampled loop (open-loop poles counted); `None` for the
     /// continuous view, a band short of pi/Ts, or plant poles on the unit circle away from 1.
     pub fn nyquist(&self, g: Gains) -> Option<Nyquist> {
+        self.nyquist_on(g, &self.loop_on_grid(g))
+    }
+
+    /// [`Analysis::nyquist`] from L on the grid, `l`.
+    fn nyquist_on(&self, g: Gains, l: &[C64]) -> Option<Nyquist> {
         if !self.full_band {
             return None;
         }
-        let l = self.loop_on_grid(g);
-        nyquist::count(&self.model, &self.open_loop, g, &self.omega, &l)
+        nyquist::count(&self.model, &self.open_loop, g, &self.omega, l)
     }
 
     /// Every margin of `g`'s loop.
     pub fn margins(&self, g: Gains) -> Margins {
         let l = self.loop_on_grid(g);
         let n = l.len();
-        let lf = |w: f64| self.loop_at(g, w);
+        let gain_crossovers = self.gain_crossovers(g, &l);
+        let phase_crossovers = self.phase_crossovers(g, &l);
+        let worst_gm = worst_gain_margin(&phase_crossovers);
+        let worst_pm = gain_crossovers.iter().min_by(|a, b| {
+            a.phase_margin_deg
+                .abs()
+                .total_cmp(&b.phase_margin_deg.abs())
+        });
+        let dm = gain_crossovers
+            .iter()
+            .map(|c| c.delay_margin_s)
+            .min_by(f64::total_cmp);
 
+        let (ms, ms_rad_s) = self.peak_sensitivity_on(g, &l);
+        let (mt, mt_rad_s) = self.peak_complementary_on(g, &l);
+        let bandwidth_rad_s = self.bandwidth(g, &l);
+        let spectral_radius = robust::spectral_radius(&self.scenario, g);
+        Margins {
+            domain: self.model.domain(),
+            gain_margin: worst_gm.map(|c| c.gain_margin),
+            gain_margin_db: worst_gm.map(|c| c.gain_margin_db),
+            phase_crossover_rad_s: worst_gm.map(|c| c.omega),
+            phase_margin_deg: worst_pm.map(|c| c.phase_margin_deg),
+            gain_crossover_rad_s: worst_pm.map(|c| c.omega),
+            delay_margin_s: dm,
+            ms,
+            ms_rad_s,
+            mt,
+            mt_rad_s,
+            bandwidth_rad_s,
+            stable: g.is_finite() && spectral_radius < 1.0,
+            spectral_radius,
+            nyquist: self.nyquist_on(g, &l),
+            band_rad_s: [self.omega[0], self.omega[n - 1]],
+            gain_crossovers,
+            phase_crossovers,
+        }
+    }
+
+    /// Whether `g`'s loop meets `c`: `c.check(&self.margins(g))`, from only the figures `c`
+    /// reads (the closed-loop poles, and Ms, the gain crossovers or the phase crossovers where
+    /// it limits them). What a search checks of every candidate before the winner's full
+    /// report; Mt, the bandwidth and the Nyquist count are a third of [`Analysis::margins`].
+    pub fn verdict(&self, c: &Constraints, g: Gains) -> Verdict {
+        let l = self.loop_on_grid(g);
+        let ms = if c.ms_max.is_some() {
+            self.peak_sensitivity_on(g, &l).0
+        } else {
+            f64::NAN
+        };
+        let gain_crossovers = if c.pm_min.is_some() {
+            self.gain_crossovers(g, &l)
+        } else {
+            Vec::new()
+        };
+        let gm = if c.gm_min.is_some() {
+            worst_gain_margin(&self.phase_crossovers(g, &l)).map(|p| p.gain_margin)
+        } else {
+            None
+        };
+        c.verdict(
+            robust::is_stable(&self.scenario, g),
+            ms,
+            &gain_crossovers,
+            gm,
+        )
+    }
+
+    /// Every gain crossover of `g`'s loop, from L on the grid `l`.
+    fn gain_crossovers(&self, g: Gains, l: &[C64]) -> Vec<GainCrossover> {
+        let n = l.len();
+        let lf = |w: f64| self.loop_at(g, w);
         let mut gain_crossovers = Vec::new();
         let above: Vec<bool> = l.iter().map(|l| l.norm() >= 1.0).collect();
         for i in 0..n - 1 {
@@ -283,7 +375,14 @@ impl Analysis {
                 });
             }
         }
+        gain_crossovers
+    }
 
+    /// Every phase crossover of `g`'s loop (w = 0 and pi/Ts included where L is real and
+    /// negative there), from L on the grid `l`.
+    fn phase_crossovers(&self, g: Gains, l: &[C64]) -> Vec<PhaseCrossover> {
+        let n = l.len();
+        let lf = |w: f64| self.loop_at(g, w);
         let mut phase_crossovers = Vec::new();
         let mut push_pc = |w: f64, lw: C64| {
             let gm = 1.0 / lw.norm();
@@ -323,47 +422,7 @@ impl Analysis {
         if self.full_band && l[n - 1].re < 0.0 {
             push_pc(self.omega[n - 1], l[n - 1]);
         }
-
-        let worst_gm = phase_crossovers.iter().min_by(|a, b| {
-            a.gain_margin
-                .ln()
-                .abs()
-                .total_cmp(&b.gain_margin.ln().abs())
-        });
-        let worst_pm = gain_crossovers.iter().min_by(|a, b| {
-            a.phase_margin_deg
-                .abs()
-                .total_cmp(&b.phase_margin_deg.abs())
-        });
-        let dm = gain_crossovers
-            .iter()
-            .map(|c| c.delay_margin_s)
-            .min_by(f64::total_cmp);
-
-        let (ms, ms_rad_s) = self.peak_sensitivity(g);
-        let (mt, mt_rad_s) = self.peak_complementary(g);
-        let bandwidth_rad_s = self.bandwidth(g, &l);
-        let spectral_radius = robust::spectral_radius(&self.scenario, g);
-        Margins {
-            domain: self.model.domain(),
-            gain_margin: worst_gm.map(|c| c.gain_margin),
-            gain_margin_db: worst_gm.map(|c| c.gain_margin_db),
-            phase_crossover_rad_s: worst_gm.map(|c| c.omega),
-            phase_margin_deg: worst_pm.map(|c| c.phase_margin_deg),
-            gain_crossover_rad_s: worst_pm.map(|c| c.omega),
-            delay_margin_s: dm,
-            ms,
-            ms_rad_s,
-            mt,
-            mt_rad_s,
-            bandwidth_rad_s,
-            stable: robust::is_stable(&self.scenario, g),
-            spectral_radius,
-            nyquist: self.nyquist(g),
-            band_rad_s: [self.omega[0], self.omega[n - 1]],
-            gain_crossovers,
-            phase_crossovers,
-        }
+        phase_crossovers
     }
 
     /// The first frequency where |C_r G / (1 + L)| falls 3 dB below its DC value.

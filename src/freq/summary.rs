@@ -76,29 +76,42 @@ impl Analyses {
         s
     }
 
-    /// Whether `g` meets `c` on every plant; the violations named by plant where there are
-    /// several.
+    /// Whether `g` meets `c` on every plant, and its margins; the violations named by plant
+    /// where there are several.
     pub fn check(&self, c: &Constraints, g: Gains) -> (Verdict, LoopMargins) {
         let all = self.margins(g);
-        let mut violations = Vec::new();
-        for (i, m) in all.iter().enumerate() {
-            for v in c.check(m).violations {
-                violations.push(if all.len() > 1 {
+        let verdict = by_plant(all.iter().map(|m| c.check(m)).collect());
+        let mut s = worst(&all);
+        s.notes = nonlinear_notes(&self.first, g);
+        (verdict, s)
+    }
+
+    /// [`Analyses::check`]'s verdict alone, from only the figures `c` reads
+    /// ([`Analysis::verdict`]).
+    pub fn verdict(&self, c: &Constraints, g: Gains) -> Verdict {
+        by_plant(self.analyses.par_iter().map(|a| a.verdict(c, g)).collect())
+    }
+}
+
+/// The plants' verdicts as one, each violation named by its plant where there are several.
+fn by_plant(all: Vec<Verdict>) -> Verdict {
+    let several = all.len() > 1;
+    let violations: Vec<String> = all
+        .into_iter()
+        .enumerate()
+        .flat_map(|(i, v)| {
+            v.violations.into_iter().map(move |v| {
+                if several {
                     format!("plant {i}: {v}")
                 } else {
                     v
-                });
-            }
-        }
-        let mut s = worst(&all);
-        s.notes = nonlinear_notes(&self.first, g);
-        (
-            Verdict {
-                feasible: violations.is_empty(),
-                violations,
-            },
-            s,
-        )
+                }
+            })
+        })
+        .collect();
+    Verdict {
+        feasible: violations.is_empty(),
+        violations,
     }
 }
 

@@ -637,6 +637,33 @@ fn tune_under_a_phase_margin_limit_is_feasible_in_f64_and_as_good_as_a_dense_sea
     assert!(j <= js * (1.0 + SEARCH_TOL), "GA {j} vs search {js}");
 }
 
+/// The tuning plants of `robust --plants N --eval-plants E` with its default uncertainty and
+/// seeds.
+fn tuning_ensemble(plants: usize, eval_plants: usize) -> Vec<ibl_gpu::sim::scenario::Scenario> {
+    let study = ibl_gpu::setup::robust_study(
+        &ibl_gpu::io::config::Settings::default(),
+        ibl_gpu::experiments::robust::EnsembleSpec {
+            uncertainty: ibl_gpu::plant::uncertainty::Uncertainty::parse(
+                "K=10%,T1=20%,T2=20%,L=0.05",
+            )
+            .unwrap(),
+            sampling: ibl_gpu::plant::ensemble::Sampling::Lhs,
+            plants,
+            eval_plants: Some(eval_plants),
+            seed: 1,
+            eval_seed: 2,
+            models: None,
+        },
+        ibl_gpu::experiments::statistics::Robust::new(
+            ibl_gpu::experiments::statistics::Statistic::Cvar,
+            0.9,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    study.tuning.scenarios
+}
+
 #[test]
 fn a_robust_run_constrains_the_worst_plant_in_f64() {
     let (code, out, err) = run_cli(&[
@@ -663,30 +690,7 @@ fn a_robust_run_constrains_the_worst_plant_in_f64() {
     assert_eq!(r["constrained"]["feasible"], true, "{}", r["constrained"]);
     assert_eq!(r["margins"]["plants"], 8);
     // The worst plant's Ms, recomputed here over the same tuning ensemble.
-    let study = ibl_gpu::setup::robust_study(
-        &ibl_gpu::io::config::Settings::default(),
-        ibl_gpu::experiments::robust::EnsembleSpec {
-            uncertainty: ibl_gpu::plant::uncertainty::Uncertainty::parse(
-                "K=10%,T1=20%,T2=20%,L=0.05",
-            )
-            .unwrap(),
-            sampling: ibl_gpu::plant::ensemble::Sampling::Lhs,
-            plants: 8,
-            eval_plants: Some(4),
-            seed: 1,
-            eval_seed: 2,
-            models: None,
-        },
-        ibl_gpu::experiments::statistics::Robust::new(
-            ibl_gpu::experiments::statistics::Statistic::Cvar,
-            0.9,
-        )
-        .unwrap(),
-    )
-    .unwrap();
-    let worst = study
-        .tuning
-        .scenarios
+    let worst = tuning_ensemble(8, 4)
         .par_iter()
         .map(|sc| {
             assert!(robust::is_stable(sc, g));
@@ -985,4 +989,63 @@ fn a_constrained_runs_observer_sees_the_feasible_costs_of_its_history() {
             "{kind:?}: {counts:?}"
         );
     }
+}
+
+/// The verdict a search checks every candidate by, from only the figures the limits read, is
+/// the full check's, messages included: on one plant for each kind of limit and all three,
+/// and over an ensemble, whose violations are named by plant.
+#[test]
+fn the_lean_verdict_is_the_full_checks() {
+    let sc = paper_scenario();
+    let a = Analysis::sampled(&sc, None).unwrap();
+    let limits = [
+        Constraints {
+            ms_max: Some(1.4),
+            ..Default::default()
+        },
+        Constraints {
+            pm_min: Some(60.0),
+            ..Default::default()
+        },
+        Constraints {
+            gm_min: Some(2.5),
+            ..Default::default()
+        },
+        Constraints {
+            ms_max: Some(1.6),
+            pm_min: Some(45.0),
+            gm_min: Some(2.0),
+        },
+    ];
+    // Mostly small gains, where the paper's loop is stable and the limits decide (the J
+    // optimum under Ms <= 1.4 is near kp 0.5, kd 0.52, ki 0.07).
+    let mut gains = box_gains(150, 77);
+    for (seed, kp, ki) in [(78, 20.0, 5.0), (79, 8.0, 2.0)] {
+        let scaled = box_gains(300, seed).into_iter();
+        gains.extend(scaled.map(|g| Gains::new(g.kp / kp, g.kd, g.ki / ki)));
+    }
+    for c in &limits {
+        let (mut met, mut missed) = (0, 0);
+        for &g in &gains {
+            let full = c.check(&a.margins(g));
+            assert_eq!(a.verdict(c, g), full, "{c:?} at {g:?}");
+            if full.feasible {
+                met += 1;
+            } else {
+                missed += 1;
+            }
+        }
+        assert!(met > 20 && missed > 20, "{c:?}: {met} met, {missed} missed");
+    }
+    let ensemble = ibl_gpu::freq::summary::Analyses::new(&tuning_ensemble(3, 1)).unwrap();
+    let mut named = 0;
+    for &g in &gains[..200] {
+        for c in &limits {
+            let (full, _) = ensemble.check(c, g);
+            let lean = ensemble.verdict(c, g);
+            assert_eq!(lean, full, "{c:?} at {g:?}");
+            named += usize::from(lean.violations.iter().any(|v| v.starts_with("plant 2: ")));
+        }
+    }
+    assert!(named > 0, "no violation was named by its plant");
 }
