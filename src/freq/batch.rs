@@ -1273,13 +1273,16 @@ fn read_span<const COUNT: bool, const N: usize>(
     for l in 0..N {
         off[l] = if ms_safe[l] { f32::INFINITY } else { 0.0 };
     }
-    for c in a + 1..=b {
+    // The span's values first, then the runs: in one loop the runs' minima did not fit the
+    // registers beside the gains and W, and went round the stack on every point.
+    let mut q = [[f32::INFINITY; N]; SPAN];
+    for (c, qc) in (a + 1..=b).zip(&mut q) {
         let tc = row(t, s * c);
         let mut any_wide = false;
         let mut wide = [false; N];
         for l in 0..N {
             let w = w_row(tc, kp[l], kd[l], ki[l]);
-            runs.put(l, norm2(w) + off[l], c as u32);
+            qc[l] = norm2(w) + off[l];
             if COUNT {
                 let p = (pr[l], pi[l]);
                 let x = cross(p, w);
@@ -1299,6 +1302,11 @@ fn read_span<const COUNT: bool, const N: usize>(
                     turns[l] += fine_crossings(t, s, c, [kp[l], kd[l], ki[l]]);
                 }
             }
+        }
+    }
+    for (c, qc) in (a + 1..=b).zip(&q) {
+        for l in 0..N {
+            runs.put(l, qc[l], c as u32);
         }
     }
 }
