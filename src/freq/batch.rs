@@ -1305,6 +1305,7 @@ fn read_span<const COUNT: bool, const N: usize>(
         }
     }
     for (c, qc) in (a + 1..=b).zip(&q) {
+        #[allow(clippy::needless_range_loop)] // lane by lane, as every loop here
         for l in 0..N {
             runs.put(l, qc[l], c as u32);
         }
