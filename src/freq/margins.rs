@@ -330,7 +330,8 @@ impl Analysis {
     /// Whether `g`'s loop meets `c`: `c.check(&self.margins(g))`, from only the figures `c`
     /// reads (the closed-loop poles, and Ms, the gain crossovers or the phase crossovers where
     /// it limits them). What a search checks of every candidate before the winner's full
-    /// report; Mt, the bandwidth and the Nyquist count are a third of [`Analysis::margins`].
+    /// report: under an Ms limit on the paper's loop it costs a quarter of
+    /// [`Analysis::margins`].
     pub fn verdict(&self, c: &Constraints, g: Gains) -> Verdict {
         let l = self.loop_on_grid(g);
         let ms = if c.ms_max.is_some() {
