@@ -1275,6 +1275,7 @@ fn read_span<const COUNT: bool, const N: usize>(
     }
     // The span's values first, then the runs: in one loop the runs' minima did not fit the
     // registers beside the gains and W, and went round the stack on every point.
+    debug_assert!(b - a <= SPAN, "a span has at most SPAN scan steps");
     let mut q = [[f32::INFINITY; N]; SPAN];
     for (c, qc) in (a + 1..=b).zip(&mut q) {
         let tc = row(t, s * c);
@@ -1672,7 +1673,7 @@ fn grouped_ms<const N: usize>(
     let mut q_peak = vec![f32::INFINITY; n];
     // (scan point, individual) to refine, and the same sorted by scan point.
     let mut todo: Vec<(u32, u32)> = Vec::with_capacity(2 * n);
-    let mut sorted = todo.clone();
+    let mut sorted: Vec<(u32, u32)> = Vec::with_capacity(2 * n);
     let mut starts = Vec::new();
     for h in headers {
         let t = &table[h.offset as usize..h.offset as usize + h.floats()];

@@ -318,7 +318,7 @@ impl Analysis {
             mt,
             mt_rad_s,
             bandwidth_rad_s,
-            stable: g.is_finite() && spectral_radius < 1.0,
+            stable: robust::stable_at(g, spectral_radius),
             spectral_radius,
             nyquist: self.nyquist_on(g, &l),
             band_rad_s: [self.omega[0], self.omega[n - 1]],

@@ -89,7 +89,12 @@ pub fn spectral_radius(sc: &Scenario, g: Gains) -> f64 {
 
 /// Linearly stable: every closed-loop pole strictly inside the unit circle.
 pub fn is_stable(sc: &Scenario, g: Gains) -> bool {
-    g.is_finite() && spectral_radius(sc, g) < 1.0
+    stable_at(g, spectral_radius(sc, g))
+}
+
+/// [`is_stable`] from the loop's [`spectral_radius`] `rho`, where the caller has it already.
+pub fn stable_at(g: Gains, rho: f64) -> bool {
+    g.is_finite() && rho < 1.0
 }
 
 /// Share of `scenarios` (an ensemble's plants) on which `g` is linearly stable.
