@@ -15,7 +15,8 @@ struct Header {
     e1_re: f32,
     e1_im: f32,
     tail: f32,
-    pad: u32,
+    // Spans in the span skip's prefix, 0 for none.
+    prefix: u32,
 }
 
 struct MarginOut {
@@ -630,14 +631,16 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
     let lean = (params.flags & FLAG_LEAN) != 0u;
     let w1 = w_at(off, 0u, g);
     let st = count_start(h, g, w1, w_at(off, nf - 1u, g));
-    // The first pass: Q, the least |W|^2 on the span ends, and sqrt(CUT_MARGIN Q).
+    // The first pass: Q, the least |W|^2 on the span ends (those inside the prefix left out),
+    // and sqrt(CUT_MARGIN Q).
+    let pre = h.prefix * SPAN;
     var vq = norm2(w1);
     var e = 0u;
     loop {
         if (e >= nc - 1u) {
             break;
         }
-        e = min(e + SPAN, nc - 1u);
+        e = max(min(e + SPAN, nc - 1u), pre);
         vq = min(vq, norm2(w_at(off, s * e, g)));
     }
     let reach = sqrt(CUT_MARGIN * vq);
@@ -648,36 +651,58 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
     var turns = 0;
     var in_run = false;
     var wa = w1;
+    // The prefix: where its chord clears both tests, it counts as its chord and its spans are
+    // passed over.
+    var over_prefix = false;
+    var w_pre = w1;
+    if (pre > 0u) {
+        let md = spans + 3u * ((nc - 1u + SPAN - 1u) / SPAN);
+        let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
+        let bb = fma(ag.x, table[bounds], fma(ag.z, table[bounds + 1u], ag.y * table[bounds + 2u]));
+        let tube = fma(CUT_MARGIN, dv, SPAN_ROUNDING * (1.0 + bb));
+        w_pre = w_at(off, s * pre, g);
+        let safe = clear2(wa, w_pre, tube, tube + reach);
+        over_prefix = safe.x && safe.y;
+        if (over_prefix) {
+            turns += crossing(wa, w_pre, cross2(wa, w_pre));
+        }
+    }
     var a = 0u;
     loop {
         if (a >= nc - 1u) {
             break;
         }
-        let b = min(a + SPAN, nc - 1u);
-        let md = spans + 3u * (a / SPAN);
-        let mb = bounds + 3u * a;
-        let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
-        let bb = fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
-        let tube = fma(CUT_MARGIN, dv, SPAN_ROUNDING * (1.0 + bb));
-        let wb = w_at(off, s * b, g);
-        let safe = clear2(wa, wb, tube, tube + reach);
-        if (safe.x) {
-            turns += crossing(wa, wb, cross2(wa, wb));
-        }
-        if (!safe.y && !in_run) {
-            runs = start_run(runs, norm2(wa), a);
-        }
-        if (!safe.x || !safe.y) {
-            var prev = wa;
-            for (var c = a + 1u; c <= b; c++) {
-                let w = w_at(off, s * c, g);
-                if (!safe.y) {
-                    runs = put(runs, norm2(w), c);
+        var b = min(a + SPAN, nc - 1u);
+        var wb = w_pre;
+        var safe = vec2<bool>(true, true);
+        if (a == 0u && over_prefix) {
+            b = pre;
+        } else {
+            let md = spans + 3u * (a / SPAN);
+            let mb = bounds + 3u * a;
+            let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
+            let bb = fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
+            let tube = fma(CUT_MARGIN, dv, SPAN_ROUNDING * (1.0 + bb));
+            wb = w_at(off, s * b, g);
+            safe = clear2(wa, wb, tube, tube + reach);
+            if (safe.x) {
+                turns += crossing(wa, wb, cross2(wa, wb));
+            }
+            if (!safe.y && !in_run) {
+                runs = start_run(runs, norm2(wa), a);
+            }
+            if (!safe.x || !safe.y) {
+                var prev = wa;
+                for (var c = a + 1u; c <= b; c++) {
+                    let w = w_at(off, s * c, g);
+                    if (!safe.y) {
+                        runs = put(runs, norm2(w), c);
+                    }
+                    if (!safe.x) {
+                        turns += chord_crossings(off, s, c, prev, w, g);
+                    }
+                    prev = w;
                 }
-                if (!safe.x) {
-                    turns += chord_crossings(off, s, c, prev, w, g);
-                }
-                prev = w;
             }
         }
         in_run = !safe.y;

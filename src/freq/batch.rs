@@ -79,7 +79,8 @@ pub const BATCH_DECADES: f64 = 4.0;
 pub struct Header {
     /// First float of this scenario's table: 6 floats (t0, t1, t2 as re, im) per fine point,
     /// then 3 per scan point (the band cut's bounds of |t0|, |t1|, |t2| from there on), then 3
-    /// per span of [`SPAN`] scan steps (the span skip's deviations, `span_deviations`).
+    /// per span of [`SPAN`] scan steps (the span skip's deviations, `span_deviations`), then
+    /// the 3 of the span skip's prefix (`prefix`).
     pub offset: u32,
     /// Fine points: stride (coarse - 1) + 1.
     pub points: u32,
@@ -99,7 +100,8 @@ pub struct Header {
     pub e1_im: f32,
     /// (pi - theta_1) / 2: what arg(z - 1) turns by from the first grid point to z = -1.
     pub tail: f32,
-    pub _pad: u32,
+    /// Spans in the span skip's prefix (`scan_spans`), 0 for none.
+    pub prefix: u32,
 }
 
 impl Header {
@@ -110,33 +112,91 @@ impl Header {
 
     /// Floats of this scenario's table.
     pub fn floats(&self) -> usize {
-        6 * self.points as usize + 3 * self.coarse as usize + 3 * self.spans()
+        6 * self.points as usize + 3 * self.coarse as usize + 3 * self.spans() + 3
     }
 }
 
+/// The largest distance of each t_j over the fine points `fa..=fb` from the chord between t_j
+/// at its ends, at the place x(f) in [0, 1] along the chord: in f64 from the f32 table `fine`
+/// (the scenario's, from its first float), rounded up. One x for the three terms, so that W,
+/// their sum with the gains, stays within sum |k_j| D_j of W's own chord at x(f).
+fn deviations(fine: &[f32], fa: usize, fb: usize, x: impl Fn(usize) -> f64) -> [f32; 3] {
+    let at = |f: usize, j: usize| (fine[6 * f + 2 * j] as f64, fine[6 * f + 2 * j + 1] as f64);
+    std::array::from_fn(|j| {
+        let (ta, tb) = (at(fa, j), at(fb, j));
+        let mut dev = 0.0f64;
+        for f in fa..=fb {
+            let (x, t) = (x(f), at(f, j));
+            let lin = (ta.0 + x * (tb.0 - ta.0), ta.1 + x * (tb.1 - ta.1));
+            dev = dev.max((t.0 - lin.0).hypot(t.1 - lin.1));
+        }
+        (dev * (1.0 + 1e-6)) as f32
+    })
+}
+
 /// The span skip's table (`scan_spans`): per span of [`SPAN`] scan steps, from scan point
-/// k SPAN to the next (or to the last), the largest distance of each t_j over the span's
-/// fine points from the chord between t_j at its ends (linear in the fine index), in f64 from
-/// the f32 table, rounded up. `fine`: the scenario's table from its first float.
+/// k SPAN to the next (or to the last), the [`deviations`] of its fine points, x linear in the
+/// fine index.
 fn span_deviations(fine: &[f32], points: usize, stride: usize) -> Vec<f32> {
     let coarse = (points - 1) / stride + 1;
-    let at = |f: usize, j: usize| (fine[6 * f + 2 * j] as f64, fine[6 * f + 2 * j + 1] as f64);
     let mut out = Vec::with_capacity(3 * (coarse - 1).div_ceil(SPAN));
     for a in (0..coarse - 1).step_by(SPAN) {
         let (fa, fb) = (stride * a, (stride * (a + SPAN)).min(points - 1));
-        for j in 0..3 {
-            let (ta, tb) = (at(fa, j), at(fb, j));
-            let mut dev = 0.0f64;
-            for f in fa..=fb {
-                let x = (f - fa) as f64 / (fb - fa) as f64;
-                let t = at(f, j);
-                let lin = (ta.0 + x * (tb.0 - ta.0), ta.1 + x * (tb.1 - ta.1));
-                dev = dev.max((t.0 - lin.0).hypot(t.1 - lin.1));
-            }
-            out.push((dev * (1.0 + 1e-6)) as f32);
-        }
+        out.extend(deviations(fine, fa, fb, |f| {
+            (f - fa) as f64 / (fb - fa) as f64
+        }));
     }
     out
+}
+
+/// How tight the prefix's chord must be for each of t0 and t1 alone: its deviation at most
+/// this fraction of the term's least magnitude over the prefix.
+///
+/// Why a prefix: below the loop's corners W is dominated by the integral term t1 (or, without
+/// it, by the flat kp t0), and every span there is far from 0: on the paper's loop under
+/// `tune --ms-max 1.4` no individual reads one of the first 5 spans, yet each was a test of
+/// its own. A chord over all of them clears them with one test, if its deviations are
+/// measured along t1: t1 ~ 1/w runs along a line but not at a steady pace in the grid's
+/// index, which put the linear deviation of a 5-span chord above |W| there. Measured on that
+/// run's individuals, the chord over spans 0 to 4 (t0's deviation 0.49 of |t0|, t1's 0.15)
+/// clears every lane; over spans 0 to 5 (1.19 and 1.18) none.
+const PREFIX_TIGHTNESS: f64 = 0.5;
+
+/// The span skip's prefix (`scan_spans`): the most spans from the band's start, at least 2
+/// and short of the band's end, over which one chord keeps t0 and t1 within
+/// [`PREFIX_TIGHTNESS`] (0: none), with its [`deviations`], x where t1 projects on its chord.
+fn prefix(fine: &[f32], points: usize, stride: usize) -> (u32, [f32; 3]) {
+    let coarse = (points - 1) / stride + 1;
+    let at = |f: usize, j: usize| (fine[6 * f + 2 * j] as f64, fine[6 * f + 2 * j + 1] as f64);
+    let mut best = (0, [0.0; 3]);
+    for k in 2.. {
+        if k * SPAN >= coarse - 1 {
+            break;
+        }
+        let fb = stride * k * SPAN;
+        let (ta, tb) = (at(0, 1), at(fb, 1));
+        let d = (tb.0 - ta.0, tb.1 - ta.1);
+        let nn = d.0 * d.0 + d.1 * d.1;
+        if !(nn > 0.0 && nn.is_finite()) {
+            break;
+        }
+        let x = |f: usize| {
+            let t = at(f, 1);
+            (((t.0 - ta.0) * d.0 + (t.1 - ta.1) * d.1) / nn).clamp(0.0, 1.0)
+        };
+        let dev = deviations(fine, 0, fb, x);
+        let tight = (0..2).all(|j| {
+            let least = (0..=fb)
+                .map(|f| at(f, j).0.hypot(at(f, j).1))
+                .fold(f64::INFINITY, f64::min);
+            dev[j] as f64 <= PREFIX_TIGHTNESS * least
+        });
+        if !tight {
+            break;
+        }
+        best = (k as u32, dev);
+    }
+    best
 }
 
 /// One individual's result. Keep in sync with `struct MarginOut` in `shaders/margins.wgsl`.
@@ -326,6 +386,8 @@ impl MarginBatch {
             }
             table.extend(bounds.iter().flatten());
             table.extend(span_deviations(&table[offset as usize..], w.len(), stride));
+            let (prefix, prefix_dev) = prefix(&table[offset as usize..], w.len(), stride);
+            table.extend(prefix_dev);
             if table[offset as usize..].iter().any(|v| !v.is_finite()) {
                 return Err(Error::invalid(
                     "plant",
@@ -346,7 +408,7 @@ impl MarginBatch {
                 e1_re: e1.re as f32,
                 e1_im: e1.im as f32,
                 tail: (0.5 * (std::f64::consts::PI - theta1)) as f32,
-                _pad: 0,
+                prefix,
             });
             omega.push(w);
         }
@@ -378,6 +440,15 @@ impl MarginBatch {
     /// second local minimum of |1 + L| is refined).
     pub fn with_span_skip(mut self, on: bool) -> Self {
         self.span_skip = on;
+        self
+    }
+
+    /// The same tables, with the span skip's prefix (`scan_spans`) turned off: for studies and
+    /// tests (the results differ at most in which second local minimum of |1 + L| is refined).
+    pub fn without_prefix(mut self) -> Self {
+        for h in &mut self.headers {
+            h.prefix = 0;
+        }
         self
     }
 
@@ -1321,7 +1392,7 @@ fn read_span<const COUNT: bool, const N: usize>(
 /// E = |kp| D0 + |ki| D1 + |kd| D2 of the chord from W_a to W_b on every fine point of the span
 /// (D_j: the host's span deviations), and the rounding of W adds at most
 /// SPAN_ROUNDING (1 + |kp| M0 + |ki| M1 + |kd| M2). Q, the least |W|^2 on the span ends (a first
-/// pass), bounds the deepest fine point from above. Per lane and span:
+/// pass, past the prefix), bounds the deepest fine point from above. Per lane and span:
 /// - the count: where the chord keeps clear of 0 by CUT_MARGIN E plus the rounding, the tube
 ///   around it is convex and misses 0, so every chord under it crosses the negative real axis
 ///   as the span's chord does, and the span counts as its chord; else its scan chords count,
@@ -1330,6 +1401,10 @@ fn read_span<const COUNT: bool, const N: usize>(
 ///   can be the deepest or come within the refinement's reach of it, and the span adds nothing;
 ///   else its scan points enter the lane's sequence, in whose runs of consecutive spans the two
 ///   deepest local minima are kept (a run is closed by +inf on both sides).
+///
+/// The host's prefix (`prefix`: the first spans of the band, where W is dominated by one term
+/// and far from 0) is first tested as one span, its deviations measured along t1; a lane that
+/// clears it takes its chord and none of its spans.
 ///
 /// A block reads a span's inner scan points when some lane needs them, and each lane takes only
 /// what its own tests asked for, so that which lanes share a block changes nothing.
@@ -1348,6 +1423,8 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
         abs[1][l] = ki[l].abs();
         abs[2][l] = kd[l].abs();
     }
+    // The block's least |kp|, |ki|, |kd|: the cut's bound of |L| with them is below every lane's.
+    let least = abs.map(|a| a.iter().fold(f32::INFINITY, |m, &v| m.min(v)));
     // The first pass: Q over the span ends, and sqrt(CUT_MARGIN Q).
     let r0 = row(t, 0);
     let (mut ar, mut ai) = ([0.0f32; N], [0.0f32; N]);
@@ -1356,9 +1433,11 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
         (ar[l], ai[l]) = w_row(r0, kp[l], kd[l], ki[l]);
         vq[l] = norm2((ar[l], ai[l]));
     }
+    // The ends inside the prefix are left out: W is far from 0 there, which is what the
+    // prefix is for.
     let mut c = 0;
     while c < nc - 1 {
-        c = (c + SPAN).min(nc - 1);
+        c = (c + SPAN).min(nc - 1).max(h.prefix as usize * SPAN);
         let tc = row(t, s * c);
         for l in 0..N {
             vq[l] = vq[l].min(norm2(w_row(tc, kp[l], kd[l], ki[l])));
@@ -1374,67 +1453,128 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
     let mut in_run = [false; N];
     // Past the band cut.
     let mut done = [false; N];
-    let mut a = 0;
-    while a < nc - 1 {
-        let b = (a + SPAN).min(nc - 1);
-        let d = &dev[3 * (a / SPAN)..][..3];
-        let m = &bound[3 * a..][..3];
-        let tb = row(t, s * b);
-        let (mut count_safe, mut ms_safe) = ([true; N], [true; N]);
-        let (mut br, mut bi) = ([0.0f32; N], [0.0f32; N]);
-        let (mut read, mut count) = (false, false);
+    // The prefix: a lane whose chord over it clears both tests takes the chord's crossing and
+    // nothing else there, as a span; when every lane of the block does, its spans are passed
+    // over. A lane that does not clear it takes the prefix's spans one by one.
+    let pre = h.prefix as usize * SPAN;
+    let mut covered = [false; N];
+    let (mut pr, mut pi) = ([0.0f32; N], [0.0f32; N]);
+    let mut jump = false;
+    if pre > 0 {
+        let d = &dev[3 * h.spans()..][..3];
+        let tb = row(t, s * pre);
         for l in 0..N {
             let wb = w_row(tb, kp[l], kd[l], ki[l]);
             let wa = (ar[l], ai[l]);
             let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
+            let m = bound;
             let bb = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
             let tube = CUT_MARGIN.mul_add(dv, SPAN_ROUNDING * (1.0 + bb));
             let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
-            // A lane past its cut takes nothing more (no chord there crosses).
-            count_safe[l] = cs | done[l];
-            ms_safe[l] = ms | done[l];
+            covered[l] = cs & ms;
             let k = crossing(wa, wb, cross(wa, wb));
-            turns[l] += if count_safe[l] { k } else { 0 };
-            read |= !ms_safe[l];
-            count |= !count_safe[l];
-            (br[l], bi[l]) = wb;
+            turns[l] += if covered[l] { k } else { 0 };
+            (pr[l], pi[l]) = wb;
         }
-        if read | count {
+        jump = covered.iter().all(|&c| c);
+    }
+    let mut a = 0;
+    while a < nc - 1 {
+        let (mut count_safe, mut ms_safe) = ([true; N], [true; N]);
+        let (mut br, mut bi) = (pr, pi);
+        let over_prefix = a == 0 && jump;
+        let b = if over_prefix {
+            pre
+        } else {
+            (a + SPAN).min(nc - 1)
+        };
+        if !over_prefix {
+            let d = &dev[3 * (a / SPAN)..][..3];
+            let m = &bound[3 * a..][..3];
+            let tb = row(t, s * b);
+            // The lanes that took the prefix's chord, while in the prefix.
+            let skip: [bool; N] = std::array::from_fn(|l| covered[l] & (a < pre));
+            let (mut read, mut count) = (false, false);
             for l in 0..N {
-                let start = !ms_safe[l] & !in_run[l];
-                runs.start(l, start, norm2((ar[l], ai[l])), a as u32);
+                let wb = w_row(tb, kp[l], kd[l], ki[l]);
+                let wa = (ar[l], ai[l]);
+                let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
+                let bb = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
+                let tube = CUT_MARGIN.mul_add(dv, SPAN_ROUNDING * (1.0 + bb));
+                let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
+                // A lane past its cut takes nothing more (no chord there crosses).
+                count_safe[l] = cs | done[l] | skip[l];
+                ms_safe[l] = ms | done[l] | skip[l];
+                let k = crossing(wa, wb, cross(wa, wb));
+                turns[l] += if count_safe[l] & !skip[l] { k } else { 0 };
+                read |= !ms_safe[l];
+                count |= !count_safe[l];
+                (br[l], bi[l]) = wb;
             }
-            let gains = (kp, kd, ki);
-            let safe = (ms_safe, count_safe);
-            if count {
-                read_span::<true, N>(t, s, (a, b), gains, safe, (ar, ai), &mut runs, &mut turns);
-            } else {
-                read_span::<false, N>(t, s, (a, b), gains, safe, (ar, ai), &mut runs, &mut turns);
+            if read | count {
+                for l in 0..N {
+                    let start = !ms_safe[l] & !in_run[l];
+                    runs.start(l, start, norm2((ar[l], ai[l])), a as u32);
+                }
+                let gains = (kp, kd, ki);
+                let safe = (ms_safe, count_safe);
+                if count {
+                    read_span::<true, N>(
+                        t,
+                        s,
+                        (a, b),
+                        gains,
+                        safe,
+                        (ar, ai),
+                        &mut runs,
+                        &mut turns,
+                    );
+                } else {
+                    read_span::<false, N>(
+                        t,
+                        s,
+                        (a, b),
+                        gains,
+                        safe,
+                        (ar, ai),
+                        &mut runs,
+                        &mut turns,
+                    );
+                }
             }
         }
-        // The band cut at the span's end (as in `scan`, per lane).
+        // The band cut at the span's end (as in `scan`, per lane). It needs the bound of |L|
+        // below 1, which it stays above over most of the band: until the block's least gains
+        // bring it there, no lane is cut and the test is passed over. A lane that took the
+        // prefix's chord and is cut at the end of one of its spans would be cut at the
+        // prefix's end too, where it is tested on its own: the bound of |L| only falls along
+        // the band, and the lane's runs and count do not change in between.
         let m = &bound[3 * b..][..3];
-        let mut live = false;
         for l in 0..N {
             in_run[l] = !ms_safe[l];
-            let bl =
-                CUT_MARGIN * abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
-            let d = 1.0 - bl;
-            let deepest = runs.v1[l].min(vq[l]);
-            let mut stop = d * d > CUT_MARGIN * deepest;
-            if lean {
-                let pi = std::f32::consts::PI;
-                let x = (wind.base[l] + 2.0 * pi * turns[l] as f32 + wind.tail[l]) / pi;
-                stop |= !wind.valid[l] | ((x - wind.expected[l] as f32).abs() > 0.5);
-            }
-            done[l] |= stop & (bl < 1.0);
-            live |= !done[l];
         }
         ar = br;
         ai = bi;
         a = b;
-        if !live {
-            break;
+        if CUT_MARGIN * least[0].mul_add(m[0], least[1].mul_add(m[1], least[2] * m[2])) < 1.0 {
+            let mut live = false;
+            for l in 0..N {
+                let bl =
+                    CUT_MARGIN * abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
+                let d = 1.0 - bl;
+                let deepest = runs.v1[l].min(vq[l]);
+                let mut stop = d * d > CUT_MARGIN * deepest;
+                if lean {
+                    let pi = std::f32::consts::PI;
+                    let x = (wind.base[l] + 2.0 * pi * turns[l] as f32 + wind.tail[l]) / pi;
+                    stop |= !wind.valid[l] | ((x - wind.expected[l] as f32).abs() > 0.5);
+                }
+                done[l] |= stop & (bl < 1.0);
+                live |= !done[l];
+            }
+            if !live {
+                break;
+            }
         }
     }
     // +inf closes the last run.

@@ -673,6 +673,71 @@ fn span_skip_leaves_ms_and_stability_as_they_are() {
     }
 }
 
+/// The span skip's prefix (one chord over the band's first spans) changes no verdict and no Ms
+/// but where another second minimum is refined, on the paper's loop, whose first 4 spans or
+/// more it covers, over stable gains and the whole box, whose gains far from stable do not all
+/// clear it (those lanes take the prefix's spans one by one, beside lanes that clear it).
+#[test]
+fn span_prefix_leaves_ms_and_stability_as_they_are() {
+    let sc = super::util::paper_scenario();
+    let on = MarginBatch::new(std::slice::from_ref(&sc)).unwrap();
+    assert!(on.headers[0].prefix >= 4, "{:?}", on.headers[0]);
+    let off = on.clone().without_prefix();
+    let mixed = stable_and_box_gains(31);
+    let [kp, kd, ki] = soa(&mixed);
+    let mut a = vec![MarginOut::zeroed(); kp.len()];
+    let mut b = a.clone();
+    on.evaluate(&kp, &kd, &ki, &mut a).unwrap();
+    off.evaluate(&kp, &kd, &ki, &mut b).unwrap();
+    let mut differ = 0;
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert_eq!((x.stable, x.half_turns), (y.stable, y.half_turns), "{i}");
+        if x.ms != y.ms {
+            differ += 1;
+            assert!(rel(x.ms as f64, y.ms as f64) < 1e-5, "{i}: {x:?} vs {y:?}");
+        }
+    }
+    assert!(differ * 1000 <= kp.len(), "{differ} of {}", kp.len());
+    // Both kinds of lanes occur. Whether a lane clears the prefix, in f64 from the tables: its
+    // chord's distance from 0 against CUT_MARGIN sum |k_j| D_j plus sqrt(CUT_MARGIN Q), Q the
+    // least |W|^2 on the span ends past the prefix (rounding left out).
+    let h = on.headers[0];
+    let t = &on.table[..h.floats()];
+    let (nf, nc, s) = (h.points as usize, h.coarse as usize, h.stride as usize);
+    let dev = &t[6 * nf + 3 * nc + 3 * h.spans()..];
+    let pre = h.prefix as usize * 8;
+    let w = |g: &Gains, c: usize| {
+        let r = &t[6 * s * c..];
+        let re = 1.0 + g.kp * r[0] as f64 + g.ki * r[2] as f64 + g.kd * r[4] as f64;
+        let im = g.kp * r[1] as f64 + g.ki * r[3] as f64 + g.kd * r[5] as f64;
+        (re, im)
+    };
+    let clears = |g: &Gains| {
+        let ends = (pre..nc - 1).step_by(8).chain([nc - 1]);
+        let q = ends.chain([0]).map(|c| w(g, c)).map(|(x, y)| x * x + y * y);
+        let reach = (1.0625 * q.fold(f64::INFINITY, f64::min)).sqrt();
+        let tube = 1.0625
+            * (g.kp.abs() * dev[0] as f64
+                + g.ki.abs() * dev[1] as f64
+                + g.kd.abs() * dev[2] as f64);
+        let (a, b) = (w(g, 0), w(g, pre));
+        let d = (b.0 - a.0, b.1 - a.1);
+        let along = -(a.0 * d.0 + a.1 * d.1) / (d.0 * d.0 + d.1 * d.1);
+        let dist = if (0.0..=1.0).contains(&along) {
+            (a.0 * b.1 - a.1 * b.0).abs() / d.0.hypot(d.1)
+        } else {
+            a.0.hypot(a.1).min(b.0.hypot(b.1))
+        };
+        dist > tube + reach
+    };
+    let clear = mixed.iter().filter(|g| clears(g)).count();
+    assert!(
+        clear > mixed.len() / 2 && clear < mixed.len(),
+        "{clear} of {}",
+        mixed.len()
+    );
+}
+
 /// Blocks of 8 (AVX2) and of 16 (AVX-512) individuals side by side give the same verdicts and
 /// the same figures bit for bit (nothing is shared across a block but when it stops, and the
 /// span scan of Ms alone takes for each lane only what its own tests ask for), and so do the

@@ -374,7 +374,7 @@ fn margin_structs_and_constants_match_rust() {
             ("e1_re", offset_of!(Header, e1_re)),
             ("e1_im", offset_of!(Header, e1_im)),
             ("tail", offset_of!(Header, tail)),
-            ("pad", offset_of!(Header, _pad)),
+            ("prefix", offset_of!(Header, prefix)),
         ],
     );
     check(
