@@ -657,9 +657,7 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
     var w_pre = w1;
     if (pre > 0u) {
         let md = spans + 3u * ((nc - 1u + SPAN - 1u) / SPAN);
-        let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
-        let bb = fma(ag.x, table[bounds], fma(ag.z, table[bounds + 1u], ag.y * table[bounds + 2u]));
-        let tube = fma(CUT_MARGIN, dv, SPAN_ROUNDING * (1.0 + bb));
+        let tube = fma(ag.x, table[md], fma(ag.z, table[md + 1u], fma(ag.y, table[md + 2u], SPAN_ROUNDING)));
         w_pre = w_at(off, s * pre, g);
         let safe = clear2(wa, w_pre, tube, tube + reach);
         over_prefix = safe.x && safe.y;
@@ -679,10 +677,7 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
             b = pre;
         } else {
             let md = spans + 3u * (a / SPAN);
-            let mb = bounds + 3u * a;
-            let dv = fma(ag.x, table[md], fma(ag.z, table[md + 1u], ag.y * table[md + 2u]));
-            let bb = fma(ag.x, table[mb], fma(ag.z, table[mb + 1u], ag.y * table[mb + 2u]));
-            let tube = fma(CUT_MARGIN, dv, SPAN_ROUNDING * (1.0 + bb));
+            let tube = fma(ag.x, table[md], fma(ag.z, table[md + 1u], fma(ag.y, table[md + 2u], SPAN_ROUNDING)));
             wb = w_at(off, s * b, g);
             safe = clear2(wa, wb, tube, tube + reach);
             if (safe.x) {

@@ -79,8 +79,8 @@ pub const BATCH_DECADES: f64 = 4.0;
 pub struct Header {
     /// First float of this scenario's table: 6 floats (t0, t1, t2 as re, im) per fine point,
     /// then 3 per scan point (the band cut's bounds of |t0|, |t1|, |t2| from there on), then 3
-    /// per span of [`SPAN`] scan steps (the span skip's deviations, `span_deviations`), then
-    /// the 3 of the span skip's prefix (`prefix`).
+    /// per span of [`SPAN`] scan steps (the span skip's tubes per unit gain, `tube`), then the
+    /// 3 of the span skip's prefix (`prefix`).
     pub offset: u32,
     /// Fine points: stride (coarse - 1) + 1.
     pub points: u32,
@@ -147,6 +147,17 @@ fn span_deviations(fine: &[f32], points: usize, stride: usize) -> Vec<f32> {
         }));
     }
     out
+}
+
+/// The span skip's tube per unit gain over a span (or the prefix) with deviations `d` and the
+/// band cut's bounds `m` at its start: CUT_MARGIN D_j + SPAN_ROUNDING M_j in f64, rounded up, so
+/// that a lane's tube, CUT_MARGIN E plus the rounding allowance SPAN_ROUNDING
+/// (1 + |kp| M0 + |ki| M1 + |kd| M2), is sum |k_j| T_j + SPAN_ROUNDING (`scan_spans`).
+fn tube(d: &[f32], m: &[f32; 3]) -> [f32; 3] {
+    std::array::from_fn(|j| {
+        let t = CUT_MARGIN as f64 * d[j] as f64 + SPAN_ROUNDING as f64 * m[j] as f64;
+        (t * (1.0 + 1e-6)) as f32
+    })
 }
 
 /// How tight the prefix's chord must be for each of t0 and t1 alone: its deviation at most
@@ -385,9 +396,12 @@ impl MarginBatch {
                 }
             }
             table.extend(bounds.iter().flatten());
-            table.extend(span_deviations(&table[offset as usize..], w.len(), stride));
+            let dev = span_deviations(&table[offset as usize..], w.len(), stride);
             let (prefix, prefix_dev) = prefix(&table[offset as usize..], w.len(), stride);
-            table.extend(prefix_dev);
+            for (k, d) in dev.chunks(3).enumerate() {
+                table.extend(tube(d, &bounds[k * SPAN]));
+            }
+            table.extend(tube(&prefix_dev, &bounds[0]));
             if table[offset as usize..].iter().any(|v| !v.is_finite()) {
                 return Err(Error::invalid(
                     "plant",
@@ -965,6 +979,15 @@ pub const CUT_MARGIN: f32 = 1.0625;
 /// distance from 0 is rounded in the same way.
 pub const SPAN_ROUNDING: f32 = 4e-6;
 
+/// Lane `l`'s tube over a span whose tubes per unit gain are `d` (`tube`).
+#[inline(always)]
+fn tube_of<const N: usize>(abs: &[[f32; N]; 3], l: usize, d: &[f32]) -> f32 {
+    abs[0][l].mul_add(
+        d[0],
+        abs[1][l].mul_add(d[1], abs[2][l].mul_add(d[2], SPAN_ROUNDING)),
+    )
+}
+
 /// Whether the chord from `a` to `b` keeps a distance of more than `r1`, and of more than `r2`,
 /// from 0: the distance is |a x b| / |b - a| where the nearest point is inside the chord, else
 /// that of the nearer end.
@@ -1391,7 +1414,8 @@ fn read_span<const COUNT: bool, const N: usize>(
 /// Per span of [`SPAN`] scan steps from scan point a to b, W stays within
 /// E = |kp| D0 + |ki| D1 + |kd| D2 of the chord from W_a to W_b on every fine point of the span
 /// (D_j: the host's span deviations), and the rounding of W adds at most
-/// SPAN_ROUNDING (1 + |kp| M0 + |ki| M1 + |kd| M2). Q, the least |W|^2 on the span ends (a first
+/// SPAN_ROUNDING (1 + |kp| M0 + |ki| M1 + |kd| M2); the host's table holds both as one tube per
+/// unit gain (`tube`). Q, the least |W|^2 on the span ends (a first
 /// pass, past the prefix), bounds the deepest fine point from above. Per lane and span:
 /// - the count: where the chord keeps clear of 0 by CUT_MARGIN E plus the rounding, the tube
 ///   around it is convex and misses 0, so every chord under it crosses the negative real axis
@@ -1415,7 +1439,7 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
     let nf = h.points as usize;
     let nc = h.coarse as usize;
     let bound = &t[6 * nf..6 * nf + 3 * nc];
-    let dev = &t[6 * nf + 3 * nc..];
+    let tubes = &t[6 * nf + 3 * nc..];
     let wind = winding(h, t, kp, kd, ki);
     let mut abs = [[0.0f32; N]; 3];
     for l in 0..N {
@@ -1461,15 +1485,12 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
     let (mut pr, mut pi) = ([0.0f32; N], [0.0f32; N]);
     let mut jump = false;
     if pre > 0 {
-        let d = &dev[3 * h.spans()..][..3];
+        let d = &tubes[3 * h.spans()..][..3];
         let tb = row(t, s * pre);
         for l in 0..N {
             let wb = w_row(tb, kp[l], kd[l], ki[l]);
             let wa = (ar[l], ai[l]);
-            let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
-            let m = bound;
-            let bb = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
-            let tube = CUT_MARGIN.mul_add(dv, SPAN_ROUNDING * (1.0 + bb));
+            let tube = tube_of(&abs, l, d);
             let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
             covered[l] = cs & ms;
             let k = crossing(wa, wb, cross(wa, wb));
@@ -1489,8 +1510,7 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
             (a + SPAN).min(nc - 1)
         };
         if !over_prefix {
-            let d = &dev[3 * (a / SPAN)..][..3];
-            let m = &bound[3 * a..][..3];
+            let d = &tubes[3 * (a / SPAN)..][..3];
             let tb = row(t, s * b);
             // The lanes that took the prefix's chord, while in the prefix.
             let skip: [bool; N] = std::array::from_fn(|l| covered[l] & (a < pre));
@@ -1498,9 +1518,7 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
             for l in 0..N {
                 let wb = w_row(tb, kp[l], kd[l], ki[l]);
                 let wa = (ar[l], ai[l]);
-                let dv = abs[0][l].mul_add(d[0], abs[1][l].mul_add(d[1], abs[2][l] * d[2]));
-                let bb = abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
-                let tube = CUT_MARGIN.mul_add(dv, SPAN_ROUNDING * (1.0 + bb));
+                let tube = tube_of(&abs, l, d);
                 let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
                 // A lane past its cut takes nothing more (no chord there crosses).
                 count_safe[l] = cs | done[l] | skip[l];

@@ -699,8 +699,9 @@ fn span_prefix_leaves_ms_and_stability_as_they_are() {
     }
     assert!(differ * 1000 <= kp.len(), "{differ} of {}", kp.len());
     // Both kinds of lanes occur. Whether a lane clears the prefix, in f64 from the tables: its
-    // chord's distance from 0 against CUT_MARGIN sum |k_j| D_j plus sqrt(CUT_MARGIN Q), Q the
-    // least |W|^2 on the span ends past the prefix (rounding left out).
+    // chord's distance from 0 against its tube sum |k_j| T_j (T_j: the tubes per unit gain,
+    // rounding allowance left out) plus sqrt(CUT_MARGIN Q), Q the least |W|^2 on the span ends
+    // past the prefix.
     let h = on.headers[0];
     let t = &on.table[..h.floats()];
     let (nf, nc, s) = (h.points as usize, h.coarse as usize, h.stride as usize);
@@ -716,10 +717,8 @@ fn span_prefix_leaves_ms_and_stability_as_they_are() {
         let ends = (pre..nc - 1).step_by(8).chain([nc - 1]);
         let q = ends.chain([0]).map(|c| w(g, c)).map(|(x, y)| x * x + y * y);
         let reach = (1.0625 * q.fold(f64::INFINITY, f64::min)).sqrt();
-        let tube = 1.0625
-            * (g.kp.abs() * dev[0] as f64
-                + g.ki.abs() * dev[1] as f64
-                + g.kd.abs() * dev[2] as f64);
+        let tube =
+            g.kp.abs() * dev[0] as f64 + g.ki.abs() * dev[1] as f64 + g.kd.abs() * dev[2] as f64;
         let (a, b) = (w(g, 0), w(g, pre));
         let d = (b.0 - a.0, b.1 - a.1);
         let along = -(a.0 * d.0 + a.1 * d.1) / (d.0 * d.0 + d.1 * d.1);
