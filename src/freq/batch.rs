@@ -1534,30 +1534,12 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
                     let start = !ms_safe[l] & !in_run[l];
                     runs.start(l, start, norm2((ar[l], ai[l])), a as u32);
                 }
-                let gains = (kp, kd, ki);
-                let safe = (ms_safe, count_safe);
+                let (gains, safe, ends) = ((kp, kd, ki), (ms_safe, count_safe), (a, b));
+                let (runs, turns) = (&mut runs, &mut turns);
                 if count {
-                    read_span::<true, N>(
-                        t,
-                        s,
-                        (a, b),
-                        gains,
-                        safe,
-                        (ar, ai),
-                        &mut runs,
-                        &mut turns,
-                    );
+                    read_span::<true, N>(t, s, ends, gains, safe, (ar, ai), runs, turns);
                 } else {
-                    read_span::<false, N>(
-                        t,
-                        s,
-                        (a, b),
-                        gains,
-                        safe,
-                        (ar, ai),
-                        &mut runs,
-                        &mut turns,
-                    );
+                    read_span::<false, N>(t, s, ends, gains, safe, (ar, ai), runs, turns);
                 }
             }
         }

@@ -586,10 +586,20 @@ fn f32_batch_ms_matches_f64_on_random_stable_gains() {
 /// The span skip's batch against the same tables scanned at every point, on `sc`: the same
 /// stability verdicts and half turns, and the same refined Ms but where a different second
 /// minimum is refined (then within the refinement's accuracy). Returns the batch's results.
-fn same_with_and_without_skip(sc: &Scenario, [kp, kd, ki]: [&[f32]; 3]) -> Vec<MarginOut> {
+fn same_with_and_without_skip(sc: &Scenario, g: [&[f32]; 3]) -> Vec<MarginOut> {
     let on = MarginBatch::new(std::slice::from_ref(sc)).unwrap();
     let off = on.clone().with_span_skip(false);
     assert!(on.flags() != off.flags());
+    same_but_second_minima(&on, &off, g)
+}
+
+/// `on`'s results and `off`'s on the same gains: the same verdicts and half turns, and the same
+/// Ms but in at most 1 in 1000, within 1e-5 (another second minimum refined). Returns `on`'s.
+fn same_but_second_minima(
+    on: &MarginBatch,
+    off: &MarginBatch,
+    [kp, kd, ki]: [&[f32]; 3],
+) -> Vec<MarginOut> {
     let mut a = vec![MarginOut::zeroed(); kp.len()];
     let mut b = a.clone();
     on.evaluate(kp, kd, ki, &mut a).unwrap();
@@ -685,19 +695,7 @@ fn span_prefix_leaves_ms_and_stability_as_they_are() {
     let off = on.clone().without_prefix();
     let mixed = stable_and_box_gains(31);
     let [kp, kd, ki] = soa(&mixed);
-    let mut a = vec![MarginOut::zeroed(); kp.len()];
-    let mut b = a.clone();
-    on.evaluate(&kp, &kd, &ki, &mut a).unwrap();
-    off.evaluate(&kp, &kd, &ki, &mut b).unwrap();
-    let mut differ = 0;
-    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
-        assert_eq!((x.stable, x.half_turns), (y.stable, y.half_turns), "{i}");
-        if x.ms != y.ms {
-            differ += 1;
-            assert!(rel(x.ms as f64, y.ms as f64) < 1e-5, "{i}: {x:?} vs {y:?}");
-        }
-    }
-    assert!(differ * 1000 <= kp.len(), "{differ} of {}", kp.len());
+    same_but_second_minima(&on, &off, [&kp, &kd, &ki]);
     // Both kinds of lanes occur. Whether a lane clears the prefix, in f64 from the tables: its
     // chord's distance from 0 against its tube sum |k_j| T_j (T_j: the tubes per unit gain,
     // rounding allowance left out) plus sqrt(CUT_MARGIN Q), Q the least |W|^2 on the span ends
