@@ -137,23 +137,22 @@ fn deviations(fine: &[f32], fa: usize, fb: usize, x: impl Fn(usize) -> f64) -> [
 /// The span skip's table (`scan_spans`): per span of [`SPAN`] scan steps, from scan point
 /// k SPAN to the next (or to the last), the [`deviations`] of its fine points, x linear in the
 /// fine index.
-fn span_deviations(fine: &[f32], points: usize, stride: usize) -> Vec<f32> {
+fn span_deviations(fine: &[f32], points: usize, stride: usize) -> Vec<[f32; 3]> {
     let coarse = (points - 1) / stride + 1;
-    let mut out = Vec::with_capacity(3 * (coarse - 1).div_ceil(SPAN));
-    for a in (0..coarse - 1).step_by(SPAN) {
-        let (fa, fb) = (stride * a, (stride * (a + SPAN)).min(points - 1));
-        out.extend(deviations(fine, fa, fb, |f| {
-            (f - fa) as f64 / (fb - fa) as f64
-        }));
-    }
-    out
+    (0..coarse - 1)
+        .step_by(SPAN)
+        .map(|a| {
+            let (fa, fb) = (stride * a, (stride * (a + SPAN)).min(points - 1));
+            deviations(fine, fa, fb, |f| (f - fa) as f64 / (fb - fa) as f64)
+        })
+        .collect()
 }
 
 /// The span skip's tube per unit gain over a span (or the prefix) with deviations `d` and the
 /// band cut's bounds `m` at its start: CUT_MARGIN D_j + SPAN_ROUNDING M_j in f64, rounded up, so
 /// that a lane's tube, CUT_MARGIN E plus the rounding allowance SPAN_ROUNDING
 /// (1 + |kp| M0 + |ki| M1 + |kd| M2), is sum |k_j| T_j + SPAN_ROUNDING (`scan_spans`).
-fn tube(d: &[f32], m: &[f32; 3]) -> [f32; 3] {
+fn tube(d: &[f32; 3], m: &[f32; 3]) -> [f32; 3] {
     std::array::from_fn(|j| {
         let t = CUT_MARGIN as f64 * d[j] as f64 + SPAN_ROUNDING as f64 * m[j] as f64;
         (t * (1.0 + 1e-6)) as f32
@@ -398,8 +397,8 @@ impl MarginBatch {
             table.extend(bounds.iter().flatten());
             let dev = span_deviations(&table[offset as usize..], w.len(), stride);
             let (prefix, prefix_dev) = prefix(&table[offset as usize..], w.len(), stride);
-            for (k, d) in dev.chunks(3).enumerate() {
-                table.extend(tube(d, &bounds[k * SPAN]));
+            for (d, m) in dev.iter().zip(bounds.iter().step_by(SPAN)) {
+                table.extend(tube(d, m));
             }
             table.extend(tube(&prefix_dev, &bounds[0]));
             if table[offset as usize..].iter().any(|v| !v.is_finite()) {
@@ -1415,8 +1414,8 @@ fn read_span<const COUNT: bool, const N: usize>(
 /// E = |kp| D0 + |ki| D1 + |kd| D2 of the chord from W_a to W_b on every fine point of the span
 /// (D_j: the host's span deviations), and the rounding of W adds at most
 /// SPAN_ROUNDING (1 + |kp| M0 + |ki| M1 + |kd| M2); the host's table holds both as one tube per
-/// unit gain (`tube`). Q, the least |W|^2 on the span ends (a first
-/// pass, past the prefix), bounds the deepest fine point from above. Per lane and span:
+/// unit gain (`tube`). Q, the least |W|^2 on the span ends (a first pass, past the prefix),
+/// bounds the deepest fine point from above. Per lane and span:
 /// - the count: where the chord keeps clear of 0 by CUT_MARGIN E plus the rounding, the tube
 ///   around it is convex and misses 0, so every chord under it crosses the negative real axis
 ///   as the span's chord does, and the span counts as its chord; else its scan chords count,
