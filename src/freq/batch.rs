@@ -1073,10 +1073,12 @@ fn winding<const N: usize>(
 }
 
 /// The half turns of H over the band, from the winding's start and the scan's crossings.
+/// Rounded half to even, as WGSL's `round` does (and as one vector instruction does, where
+/// `f32::round`'s half away from zero takes several).
 #[inline(always)]
 fn half_turns(base: f32, tail: f32, turns: i32) -> i32 {
     let pi = std::f32::consts::PI;
-    ((base + 2.0 * pi * turns as f32 + tail) / pi).round() as i32
+    ((base + 2.0 * pi * turns as f32 + tail) / pi).round_ties_even() as i32
 }
 
 /// The scan over the grid's scan points for `N` individuals: the deepest local minima of
@@ -1334,6 +1336,30 @@ impl<const N: usize> Runs<N> {
         self.at[l] = i;
     }
 
+    /// Every lane takes scan point `i` with |W|^2 `v[l]` ([`Runs::put`]). A local minimum is
+    /// rare (about one a lane a run), so the minima are updated only at a point where some lane
+    /// has one, which leaves the others as they are.
+    #[allow(clippy::needless_range_loop)] // lane by lane, as every loop here
+    #[inline(always)]
+    fn put_all(&mut self, v: &[f32; N], i: u32) {
+        let mut is_min = [false; N];
+        let mut any = false;
+        for l in 0..N {
+            is_min[l] = (self.q1[l] < self.q2[l]) & (self.q1[l] <= v[l]);
+            any |= is_min[l];
+        }
+        if any {
+            for (l, &m) in is_min.iter().enumerate() {
+                self.settle(l, m);
+            }
+        }
+        for l in 0..N {
+            self.q2[l] = self.q1[l];
+            self.q1[l] = v[l];
+            self.at[l] = i;
+        }
+    }
+
     /// Lane `l` starts a run at scan point `i` (|W|^2 = `v`) if `start`: what putting +inf,
     /// then `v`, leaves.
     #[inline(always)]
@@ -1355,7 +1381,7 @@ fn read_span<const COUNT: bool, const N: usize>(
     s: usize,
     (a, b): (usize, usize),
     (kp, kd, ki): ([f32; N], [f32; N], [f32; N]),
-    (ms_safe, count_safe): ([bool; N], [bool; N]),
+    (ms_safe, count_safe): ([u32; N], [u32; N]),
     (mut pr, mut pi): ([f32; N], [f32; N]),
     runs: &mut Runs<N>,
     turns: &mut [i32; N],
@@ -1364,7 +1390,7 @@ fn read_span<const COUNT: bool, const N: usize>(
     // start (`Runs::start`) would, and never becomes a minimum.
     let mut off = [0.0f32; N];
     for l in 0..N {
-        off[l] = if ms_safe[l] { f32::INFINITY } else { 0.0 };
+        off[l] = f32::from_bits(f32::INFINITY.to_bits() & ms_safe[l]);
     }
     // The span's values first, then the runs: in one loop the runs' minima did not fit the
     // registers beside the gains and W, and went round the stack on every point.
@@ -1380,10 +1406,10 @@ fn read_span<const COUNT: bool, const N: usize>(
             if COUNT {
                 let p = (pr[l], pi[l]);
                 let x = cross(p, w);
-                let own = !count_safe[l];
+                let own = count_safe[l] == 0;
                 let is_wide = own & (p.0.mul_add(w.0, p.1 * w.1) <= x.abs());
                 let k = crossing(p, w, x);
-                turns[l] += if own & !is_wide { k } else { 0 };
+                turns[l] += k & (!count_safe[l] & !mask(is_wide)) as i32;
                 wide[l] = is_wide;
                 any_wide |= is_wide;
                 (pr[l], pi[l]) = w;
@@ -1399,10 +1425,7 @@ fn read_span<const COUNT: bool, const N: usize>(
         }
     }
     for (c, qc) in (a + 1..=b).zip(&q) {
-        #[allow(clippy::needless_range_loop)] // lane by lane, as every loop here
-        for l in 0..N {
-            runs.put(l, qc[l], c as u32);
-        }
+        runs.put_all(qc, c as u32);
     }
 }
 
@@ -1472,15 +1495,17 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
     }
     let mut runs = Runs::<N>::new();
     let mut turns = [0i32; N];
+    // Per-lane flags as masks (all bits set: true), as wide as the lanes' floats: kept as
+    // bools, they were packed to bytes and widened again at every span.
     // Whether the lane took the previous span for Ms.
-    let mut in_run = [false; N];
+    let mut in_run = [0u32; N];
     // Past the band cut.
-    let mut done = [false; N];
+    let mut done = [0u32; N];
     // The prefix: a lane whose chord over it clears both tests takes the chord's crossing and
     // nothing else there, as a span; when every lane of the block does, its spans are passed
     // over. A lane that does not clear it takes the prefix's spans one by one.
     let pre = h.prefix as usize * SPAN;
-    let mut covered = [false; N];
+    let mut covered = [0u32; N];
     let (mut pr, mut pi) = ([0.0f32; N], [0.0f32; N]);
     let mut jump = false;
     if pre > 0 {
@@ -1491,16 +1516,16 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
             let wa = (ar[l], ai[l]);
             let tube = tube_of(&abs, l, d);
             let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
-            covered[l] = cs & ms;
+            covered[l] = mask(cs & ms);
             let k = crossing(wa, wb, cross(wa, wb));
-            turns[l] += if covered[l] { k } else { 0 };
+            turns[l] += k & covered[l] as i32;
             (pr[l], pi[l]) = wb;
         }
-        jump = covered.iter().all(|&c| c);
+        jump = covered.iter().fold(!0, |all, &c| all & c) != 0;
     }
     let mut a = 0;
     while a < nc - 1 {
-        let (mut count_safe, mut ms_safe) = ([true; N], [true; N]);
+        let (mut count_safe, mut ms_safe) = ([!0u32; N], [!0u32; N]);
         let (mut br, mut bi) = (pr, pi);
         let over_prefix = a == 0 && jump;
         let b = if over_prefix {
@@ -1512,25 +1537,26 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
             let d = &tubes[3 * (a / SPAN)..][..3];
             let tb = row(t, s * b);
             // The lanes that took the prefix's chord, while in the prefix.
-            let skip: [bool; N] = std::array::from_fn(|l| covered[l] & (a < pre));
-            let (mut read, mut count) = (false, false);
+            let skip = if a < pre { covered } else { [0; N] };
+            let (mut read, mut count) = (0u32, 0u32);
             for l in 0..N {
                 let wb = w_row(tb, kp[l], kd[l], ki[l]);
                 let wa = (ar[l], ai[l]);
                 let tube = tube_of(&abs, l, d);
                 let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
                 // A lane past its cut takes nothing more (no chord there crosses).
-                count_safe[l] = cs | done[l] | skip[l];
-                ms_safe[l] = ms | done[l] | skip[l];
+                count_safe[l] = mask(cs) | done[l] | skip[l];
+                ms_safe[l] = mask(ms) | done[l] | skip[l];
                 let k = crossing(wa, wb, cross(wa, wb));
-                turns[l] += if count_safe[l] & !skip[l] { k } else { 0 };
+                turns[l] += k & (count_safe[l] & !skip[l]) as i32;
                 read |= !ms_safe[l];
                 count |= !count_safe[l];
                 (br[l], bi[l]) = wb;
             }
-            if read | count {
+            let count = count != 0;
+            if (read != 0) | count {
                 for l in 0..N {
-                    let start = !ms_safe[l] & !in_run[l];
+                    let start = (ms_safe[l] | in_run[l]) == 0;
                     runs.start(l, start, norm2((ar[l], ai[l])), a as u32);
                 }
                 let (gains, safe, ends) = ((kp, kd, ki), (ms_safe, count_safe), (a, b));
@@ -1556,7 +1582,7 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
         ai = bi;
         a = b;
         if CUT_MARGIN * least[0].mul_add(m[0], least[1].mul_add(m[1], least[2] * m[2])) < 1.0 {
-            let mut live = false;
+            let mut live = 0u32;
             for l in 0..N {
                 let bl =
                     CUT_MARGIN * abs[0][l].mul_add(m[0], abs[1][l].mul_add(m[1], abs[2][l] * m[2]));
@@ -1568,10 +1594,10 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
                     let x = (wind.base[l] + 2.0 * pi * turns[l] as f32 + wind.tail[l]) / pi;
                     stop |= !wind.valid[l] | ((x - wind.expected[l] as f32).abs() > 0.5);
                 }
-                done[l] |= stop & (bl < 1.0);
+                done[l] |= mask(stop & (bl < 1.0));
                 live |= !done[l];
             }
-            if !live {
+            if live == 0 {
                 break;
             }
         }
@@ -1583,18 +1609,11 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
     let mut stable = [0u32; N];
     let mut half = [0i32; N];
     let mut second = runs.i2;
+    // Selects, not branches, so that the lanes stay in vector registers.
     for l in 0..N {
-        second[l] = if runs.v2[l] < f32::INFINITY {
-            runs.i2[l]
-        } else {
-            runs.i1[l]
-        };
+        second[l] = pick_u(runs.v2[l] < f32::INFINITY, runs.i2[l], runs.i1[l]);
         let valid = wind.valid[l];
-        half[l] = if valid {
-            half_turns(wind.base[l], wind.tail[l], turns[l])
-        } else {
-            0
-        };
+        half[l] = half_turns(wind.base[l], wind.tail[l], turns[l]) & mask(valid) as i32;
         stable[l] = u32::from(valid & (half[l] == wind.expected[l]));
     }
     Scan {
@@ -1686,15 +1705,31 @@ fn classical(
 /// select of a lane of an array became a masked store (microcoded, and slow, on AMD cores).
 #[inline(always)]
 fn pick(c: bool, a: f32, b: f32) -> f32 {
-    let m = u32::from(c).wrapping_neg();
+    pick_m(mask(c), a, b)
+}
+
+/// A flag as a mask of the lane's width: all bits set for true.
+#[inline(always)]
+fn mask(c: bool) -> u32 {
+    u32::from(c).wrapping_neg()
+}
+
+/// [`pick`] by a mask ([`mask`]).
+#[inline(always)]
+fn pick_m(m: u32, a: f32, b: f32) -> f32 {
     f32::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+}
+
+/// [`pick_u`] by a mask.
+#[inline(always)]
+fn pick_mu(m: u32, a: u32, b: u32) -> u32 {
+    (a & m) | (b & !m)
 }
 
 /// [`pick`] for indices.
 #[inline(always)]
 fn pick_u(c: bool, a: u32, b: u32) -> u32 {
-    let m = u32::from(c).wrapping_neg();
-    (a & m) | (b & !m)
+    pick_mu(mask(c), a, b)
 }
 
 /// The smallest |W|^2 near scan point `c` for every lane: the fine points of the two scan steps
@@ -1713,25 +1748,27 @@ fn refine<const N: usize>(h: &Header, t: &[f32], c: usize, g: [&[f32; N]; 3]) ->
     // W at the fine minimum (w0) and before (wb) and after (wa) it; wa and wb are only read
     // where the minimum is inside the window, so that the loop has set them.
     let z = [0.0f32; N];
-    let (mut q0, mut inside) = ([f32::INFINITY; N], [false; N]);
+    // Flags as lane-wide masks ([`mask`]), as in `scan_spans`.
+    let (mut q0, mut inside) = ([f32::INFINITY; N], [0u32; N]);
     let (mut wb_re, mut wb_im, mut w0_re, mut w0_im, mut wa_re, mut wa_im) = (z, z, z, z, z, z);
     let (mut pv_re, mut pv_im) = (z, z);
-    let mut capture = [false; N];
+    let mut capture = [0u32; N];
     for j in lo..=hi {
         let tj = row(t, j);
+        let interior = mask(j > lo && j < hi);
         for l in 0..N {
             let (re, im) = w_row(tj, kp[l], kd[l], ki[l]);
             let q = norm2((re, im));
-            wa_re[l] = pick(capture[l], re, wa_re[l]);
-            wa_im[l] = pick(capture[l], im, wa_im[l]);
+            wa_re[l] = pick_m(capture[l], re, wa_re[l]);
+            wa_im[l] = pick_m(capture[l], im, wa_im[l]);
             let lower = q < q0[l];
             q0[l] = pick(lower, q, q0[l]);
-            inside[l] = if lower { j > lo && j < hi } else { inside[l] };
+            inside[l] = pick_mu(mask(lower), interior, inside[l]);
             wb_re[l] = pick(lower, pv_re[l], wb_re[l]);
             wb_im[l] = pick(lower, pv_im[l], wb_im[l]);
             w0_re[l] = pick(lower, re, w0_re[l]);
             w0_im[l] = pick(lower, im, w0_im[l]);
-            capture[l] = lower;
+            capture[l] = mask(lower);
             pv_re[l] = re;
             pv_im[l] = im;
         }
@@ -1767,11 +1804,7 @@ fn refine<const N: usize>(h: &Header, t: &[f32], c: usize, g: [&[f32; N]; 3]) ->
             x.mul_add(x.mul_add(c2.0, b.0), w0.0),
             x.mul_add(x.mul_add(c2.1, b.1), w0.1),
         );
-        out[l] = if inside[l] {
-            norm2(p).min(q0[l])
-        } else {
-            q0[l]
-        };
+        out[l] = pick_m(inside[l], norm2(p).min(q0[l]), q0[l]);
     }
     out
 }
