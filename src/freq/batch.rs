@@ -1852,7 +1852,11 @@ fn grouped_ms<const N: usize>(
         todo.clear();
         for b in (0..n).step_by(N) {
             let m = (n - b).min(N);
-            let [kp, kd, ki] = lanes::<N>(g, |l| b + l.min(m - 1));
+            // A whole block's gains are a copy of N in a row, not a gather.
+            let [kp, kd, ki] = match g.map(|v| <[f32; N]>::try_from(&v[b..b + m])) {
+                [Ok(kp), Ok(kd), Ok(ki)] => [kp, kd, ki],
+                _ => lanes::<N>(g, |l| b + l.min(m - 1)),
+            };
             let sc = scan_spans::<N>(h, t, [&kp, &kd, &ki], lean);
             for l in 0..m {
                 let i = b + l;
