@@ -1900,8 +1900,8 @@ fn grouped_ms<const N: usize>(
             o.fold_ms(q);
         }
     }
-    for (i, o) in out.iter_mut().enumerate() {
-        if !(g[0][i].is_finite() && g[1][i].is_finite() && g[2][i].is_finite()) {
+    for (((o, kp), kd), ki) in out.iter_mut().zip(g[0]).zip(g[1]).zip(g[2]) {
+        if !(kp.is_finite() & kd.is_finite() & ki.is_finite()) {
             *o = MarginOut::NON_FINITE;
         }
     }
