@@ -1326,17 +1326,8 @@ impl<const N: usize> Runs<N> {
         self.i1[l] = pick_u(lt1, at, i1);
     }
 
-    /// Lane `l` takes scan point `i` with |W|^2 = `v` (+inf: a separator between runs): its last
-    /// value is now known to be a local minimum or not.
-    #[inline(always)]
-    fn put(&mut self, l: usize, v: f32, i: u32) {
-        self.settle(l, (self.q1[l] < self.q2[l]) & (self.q1[l] <= v));
-        self.q2[l] = self.q1[l];
-        self.q1[l] = v;
-        self.at[l] = i;
-    }
-
-    /// Every lane takes scan point `i` with |W|^2 `v[l]` ([`Runs::put`]). A local minimum is
+    /// Every lane `l` takes scan point `i` with |W|^2 = `v[l]` (+inf: a separator between
+    /// runs): its last value is now known to be a local minimum or not. A local minimum is
     /// rare (about one a lane a run), so the minima are updated only at a point where some lane
     /// has one, which leaves the others as they are.
     #[allow(clippy::needless_range_loop)] // lane by lane, as every loop here
@@ -1603,9 +1594,7 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
         }
     }
     // +inf closes the last run.
-    for l in 0..N {
-        runs.put(l, f32::INFINITY, 0);
-    }
+    runs.put_all(&[f32::INFINITY; N], 0);
     let mut stable = [0u32; N];
     let mut half = [0i32; N];
     let mut second = runs.i2;

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use ibl_gpu::control::controller::{Controller, Gains, LoopOrder};
 use ibl_gpu::control::objective::Objective;
 use ibl_gpu::eval::gpu::{AdapterQuery, GpuContext};
-use ibl_gpu::freq::batch::{MarginBatch, MarginOut, Needs};
+use ibl_gpu::freq::batch::{CUT_MARGIN, MarginBatch, MarginOut, Needs, SPAN};
 use ibl_gpu::freq::gpu::GpuMargins;
 use ibl_gpu::freq::{Analysis, LoopModel, Margins};
 use ibl_gpu::plant::discretise::DelayMode;
@@ -704,7 +704,7 @@ fn span_prefix_leaves_ms_and_stability_as_they_are() {
     let t = &on.table[..h.floats()];
     let (nf, nc, s) = (h.points as usize, h.coarse as usize, h.stride as usize);
     let dev = &t[6 * nf + 3 * nc + 3 * h.spans()..];
-    let pre = h.prefix as usize * 8;
+    let pre = h.prefix as usize * SPAN;
     let w = |g: &Gains, c: usize| {
         let r = &t[6 * s * c..];
         let re = 1.0 + g.kp * r[0] as f64 + g.ki * r[2] as f64 + g.kd * r[4] as f64;
@@ -712,9 +712,9 @@ fn span_prefix_leaves_ms_and_stability_as_they_are() {
         (re, im)
     };
     let clears = |g: &Gains| {
-        let ends = (pre..nc - 1).step_by(8).chain([nc - 1]);
+        let ends = (pre..nc - 1).step_by(SPAN).chain([nc - 1]);
         let q = ends.chain([0]).map(|c| w(g, c)).map(|(x, y)| x * x + y * y);
-        let reach = (1.0625 * q.fold(f64::INFINITY, f64::min)).sqrt();
+        let reach = (CUT_MARGIN as f64 * q.fold(f64::INFINITY, f64::min)).sqrt();
         let tube =
             g.kp.abs() * dev[0] as f64 + g.ki.abs() * dev[1] as f64 + g.kd.abs() * dev[2] as f64;
         let (a, b) = (w(g, 0), w(g, pre));
