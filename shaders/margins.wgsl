@@ -17,6 +17,8 @@ struct Header {
     tail: f32,
     // Spans in the span skip's prefix, 0 for none.
     prefix: u32,
+    // Degree of the closed-loop polynomial whose rows follow the prefix's floats; 0 for none.
+    degree: u32,
 }
 
 struct MarginOut {
@@ -618,6 +620,74 @@ fn start_run(r: Runs, v: f32, i: u32) -> Runs {
     return o;
 }
 
+const POLY_ROW: u32 = 7u;
+// Entries of a row of the Routh array (for degrees up to 16), then a 0.
+const HALF: u32 = 9u;
+
+struct Verdict {
+    stable: bool,
+    // Sign changes down the first column: roots outside the unit circle.
+    outside: i32,
+}
+
+// The Routh test of the closed-loop polynomial mapped to the left half plane
+// (src/freq/routh.rs `routh`): its coefficients, highest power first, are affine in the gains
+// (POLY_ROW floats each: with integral action the constant part and those per unit kp, ki, kd;
+// with ki = 0 the constant part and those per unit kp, kd). Stable when the array's first
+// column keeps one sign and has no 0.
+fn routh(h: Header, g: vec3<f32>) -> Verdict {
+    let n = h.degree;
+    let p = h.offset + 6u * h.points + 3u * h.coarse + 3u * ((h.coarse - 1u + SPAN - 1u) / SPAN) + 3u;
+    // The array's two latest rows: w^n, w^(n-2), ... in x and w^(n-1), ... in y; each new row
+    // overwrites the older one in place.
+    var x: array<f32, 10>;
+    var y: array<f32, 10>;
+    for (var j = 0u; j <= n; j++) {
+        let o = p + POLY_ROW * j;
+        var c: f32;
+        if (g.z != 0.0) {
+            c = fma(g.x, table[o + 1u], fma(g.z, table[o + 2u], fma(g.y, table[o + 3u], table[o])));
+        } else {
+            c = fma(g.x, table[o + 5u], fma(g.y, table[o + 6u], table[o + 4u]));
+        }
+        if (j % 2u == 0u) {
+            x[j / 2u] = c;
+        } else {
+            y[j / 2u] = c;
+        }
+    }
+    let sign = select(-1.0, 1.0, x[0] > 0.0);
+    var ok = x[0] * sign > 0.0;
+    var prev = x[0];
+    var changes = 0;
+    for (var t = 0u; t < n; t++) {
+        let even = t % 2u == 0u;
+        let e = select(x[0], y[0], even);
+        ok = ok && e * sign > 0.0;
+        if ((e < 0.0) != (prev < 0.0)) {
+            changes += 1;
+        }
+        prev = e;
+        if (t + 1u < n) {
+            let len = (n - t - 2u) / 2u + 1u;
+            if (even) {
+                let f = x[0] / y[0];
+                for (var i = 0u; i < len; i++) {
+                    x[i] = fma(-f, y[i + 1u], x[i + 1u]);
+                }
+                x[len] = 0.0;
+            } else {
+                let f = y[0] / x[0];
+                for (var i = 0u; i < len; i++) {
+                    y[i] = fma(-f, x[i + 1u], y[i + 1u]);
+                }
+                y[len] = 0.0;
+            }
+        }
+    }
+    return Verdict(ok, changes);
+}
+
 // Ms alone (FLAG_SKIP): the scan span by span (src/freq/batch.rs `scan_spans`). Per span of SPAN
 // scan steps, W stays within a tube of radius CUT_MARGIN E plus the rounding around its chord:
 // where the tube misses 0 the span counts as its chord; where it also keeps sqrt(CUT_MARGIN Q)
@@ -629,8 +699,22 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
     let nf = h.points;
     let nc = h.coarse;
     let lean = (params.flags & FLAG_LEAN) != 0u;
+    // For ranking, the verdict from the closed-loop polynomial where the host gave one, and
+    // then no count.
+    let poly = lean && h.degree > 0u;
     let w1 = w_at(off, 0u, g);
-    let st = count_start(h, g, w1, w_at(off, nf - 1u, g));
+    var st: Start;
+    var verdict = Verdict(true, 0);
+    if (poly) {
+        verdict = routh(h, g);
+        var m = h.integrators;
+        if (g.z != 0.0) {
+            m += 1u;
+        }
+        st = Start(0.0, 0.0, i32(m + h.unstable), true);
+    } else {
+        st = count_start(h, g, w1, w_at(off, nf - 1u, g));
+    }
     // The first pass: Q, the least |W|^2 on the span ends (those inside the prefix left out),
     // and sqrt(CUT_MARGIN Q).
     let pre = h.prefix * SPAN;
@@ -642,6 +726,10 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
         }
         e = max(min(e + SPAN, nc - 1u), pre);
         vq = min(vq, norm2(w_at(off, s * e, g)));
+    }
+    if (!verdict.stable) {
+        // Unstable by the polynomial: the ranking reads no figure of it.
+        return MarginOut(1.0 / sqrt(vq), 0u, st.expected - verdict.outside, st.expected, BIG, BIG);
     }
     let reach = sqrt(CUT_MARGIN * vq);
     let bounds = off + 6u * nf;
@@ -661,7 +749,7 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
         w_pre = w_at(off, s * pre, g);
         let safe = clear2(wa, w_pre, tube, tube + reach);
         over_prefix = safe.x && safe.y;
-        if (over_prefix) {
+        if (over_prefix && !poly) {
             turns += crossing(wa, w_pre, cross2(wa, w_pre));
         }
     }
@@ -680,7 +768,9 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
             let tube = fma(ag.x, table[md], fma(ag.z, table[md + 1u], fma(ag.y, table[md + 2u], SPAN_ROUNDING)));
             wb = w_at(off, s * b, g);
             safe = clear2(wa, wb, tube, tube + reach);
-            if (safe.x) {
+            // Without the count, only Ms reads a span.
+            safe.x = safe.x || poly;
+            if (safe.x && !poly) {
                 turns += crossing(wa, wb, cross2(wa, wb));
             }
             if (!safe.y && !in_run) {
@@ -705,7 +795,7 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
         let bl = CUT_MARGIN * fma(ag.x, table[me], fma(ag.z, table[me + 1u], ag.y * table[me + 2u]));
         let d = 1.0 - bl;
         var stop = d * d > CUT_MARGIN * min(runs.v1, vq);
-        if (lean) {
+        if (lean && !poly) {
             let x = (st.base + 2.0 * PI * f32(turns) + st.tail) / PI;
             stop = stop || !st.valid || abs(x - f32(st.expected)) > 0.5;
         }
@@ -721,7 +811,9 @@ fn scenario_spans(h: Header, g: vec3<f32>) -> MarginOut {
         second = runs.i1;
     }
     var half_turns = 0;
-    if (st.valid) {
+    if (poly) {
+        half_turns = st.expected - verdict.outside;
+    } else if (st.valid) {
         half_turns = i32(round((st.base + 2.0 * PI * f32(turns) + st.tail) / PI));
     }
     let stable = st.valid && half_turns == st.expected;

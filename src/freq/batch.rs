@@ -17,6 +17,10 @@
 //!   negative real axis by the chords), plus m (pi - theta_1)/2 for the (z - 1)^m factor.
 //!   Stable when that is pi (m + P). A small grid Ms does not make a loop stable (at kp = 20 the
 //!   paper's loop has a grid Ms near 1.1 and is unstable), which is why both are computed.
+//!   A batch made [`MarginBatch::for_ranking`] that computes Ms alone takes the verdict instead
+//!   from the Routh test of the closed-loop polynomial (`freq::routh`, for degrees up to
+//!   `routh::POLY_MAX`; the count above it): the same half turns where both are right, at about
+//!   half the count's instructions, and an unstable individual's scan is left out altogether.
 //!
 //! - With [`MarginBatch::with_classical`], the worst phase and gain margins: the scan's worst
 //!   crossing chords refined on their fine points. Two phase crossings within one scan step (L
@@ -53,6 +57,7 @@ use crate::error::{Error, Result};
 use crate::freq::grid;
 use crate::freq::nyquist;
 use crate::freq::response::{LoopModel, z_minus_one};
+use crate::freq::routh::{self, POLY_ROW};
 use crate::sim::scenario::Scenario;
 
 /// Step in u = ln w + w/w_c of the scan: 10 points per unit of ln w (23 a decade); the delay's
@@ -102,6 +107,10 @@ pub struct Header {
     pub tail: f32,
     /// Spans in the span skip's prefix (`scan_spans`), 0 for none.
     pub prefix: u32,
+    /// Degree of the closed-loop polynomial whose rows follow the prefix's floats
+    /// ([`routh::polynomial_rows`]); 0 for none, and then the ranking batch keeps the Nyquist
+    /// count.
+    pub degree: u32,
 }
 
 impl Header {
@@ -112,7 +121,19 @@ impl Header {
 
     /// Floats of this scenario's table.
     pub fn floats(&self) -> usize {
+        self.polynomial() + self.polynomial_floats()
+    }
+
+    /// First float of the closed-loop polynomial's rows, from the table's start.
+    fn polynomial(&self) -> usize {
         6 * self.points as usize + 3 * self.coarse as usize + 3 * self.spans() + 3
+    }
+
+    fn polynomial_floats(&self) -> usize {
+        match self.degree {
+            0 => 0,
+            n => POLY_ROW * (n as usize + 1),
+        }
     }
 }
 
@@ -401,6 +422,13 @@ impl MarginBatch {
                 table.extend(tube(d, m));
             }
             table.extend(tube(&prefix_dev, &bounds[0]));
+            let degree = match routh::polynomial_rows(sc) {
+                Some((n, rows)) => {
+                    table.extend(rows);
+                    n as u32
+                }
+                None => 0,
+            };
             if table[offset as usize..].iter().any(|v| !v.is_finite()) {
                 return Err(Error::invalid(
                     "plant",
@@ -422,6 +450,7 @@ impl MarginBatch {
                 e1_im: e1.im as f32,
                 tail: (0.5 * (std::f64::consts::PI - theta1)) as f32,
                 prefix,
+                degree,
             });
             omega.push(w);
         }
@@ -461,6 +490,15 @@ impl MarginBatch {
     pub fn without_prefix(mut self) -> Self {
         for h in &mut self.headers {
             h.prefix = 0;
+        }
+        self
+    }
+
+    /// The same tables without the closed-loop polynomials: the ranking batch then judges
+    /// stability by the Nyquist count, as the other batches do (for studies and tests).
+    pub fn without_polynomial(mut self) -> Self {
+        for h in &mut self.headers {
+            h.degree = 0;
         }
         self
     }
@@ -1446,14 +1484,33 @@ fn read_span<const COUNT: bool, const N: usize>(
 /// A block reads a span's inner scan points when some lane needs them, and each lane takes only
 /// what its own tests asked for, so that which lanes share a block changes nothing.
 #[inline(always)]
-fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bool) -> Scan<N> {
+fn scan_spans<const N: usize, const COUNT: bool>(
+    h: &Header,
+    t: &[f32],
+    g: [&[f32; N]; 3],
+    lean: bool,
+    (inside, outside): ([u32; N], [i32; N]),
+) -> Scan<N> {
     let (kp, kd, ki) = (*g[0], *g[1], *g[2]);
     let s = h.stride as usize;
     let nf = h.points as usize;
     let nc = h.coarse as usize;
     let bound = &t[6 * nf..6 * nf + 3 * nc];
     let tubes = &t[6 * nf + 3 * nc..];
-    let wind = winding(h, t, kp, kd, ki);
+    // The verdict: the count's start, or the closed-loop polynomial's (`routh`, passed in),
+    // after which an unstable lane takes nothing more (the ranking refines only stable ones).
+    let wind = if COUNT {
+        winding(h, t, kp, kd, ki)
+    } else {
+        let expected =
+            std::array::from_fn(|l| (h.integrators + h.unstable) as i32 + i32::from(ki[l] != 0.0));
+        Winding {
+            base: [0.0; N],
+            tail: [0.0; N],
+            expected,
+            valid: [true; N],
+        }
+    };
     let mut abs = [[0.0f32; N]; 3];
     for l in 0..N {
         abs[0][l] = kp[l].abs();
@@ -1490,8 +1547,8 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
     // bools, they were packed to bytes and widened again at every span.
     // Whether the lane took the previous span for Ms.
     let mut in_run = [0u32; N];
-    // Past the band cut.
-    let mut done = [0u32; N];
+    // Past the band cut (or, by the polynomial, unstable).
+    let mut done = if COUNT { [0u32; N] } else { inside.map(|m| !m) };
     // The prefix: a lane whose chord over it clears both tests takes the chord's crossing and
     // nothing else there, as a span; when every lane of the block does, its spans are passed
     // over. A lane that does not clear it takes the prefix's spans one by one.
@@ -1508,13 +1565,20 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
             let tube = tube_of(&abs, l, d);
             let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
             covered[l] = mask(cs & ms);
-            let k = crossing(wa, wb, cross(wa, wb));
-            turns[l] += k & covered[l] as i32;
+            if COUNT {
+                let k = crossing(wa, wb, cross(wa, wb));
+                turns[l] += k & covered[l] as i32;
+            }
             (pr[l], pi[l]) = wb;
         }
         jump = covered.iter().fold(!0, |all, &c| all & c) != 0;
     }
-    let mut a = 0;
+    // Every lane unstable by the polynomial: nothing to read.
+    let mut a = if !COUNT && done.iter().all(|&d| d != 0) {
+        nc - 1
+    } else {
+        0
+    };
     while a < nc - 1 {
         let (mut count_safe, mut ms_safe) = ([!0u32; N], [!0u32; N]);
         let (mut br, mut bi) = (pr, pi);
@@ -1536,15 +1600,17 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
                 let tube = tube_of(&abs, l, d);
                 let (cs, ms) = clear2(wa, wb, tube, tube + reach[l]);
                 // A lane past its cut takes nothing more (no chord there crosses).
-                count_safe[l] = mask(cs) | done[l] | skip[l];
                 ms_safe[l] = mask(ms) | done[l] | skip[l];
-                let k = crossing(wa, wb, cross(wa, wb));
-                turns[l] += k & (count_safe[l] & !skip[l]) as i32;
+                if COUNT {
+                    count_safe[l] = mask(cs) | done[l] | skip[l];
+                    let k = crossing(wa, wb, cross(wa, wb));
+                    turns[l] += k & (count_safe[l] & !skip[l]) as i32;
+                }
                 read |= !ms_safe[l];
                 count |= !count_safe[l];
                 (br[l], bi[l]) = wb;
             }
-            let count = count != 0;
+            let count = COUNT && count != 0;
             if (read != 0) | count {
                 for l in 0..N {
                     let start = (ms_safe[l] | in_run[l]) == 0;
@@ -1580,7 +1646,7 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
                 let d = 1.0 - bl;
                 let deepest = runs.v1[l].min(vq[l]);
                 let mut stop = d * d > CUT_MARGIN * deepest;
-                if lean {
+                if lean && COUNT {
                     let pi = std::f32::consts::PI;
                     let x = (wind.base[l] + 2.0 * pi * turns[l] as f32 + wind.tail[l]) / pi;
                     stop |= !wind.valid[l] | ((x - wind.expected[l] as f32).abs() > 0.5);
@@ -1601,9 +1667,14 @@ fn scan_spans<const N: usize>(h: &Header, t: &[f32], g: [&[f32; N]; 3], lean: bo
     // Selects, not branches, so that the lanes stay in vector registers.
     for l in 0..N {
         second[l] = pick_u(runs.v2[l] < f32::INFINITY, runs.i2[l], runs.i1[l]);
-        let valid = wind.valid[l];
-        half[l] = half_turns(wind.base[l], wind.tail[l], turns[l]) & mask(valid) as i32;
-        stable[l] = u32::from(valid & (half[l] == wind.expected[l]));
+        if COUNT {
+            let valid = wind.valid[l];
+            half[l] = half_turns(wind.base[l], wind.tail[l], turns[l]) & mask(valid) as i32;
+            stable[l] = u32::from(valid & (half[l] == wind.expected[l]));
+        } else {
+            half[l] = wind.expected[l] - outside[l];
+            stable[l] = inside[l] & 1;
+        }
     }
     Scan {
         first: runs.i1,
@@ -1836,9 +1907,14 @@ fn grouped_ms<const N: usize>(
     let mut todo: Vec<(u32, u32)> = Vec::with_capacity(2 * n);
     let mut sorted: Vec<(u32, u32)> = Vec::with_capacity(2 * n);
     let mut starts = Vec::new();
+    let mut verdicts = Vec::new();
     for h in headers {
         let t = &table[h.offset as usize..h.offset as usize + h.floats()];
         todo.clear();
+        let polynomial = lean && h.degree > 0;
+        if polynomial {
+            routh::routh_blocks::<N>(&t[h.polynomial()..], h.degree as usize, g, &mut verdicts);
+        }
         for b in (0..n).step_by(N) {
             let m = (n - b).min(N);
             // A whole block's gains are a copy of N in a row, not a gather.
@@ -1846,7 +1922,11 @@ fn grouped_ms<const N: usize>(
                 [Ok(kp), Ok(kd), Ok(ki)] => [kp, kd, ki],
                 _ => lanes::<N>(g, |l| b + l.min(m - 1)),
             };
-            let sc = scan_spans::<N>(h, t, [&kp, &kd, &ki], lean);
+            let sc = if polynomial {
+                scan_spans::<N, false>(h, t, [&kp, &kd, &ki], lean, verdicts[b / N])
+            } else {
+                scan_spans::<N, true>(h, t, [&kp, &kd, &ki], lean, ([0; N], [0; N]))
+            };
             for l in 0..m {
                 let i = b + l;
                 if sc.stable[l] == 1 || !lean {
@@ -1915,7 +1995,14 @@ fn block<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
     for h in headers {
         let t = &table[h.offset as usize..h.offset as usize + h.floats()];
         let sc = if MS && !PM && !GM && skip {
-            scan_spans::<N>(h, t, g, lean)
+            if lean && h.degree > 0 {
+                let mut v = Vec::with_capacity(1);
+                let g = g.map(|x| &x[..]);
+                routh::routh_blocks::<N>(&t[h.polynomial()..], h.degree as usize, g, &mut v);
+                scan_spans::<N, false>(h, t, g.map(|x| x.try_into().expect("N gains")), lean, v[0])
+            } else {
+                scan_spans::<N, true>(h, t, g, lean, ([0; N], [0; N]))
+            }
         } else {
             scan::<MS, PM, GM, N>(h, t, g, lean)
         };

@@ -121,6 +121,37 @@ pub fn key(ranking: Ranking, j: f32, v: f32) -> f32 {
     }
 }
 
+/// [`key`] under feasibility first with an Ms limit `lim` alone, as the general loop of
+/// `ConstrainedEvaluator::evaluate` gives it: the keys of the stable individuals from their
+/// costs `out` in a pass without branches (it runs in vector registers), then those of the
+/// unstable ones, few once the population nears the optimum. The general loop took 2 % of a
+/// run of `tune --ms-max 1.4`.
+fn ms_keys(lim: f32, margins: &[MarginOut], out: &mut [f32]) {
+    for (o, m) in out.iter_mut().zip(margins) {
+        let x = m.ms / lim - 1.0;
+        let excess = if x > 0.0 {
+            x
+        } else if x.is_nan() {
+            MAX_VIOLATION
+        } else {
+            0.0
+        };
+        let v = excess.min(MAX_VIOLATION);
+        let feasible = if *o < FEASIBLE_CAP { *o } else { FEASIBLE_CAP };
+        let k = if v == 0.0 {
+            feasible
+        } else {
+            INFEASIBLE * (1.0 + v)
+        };
+        *o = if m.stable == 1 { k } else { *o };
+    }
+    for (o, m) in out.iter_mut().zip(margins) {
+        if m.stable != 1 {
+            *o = key(Ranking::FeasibleFirst, *o, 1.0 + divergence(*o));
+        }
+    }
+}
+
 /// One population's feasible individuals: how many, and their best J and sum of finite J.
 #[derive(Debug, Clone, Copy)]
 struct Tally {
@@ -332,15 +363,22 @@ impl BatchEvaluator for ConstrainedEvaluator<'_> {
         self.costs.extend_from_slice(out);
         let penalty = self.ranking == Ranking::Penalty;
         let mut tally = Tally::default();
-        for (o, m) in out.iter_mut().zip(&self.margins) {
-            let mut v = violation(&self.constraints, m);
-            if penalty && v == 0.0 {
-                tally.add(*o);
+        let c = &self.constraints;
+        if let (Ranking::FeasibleFirst, Some(lim), None, None) =
+            (self.ranking, c.ms_max, c.pm_min, c.gm_min)
+        {
+            ms_keys(lim as f32, &self.margins, out);
+        } else {
+            for (o, m) in out.iter_mut().zip(&self.margins) {
+                let mut v = violation(c, m);
+                if penalty && v == 0.0 {
+                    tally.add(*o);
+                }
+                if self.ranking == Ranking::FeasibleFirst && m.stable != 1 {
+                    v += divergence(*o);
+                }
+                *o = key(self.ranking, *o, v);
             }
-            if self.ranking == Ranking::FeasibleFirst && m.stable != 1 {
-                v += divergence(*o);
-            }
-            *o = key(self.ranking, *o, v);
         }
         if !penalty {
             // A feasible individual's key is its J (below FEASIBLE_CAP for any stable loop), an
@@ -360,5 +398,48 @@ impl BatchEvaluator for ConstrainedEvaluator<'_> {
 
     fn reported(&self) -> Option<(f64, f64)> {
         self.last_costs
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The Ms-only pass gives every key the general loop gives, over costs and margins that
+    /// take each branch: feasible, above the limit, NaN Ms, unstable, costs NaN, infinite or
+    /// above the cap.
+    #[test]
+    fn ms_keys_are_the_general_keys() {
+        let c = Constraints {
+            ms_max: Some(1.4),
+            ..Default::default()
+        };
+        let costs = [0.0, 9.2, 12.5, 3e29, 0.7e30, f32::INFINITY, f32::NAN, -1.0];
+        let ms = [1.0, 1.3999, 1.4, 1.40001, 2.0, 1e9, f32::INFINITY, f32::NAN];
+        let (mut margins, mut out) = (Vec::new(), Vec::new());
+        for (&j, &m) in costs.iter().flat_map(|j| ms.iter().map(move |m| (j, m))) {
+            for stable in [0, 1] {
+                margins.push(MarginOut {
+                    ms: m,
+                    stable,
+                    ..MarginOut::NON_FINITE
+                });
+                out.push(j);
+            }
+        }
+        let general: Vec<f32> = out
+            .iter()
+            .zip(&margins)
+            .map(|(&j, m)| {
+                let d = if m.stable != 1 { divergence(j) } else { 0.0 };
+                key(Ranking::FeasibleFirst, j, violation(&c, m) + d)
+            })
+            .collect();
+        ms_keys(1.4, &margins, &mut out);
+        for ((a, b), m) in out.iter().zip(&general).zip(&margins) {
+            assert_eq!(a.to_bits(), b.to_bits(), "{m:?}: {a} vs {b}");
+        }
+        // Both sides of the limit occur.
+        assert!(out.iter().any(|&k| k < FEASIBLE_CAP) && out.iter().any(|&k| k > FEASIBLE_CAP));
     }
 }

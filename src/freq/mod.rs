@@ -17,6 +17,7 @@ pub mod notes;
 pub mod nyquist;
 pub mod plot;
 pub mod response;
+pub mod routh;
 pub mod solve;
 pub mod summary;
 

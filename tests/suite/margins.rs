@@ -735,6 +735,174 @@ fn span_prefix_leaves_ms_and_stability_as_they_are() {
     );
 }
 
+/// The ranking batch of Ms alone judges stability by the Routh test of the closed-loop
+/// polynomial where the host builds one (`freq::routh`): its verdicts are the closed-loop
+/// eigenvalues' (the f64 truth, at the f32 gains the batch reads) on the paper's loop in both
+/// loop orders and both delay modes and on a delayed integrator, over the whole box, small
+/// gains and ki = 0 (where the integrator leaves the loop), skipping radii within 1e-6 of 1.
+/// Where the Nyquist count (the same batch without the polynomial) is right too, both give the
+/// same half turns, and every stable individual the same Ms. Over a delay of 20 samples the
+/// degree is above `POLY_MAX` and the count stays. The shader agrees with the CPU twin.
+#[test]
+fn ranking_verdicts_from_the_polynomial_are_the_eigenvalues() {
+    let liu = Controller {
+        loop_order: LoopOrder::Liu,
+        ..Controller::default()
+    };
+    let cases = [
+        (
+            "paper",
+            scenario(
+                &Plant::paper(),
+                0.1,
+                DelayMode::Exact,
+                Controller::default(),
+            ),
+        ),
+        ("liu", scenario(&Plant::paper(), 0.1, DelayMode::Exact, liu)),
+        (
+            "truncate",
+            scenario(
+                &Plant::paper(),
+                0.1,
+                DelayMode::Truncate,
+                Controller::default(),
+            ),
+        ),
+        (
+            "integrator",
+            scenario(
+                &integrator(2.0, 0.25),
+                0.1,
+                DelayMode::Exact,
+                Controller::default(),
+            ),
+        ),
+    ];
+    let f32_gains = |g: Vec<Gains>| -> Vec<Gains> {
+        g.into_iter()
+            .map(|g| Gains::new(g.kp as f32 as f64, g.kd as f32 as f64, g.ki as f32 as f64))
+            .collect()
+    };
+    let mut gains = box_gains(3_000, 57);
+    gains.extend(
+        box_gains(3_000, 58)
+            .into_iter()
+            .map(|g| Gains::new(g.kp / 20.0, g.kd, g.ki / 5.0)),
+    );
+    gains.extend(
+        box_gains(1_000, 59)
+            .into_iter()
+            .map(|g| Gains::new(g.kp / 10.0, g.kd, 0.0)),
+    );
+    let gains = f32_gains(gains);
+    let [kp, kd, ki] = soa(&gains);
+    let ms = Needs {
+        ms: true,
+        pm: false,
+        gm: false,
+    };
+    for (name, sc) in &cases {
+        let rank = MarginBatch::new(std::slice::from_ref(sc))
+            .unwrap()
+            .for_ranking(ms);
+        assert!(rank.headers[0].degree > 0, "{name}: {:?}", rank.headers[0]);
+        let count = rank.clone().without_polynomial();
+        let (mut a, mut b) = (
+            vec![MarginOut::zeroed(); kp.len()],
+            vec![MarginOut::zeroed(); kp.len()],
+        );
+        rank.evaluate(&kp, &kd, &ki, &mut a).unwrap();
+        count.evaluate(&kp, &kd, &ki, &mut b).unwrap();
+        let rho: Vec<f64> = gains
+            .par_iter()
+            .map(|&g| robust::spectral_radius(sc, g))
+            .collect();
+        let (mut stable, mut unstable, mut same_count) = (0, 0, 0);
+        for (i, g) in gains.iter().enumerate() {
+            if (rho[i] - 1.0).abs() <= 1e-6 {
+                continue;
+            }
+            let truth = rho[i] < 1.0;
+            assert_eq!(
+                a[i].stable == 1,
+                truth,
+                "{name} {g:?}: radius {}, {:?}",
+                rho[i],
+                a[i]
+            );
+            stable += usize::from(truth);
+            unstable += usize::from(!truth);
+            if (b[i].stable == 1) == truth {
+                same_count += 1;
+                assert_eq!(
+                    (a[i].half_turns, a[i].expected),
+                    (b[i].half_turns, b[i].expected),
+                    "{name} {g:?}: radius {}",
+                    rho[i]
+                );
+                if truth {
+                    assert_eq!(a[i].ms, b[i].ms, "{name} {g:?}");
+                }
+            }
+        }
+        assert!(
+            stable > 1_000 && unstable > 1_000,
+            "{name}: {stable} stable, {unstable} unstable"
+        );
+        assert!(
+            same_count + 10 >= stable + unstable,
+            "{name}: the count is right on {same_count}"
+        );
+        if let Some(ctx) = gpu() {
+            let mut out = vec![MarginOut::zeroed(); kp.len()];
+            GpuMargins::new(ctx, &rank)
+                .unwrap()
+                .evaluate(&kp, &kd, &ki, &mut out)
+                .unwrap();
+            for (i, (g, c)) in out.iter().zip(&a).enumerate() {
+                assert_eq!(
+                    (g.stable, g.half_turns),
+                    (c.stable, c.half_turns),
+                    "{name} {i}: {g:?} vs {c:?}"
+                );
+                if c.stable == 1 && c.ms < 1e3 {
+                    assert!(
+                        rel(g.ms as f64, c.ms as f64) < 1e-4,
+                        "{name} {i}: {g:?} vs {c:?}"
+                    );
+                }
+            }
+        }
+    }
+    // A delay of 20 samples: above POLY_MAX, so the ranking batch keeps the count.
+    let long = scenario(
+        &Plant::paper().with_delay(2.0),
+        0.1,
+        DelayMode::Exact,
+        Controller::default(),
+    );
+    let rank = MarginBatch::new(std::slice::from_ref(&long))
+        .unwrap()
+        .for_ranking(ms);
+    assert_eq!(rank.headers[0].degree, 0);
+    let small = f32_gains(
+        box_gains(2_000, 61)
+            .into_iter()
+            .map(|g| Gains::new(g.kp * 0.03, g.kd * 0.5, g.ki * 0.05))
+            .collect(),
+    );
+    let [kp, kd, ki] = soa(&small);
+    let mut out = vec![MarginOut::zeroed(); kp.len()];
+    rank.evaluate(&kp, &kd, &ki, &mut out).unwrap();
+    for (g, o) in small.iter().zip(&out) {
+        let rho = robust::spectral_radius(&long, *g);
+        if (rho - 1.0).abs() > 1e-6 {
+            assert_eq!(o.stable == 1, rho < 1.0, "{g:?}: radius {rho}");
+        }
+    }
+}
+
 /// Blocks of 8 (AVX2) and of 16 (AVX-512) individuals side by side give the same verdicts and
 /// the same figures bit for bit (nothing is shared across a block but when it stops, and the
 /// span scan of Ms alone takes for each lane only what its own tests ask for), and so do the

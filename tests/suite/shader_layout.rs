@@ -357,6 +357,7 @@ fn ga_structs_and_codes_match_rust() {
 fn margin_structs_and_constants_match_rust() {
     use ibl_gpu::freq::batch::{self, Header, MarginOut};
     use ibl_gpu::freq::gpu::{self, Params};
+    use ibl_gpu::freq::routh;
     let m = parse(gpu::SHADER, "margins.wgsl");
     check(
         &m,
@@ -375,6 +376,7 @@ fn margin_structs_and_constants_match_rust() {
             ("e1_im", offset_of!(Header, e1_im)),
             ("tail", offset_of!(Header, tail)),
             ("prefix", offset_of!(Header, prefix)),
+            ("degree", offset_of!(Header, degree)),
         ],
     );
     check(
@@ -409,6 +411,8 @@ fn margin_structs_and_constants_match_rust() {
         ("FLAG_SKIP", batch::FLAG_SKIP),
         ("CUT_EVERY", batch::CUT_EVERY as u32),
         ("SPAN", batch::SPAN as u32),
+        ("POLY_ROW", routh::POLY_ROW as u32),
+        ("HALF", (routh::POLY_MAX / 2 + 1) as u32),
     ] {
         assert_eq!(u32_const(&m, name), v, "{name}");
     }
