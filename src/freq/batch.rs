@@ -85,7 +85,8 @@ pub struct Header {
     /// First float of this scenario's table: 6 floats (t0, t1, t2 as re, im) per fine point,
     /// then 3 per scan point (the band cut's bounds of |t0|, |t1|, |t2| from there on), then 3
     /// per span of [`SPAN`] scan steps (the span skip's tubes per unit gain, `tube`), then the
-    /// 3 of the span skip's prefix (`prefix`).
+    /// 3 of the span skip's prefix (`prefix`), then [`routh::POLY_ROW`] per coefficient of the
+    /// closed-loop polynomial (`degree`).
     pub offset: u32,
     /// Fine points: stride (coarse - 1) + 1.
     pub points: u32,
