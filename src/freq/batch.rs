@@ -1484,6 +1484,10 @@ fn read_span<const COUNT: bool, const N: usize>(
 ///
 /// A block reads a span's inner scan points when some lane needs them, and each lane takes only
 /// what its own tests asked for, so that which lanes share a block changes nothing.
+///
+/// Without `COUNT` (a ranking batch whose scenario has a closed-loop polynomial), the verdict
+/// is `(inside, outside)` from [`routh::routh_blocks`] (all bits set where stable; the sign
+/// changes), an unstable lane takes no span, and the spans serve Ms alone.
 #[inline(always)]
 fn scan_spans<const N: usize, const COUNT: bool>(
     h: &Header,
