@@ -1887,6 +1887,17 @@ fn lanes<const N: usize>(g: [&[f32]; 3], at: impl Fn(usize) -> usize) -> [[f32; 
     out
 }
 
+/// The gains of the block of `N` individuals from `b` on: a copy of `N` in a row, not a
+/// gather; the last block of a population padded with its last individual.
+#[inline(always)]
+pub(crate) fn block_gains<const N: usize>(g: [&[f32]; 3], b: usize) -> [[f32; N]; 3] {
+    let m = (g[0].len() - b).min(N);
+    match g.map(|v| <[f32; N]>::try_from(&v[b..b + m])) {
+        [Ok(kp), Ok(kd), Ok(ki)] => [kp, kd, ki],
+        _ => lanes::<N>(g, |l| b + l.min(m - 1)),
+    }
+}
+
 /// Ms alone (the span skip) for the individuals of `g` = (kp, kd, ki), into `out`: as many
 /// [`block`]s of `N` would give, bit for bit, but with the refinements grouped across all of
 /// them. Every block is scanned first; then the scan points to refine, sorted, are refined in
@@ -1922,11 +1933,7 @@ fn grouped_ms<const N: usize>(
         }
         for b in (0..n).step_by(N) {
             let m = (n - b).min(N);
-            // A whole block's gains are a copy of N in a row, not a gather.
-            let [kp, kd, ki] = match g.map(|v| <[f32; N]>::try_from(&v[b..b + m])) {
-                [Ok(kp), Ok(kd), Ok(ki)] => [kp, kd, ki],
-                _ => lanes::<N>(g, |l| b + l.min(m - 1)),
-            };
+            let [kp, kd, ki] = block_gains::<N>(g, b);
             let sc = if polynomial {
                 scan_spans::<N, false>(h, t, [&kp, &kd, &ki], lean, verdicts[b / N])
             } else {
@@ -2001,10 +2008,9 @@ fn block<const MS: bool, const PM: bool, const GM: bool, const N: usize>(
         let t = &table[h.offset as usize..h.offset as usize + h.floats()];
         let sc = if MS && !PM && !GM && skip {
             if lean && h.degree > 0 {
-                let mut v = Vec::with_capacity(1);
-                let g = g.map(|x| &x[..]);
-                routh::routh_blocks::<N>(&t[h.polynomial()..], h.degree as usize, g, &mut v);
-                scan_spans::<N, false>(h, t, g.map(|x| x.try_into().expect("N gains")), lean, v[0])
+                let (rows, n) = (&t[h.polynomial()..], h.degree as usize);
+                let verdict = routh::routh::<N>(rows, n, (g[0], g[1], g[2]));
+                scan_spans::<N, false>(h, t, g, lean, verdict)
             } else {
                 scan_spans::<N, true>(h, t, g, lean, ([0; N], [0; N]))
             }

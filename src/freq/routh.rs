@@ -17,8 +17,8 @@
 //! Why Routh on Q and not the Schur-Cohn (Jury) recursion on P: a PID loop's slow integral
 //! mode puts a root of P just inside z = 1, often beside a second slow one, and the recursion's
 //! reflection coefficients then come within 1e-6 of 1, below what f32 resolves. Measured on the
-//! 409 600 individuals of a run of `tune --ms-max 1.4`: the recursion in f32 (this module's
-//! operations, fused) called 82 stable loops unstable, and 3.4 % of the individuals had a
+//! 409 600 individuals of a run of `tune --ms-max 1.4`: the recursion in f32 (with fused
+//! multiply-adds) called 82 stable loops unstable, and 3.4 % of the individuals had a
 //! coefficient within 3e-4 of 1; the Routh array of Q in f32 judged every one as in f64, its
 //! first column within 8.5e-6 of f64 for 99.9 % of them (an f32 model without fused
 //! operations). Those roots map near w = 0, where Q's low coefficients carry them with their
@@ -28,13 +28,14 @@
 use nalgebra::{Complex, DMatrix};
 
 use crate::control::controller::Gains;
+use crate::freq::batch::block_gains;
 use crate::sim::scenario::Scenario;
 use crate::sim::stability::closed_loop_matrix;
 
 /// The largest closed-loop degree judged by its polynomial; above it the batch keeps the Nyquist
-/// count. The paper's loop has degree 7 (8 with the loop order `liu`); a delay of many samples
-/// adds one a sample and crowds the roots towards the circle, where the f32 array loses its
-/// accuracy first.
+/// count. The paper's loop has degree 6 once its root at z = 0 is divided out (one more with the
+/// loop order `liu`); a delay of many samples adds one a sample and crowds the roots towards the
+/// circle, where the f32 array loses its accuracy first.
 pub const POLY_MAX: usize = 16;
 
 /// Floats per coefficient in the table: with integral action the constant part and the parts
@@ -101,6 +102,8 @@ fn bilinear(p: &[f64]) -> Vec<f64> {
 /// [`POLY_MAX`] or P is not affine in the gains as the lemma says (checked at two other gains,
 /// to 1e-9 of the coefficients' size).
 pub fn polynomial_rows(sc: &Scenario) -> Option<(usize, Vec<f32>)> {
+    // Far above the limit (a long delay line) even the roots at z = 0 divided out below cannot
+    // bring the degree down to it; its determinants are not worth computing.
     if closed_loop_matrix(sc, Gains::new(0.0, 0.0, 1.0)).nrows() > POLY_MAX + 4 {
         return None;
     }
@@ -213,23 +216,8 @@ pub(crate) fn routh_blocks<const N: usize>(
     out: &mut Vec<([u32; N], [i32; N])>,
 ) {
     out.clear();
-    blocks::<N>(rows, n, g, out);
-}
-
-#[inline(always)]
-fn blocks<const N: usize>(
-    rows: &[f32],
-    n: usize,
-    g: [&[f32]; 3],
-    out: &mut Vec<([u32; N], [i32; N])>,
-) {
-    let len = g[0].len();
-    for b in (0..len).step_by(N) {
-        let m = (len - b).min(N);
-        let [kp, kd, ki] = match g.map(|v| <[f32; N]>::try_from(&v[b..b + m])) {
-            [Ok(kp), Ok(kd), Ok(ki)] => [kp, kd, ki],
-            _ => g.map(|v| std::array::from_fn(|l| v[b + l.min(m - 1)])),
-        };
+    for b in (0..g[0].len()).step_by(N) {
+        let [kp, kd, ki] = block_gains::<N>(g, b);
         out.push(routh::<N>(rows, n, (&kp, &kd, &ki)));
     }
 }
