@@ -68,15 +68,6 @@ pub fn violation(c: &Constraints, o: &MarginOut) -> f32 {
         return 1.0;
     }
     let mut v = 0.0f32;
-    let excess = |x: f32| {
-        if x > 0.0 {
-            x
-        } else if x.is_nan() {
-            MAX_VIOLATION
-        } else {
-            0.0
-        }
-    };
     if let Some(lim) = c.ms_max {
         v += excess(o.ms / lim as f32 - 1.0);
     }
@@ -88,6 +79,25 @@ pub fn violation(c: &Constraints, o: &MarginOut) -> f32 {
         v += excess((l - o.gm.ln().abs()) / l);
     }
     v.min(MAX_VIOLATION)
+}
+
+/// One limit's relative excess `x` as the violation counts it: none below the limit, NaN as
+/// the worst.
+#[inline(always)]
+fn excess(x: f32) -> f32 {
+    if x > 0.0 {
+        x
+    } else if x.is_nan() {
+        MAX_VIOLATION
+    } else {
+        0.0
+    }
+}
+
+/// A feasible individual's key: its cost, capped.
+#[inline(always)]
+fn feasible_key(j: f32) -> f32 {
+    if j < FEASIBLE_CAP { j } else { FEASIBLE_CAP }
 }
 
 /// What the modern GA adds to an unstable individual's violation: ln(1 + J) / ln(1 + f32::MAX),
@@ -109,13 +119,7 @@ pub fn divergence(j: f32) -> f32 {
 /// The cost the GA ranks, from the evaluator's cost `j` and the violation `v`.
 pub fn key(ranking: Ranking, j: f32, v: f32) -> f32 {
     match ranking {
-        Ranking::FeasibleFirst if v == 0.0 => {
-            if j < FEASIBLE_CAP {
-                j
-            } else {
-                FEASIBLE_CAP
-            }
-        }
+        Ranking::FeasibleFirst if v == 0.0 => feasible_key(j),
         Ranking::FeasibleFirst => INFEASIBLE * (1.0 + v),
         Ranking::Penalty => (j as f64 + PENALTY * v as f64) as f32,
     }
@@ -128,18 +132,9 @@ pub fn key(ranking: Ranking, j: f32, v: f32) -> f32 {
 /// run of `tune --ms-max 1.4`.
 fn ms_keys(lim: f32, margins: &[MarginOut], out: &mut [f32]) {
     for (o, m) in out.iter_mut().zip(margins) {
-        let x = m.ms / lim - 1.0;
-        let excess = if x > 0.0 {
-            x
-        } else if x.is_nan() {
-            MAX_VIOLATION
-        } else {
-            0.0
-        };
-        let v = excess.min(MAX_VIOLATION);
-        let feasible = if *o < FEASIBLE_CAP { *o } else { FEASIBLE_CAP };
+        let v = excess(m.ms / lim - 1.0).min(MAX_VIOLATION);
         let k = if v == 0.0 {
-            feasible
+            feasible_key(*o)
         } else {
             INFEASIBLE * (1.0 + v)
         };

@@ -19,14 +19,13 @@ use ibl_gpu::freq::Analysis;
 use ibl_gpu::freq::batch::{MarginBatch, MarginOut, Needs};
 use ibl_gpu::freq::constrained::{self, ConstrainedEvaluator, Ranking};
 use ibl_gpu::freq::constraints::Constraints;
-use ibl_gpu::freq::gpu::GpuMargins;
 use ibl_gpu::ga::Bounds;
 use ibl_gpu::ga::local::{RefineOptions, pattern_search};
 use ibl_gpu::sim::sim64;
 use ibl_gpu::sim::stability as robust;
 use serde_json::Value;
 
-use super::util::{gpu, paper_scenario, rel, run_cli, soa};
+use super::util::{gpu, paper_scenario, rel, run_cli, shader_margins, soa};
 
 /// Random gains of the paper's box (kp [0, 20], kd [0, 1], ki [0, 1]), rounded to f32.
 fn box_gains(n: usize, seed: u64) -> Vec<Gains> {
@@ -179,11 +178,7 @@ fn shader_phase_and_gain_margins_match_f64_and_the_cpu_twin() {
         .unwrap()
         .with_classical(true);
     let [kp, kd, ki] = soa(&set.gains);
-    let mut g_out = vec![MarginOut::zeroed(); kp.len()];
-    GpuMargins::new(ctx, &batch)
-        .unwrap()
-        .evaluate(&kp, &kd, &ki, &mut g_out)
-        .unwrap();
+    let g_out = shader_margins(ctx, &batch, [&kp, &kd, &ki]);
     check_classical("shader", &g_out);
     let mut c_out = vec![MarginOut::zeroed(); kp.len()];
     batch.evaluate(&kp, &kd, &ki, &mut c_out).unwrap();
@@ -256,11 +251,7 @@ fn ranking_batch_refines_only_what_the_limits_read() {
         }
         // The shader built from the ranking batch computes the same.
         if let Some(ctx) = gpu() {
-            let mut g_out = vec![MarginOut::zeroed(); kp.len()];
-            GpuMargins::new(ctx, &rank)
-                .unwrap()
-                .evaluate(&kp, &kd, &ki, &mut g_out)
-                .unwrap();
+            let g_out = shader_margins(ctx, &rank, [&kp, &kd, &ki]);
             for (g, r) in g_out.iter().zip(&r_out) {
                 assert_eq!((g.stable, g.half_turns), (r.stable, r.half_turns));
                 assert!(

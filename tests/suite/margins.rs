@@ -24,7 +24,7 @@ use ibl_gpu::plant::model::Plant;
 use ibl_gpu::sim::scenario::{Scenario, Setpoint};
 use ibl_gpu::sim::stability as robust;
 
-use super::util::{rel, run_cli, soa};
+use super::util::{rel, run_cli, shader_margins, soa};
 
 type C = Complex<f64>;
 
@@ -665,11 +665,7 @@ fn span_skip_leaves_ms_and_stability_as_they_are() {
     }
     if let Some(ctx) = gpu() {
         let batch = MarginBatch::new(std::slice::from_ref(&long)).unwrap();
-        let mut out = vec![MarginOut::zeroed(); kp.len()];
-        GpuMargins::new(ctx, &batch)
-            .unwrap()
-            .evaluate(&kp, &kd, &ki, &mut out)
-            .unwrap();
+        let out = shader_margins(ctx, &batch, [&kp, &kd, &ki]);
         for (g, c) in out.iter().zip(&cpu) {
             assert_eq!(
                 (g.stable, g.half_turns),
@@ -855,11 +851,7 @@ fn ranking_verdicts_from_the_polynomial_are_the_eigenvalues() {
             "{name}: the count is right on {same_count}"
         );
         if let Some(ctx) = gpu() {
-            let mut out = vec![MarginOut::zeroed(); kp.len()];
-            GpuMargins::new(ctx, &rank)
-                .unwrap()
-                .evaluate(&kp, &kd, &ki, &mut out)
-                .unwrap();
+            let out = shader_margins(ctx, &rank, [&kp, &kd, &ki]);
             for (i, (g, c)) in out.iter().zip(&a).enumerate() {
                 assert_eq!(
                     (g.stable, g.half_turns),

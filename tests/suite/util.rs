@@ -6,6 +6,8 @@ use std::sync::OnceLock;
 use ibl_gpu::control::controller::{Controller, Gains};
 use ibl_gpu::control::objective::Objective;
 use ibl_gpu::eval::gpu::{AdapterQuery, GpuContext};
+use ibl_gpu::freq::batch::{MarginBatch, MarginOut};
+use ibl_gpu::freq::gpu::GpuMargins;
 use ibl_gpu::plant::discretise::DelayMode;
 use ibl_gpu::plant::model::Plant;
 use ibl_gpu::sim::scenario::{Scenario, Setpoint};
@@ -58,6 +60,16 @@ pub fn gpu() -> Option<&'static GpuContext> {
             None
         }
     }
+}
+
+/// The shader's margins of every individual of `g` = (kp, kd, ki) on `batch`'s tables.
+pub fn shader_margins(ctx: &GpuContext, batch: &MarginBatch, g: [&[f32]; 3]) -> Vec<MarginOut> {
+    let mut out = vec![MarginOut::NON_FINITE; g[0].len()];
+    GpuMargins::new(ctx, batch)
+        .unwrap()
+        .evaluate(g[0], g[1], g[2], &mut out)
+        .unwrap();
+    out
 }
 
 /// Runs the real `ibl-gpu` binary: (exit code, stdout, stderr).
